@@ -1,0 +1,175 @@
+"""The turntable plant: where the plate truly is, given what the servo was told.
+
+The plate follows its goal under acceleration and velocity limits, as a Dynamixel
+X-series servo does with its Profile Acceleration / Profile Velocity registers:
+
+* velocity mode: ramp at the acceleration limit to the goal rate, then hold it;
+* position mode: the time-optimal trapezoid (or triangle) to the goal angle from
+  whatever the plate is doing now, never faster than the velocity limit;
+* torque off: the gearbox brakes the plate to rest at a fixed deceleration.
+
+The nominal motion is stored as piecewise-constant-acceleration segments, so the
+angle, rate and acceleration can be evaluated at any vector of times. On top of it
+the plate carries a small velocity ripple (gear mesh / cogging), a function of the
+angle: ``theta = theta_n + (eps/N) sin(N theta_n)``, so the rate is
+``omega_n (1 + eps cos(N theta_n))``. Encoders and IMUs both see the rippled motion.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+#: deceleration of a torque-off plate braked by the servo's gearbox (rad/s^2)
+TORQUE_OFF_DECEL = 20.0
+
+
+@dataclass(frozen=True)
+class PlateState:
+    """True plate motion at some times (angle unwrapped, radians)."""
+
+    t_s: np.ndarray
+    angle: np.ndarray
+    rate: np.ndarray
+    accel: np.ndarray
+
+
+class PlatePlant:
+    """Nominal piecewise-constant-acceleration trajectory plus angle ripple.
+
+    Commands must arrive in time order. Every command starts from the plate's
+    nominal state at the command time, as a real servo's profile generator does.
+    """
+
+    def __init__(
+        self,
+        angle0: float = 0.0,
+        ripple_fraction: float = 0.005,
+        ripple_order: int = 8,
+        t0_s: float = 0.0,
+    ) -> None:
+        if ripple_order < 1:
+            raise ValueError("ripple_order must be >= 1")
+        self.ripple_fraction = float(ripple_fraction)
+        self.ripple_order = int(ripple_order)
+        # segment k: starts at t[k] with angle th[k], rate w[k], constant accel a[k]
+        self._t = [float(t0_s)]
+        self._th = [float(angle0)]
+        self._w = [0.0]
+        self._a = [0.0]
+        self._arrays: tuple[np.ndarray, ...] | None = None
+
+    # -- commands -------------------------------------------------------------------
+    def nominal(self, t_s: float) -> tuple[float, float]:
+        """Nominal (ripple-free) angle and rate at one time."""
+        k = max(0, int(np.searchsorted(self._t, t_s, side="right")) - 1)
+        dt = t_s - self._t[k]
+        return (
+            self._th[k] + self._w[k] * dt + 0.5 * self._a[k] * dt * dt,
+            self._w[k] + self._a[k] * dt,
+        )
+
+    def _restart(self, t_s: float) -> tuple[float, float]:
+        th, w = self.nominal(t_s)
+        k = int(np.searchsorted(self._t, t_s, side="right"))
+        del self._t[k:], self._th[k:], self._w[k:], self._a[k:]
+        self._arrays = None
+        return th, w
+
+    def _append(self, t: float, th: float, w: float, a: float) -> tuple[float, float, float]:
+        """Add a segment starting at t; returns nothing new, just the start state."""
+        if self._t and t <= self._t[-1]:
+            # replace a segment starting at the same instant
+            while self._t and self._t[-1] >= t:
+                self._t.pop(), self._th.pop(), self._w.pop(), self._a.pop()
+        self._t.append(t)
+        self._th.append(th)
+        self._w.append(w)
+        self._a.append(a)
+        self._arrays = None
+        return t, th, w
+
+    def _ramp(self, t: float, th: float, w: float, w_goal: float, acc: float):
+        """Segment ramping w -> w_goal at |acc|; returns state where it ends."""
+        if w_goal == w:
+            return t, th, w
+        a = math.copysign(acc, w_goal - w)
+        dur = (w_goal - w) / a
+        self._append(t, th, w, a)
+        return t + dur, th + w * dur + 0.5 * a * dur * dur, w_goal
+
+    def command_velocity(self, t_s: float, rate: float, accel_limit: float) -> None:
+        """Velocity mode: ramp to ``rate`` (rad/s) at ``accel_limit`` (rad/s^2), hold."""
+        if accel_limit <= 0:
+            raise ValueError("accel_limit must be > 0 (an unlimited profile is not modelled)")
+        th, w = self._restart(t_s)
+        t, th, w = self._ramp(t_s, th, w, float(rate), accel_limit)
+        self._append(t, th, w, 0.0)
+
+    def command_position(
+        self, t_s: float, angle: float, rate_limit: float, accel_limit: float
+    ) -> None:
+        """Position mode: time-optimal trapezoid to ``angle`` (rad), ending at rest."""
+        if accel_limit <= 0 or rate_limit <= 0:
+            raise ValueError("rate_limit and accel_limit must be > 0")
+        a, vmax = float(accel_limit), float(rate_limit)
+        th, w = self._restart(t_s)
+        t = t_s
+        if abs(w) > vmax:  # first come down to the limit
+            t, th, w = self._ramp(t, th, w, math.copysign(vmax, w), a)
+        d = angle - th
+        stop = w * abs(w) / (2 * a)
+        direction = math.copysign(1.0, d - stop) if d != stop else 0.0
+        if direction == 0.0 or (w != 0.0 and direction != math.copysign(1.0, w)):
+            t, th, w = self._ramp(t, th, w, 0.0, a)  # stop, then start again from rest
+            d = angle - th
+            direction = math.copysign(1.0, d) if d != 0 else 0.0
+        if direction != 0.0:
+            dist = abs(d)
+            w0 = abs(w)
+            vp = math.sqrt(a * dist + 0.5 * w0 * w0)
+            if vp <= vmax:
+                t, th, w = self._ramp(t, th, w, direction * vp, a)
+            else:
+                t, th, w = self._ramp(t, th, w, direction * vmax, a)
+                cruise = (dist - (vmax**2 - w0**2) / (2 * a) - vmax**2 / (2 * a)) / vmax
+                if cruise > 0:
+                    self._append(t, th, w, 0.0)
+                    t, th = t + cruise, th + w * cruise
+            t, th, w = self._ramp(t, th, w, 0.0, a)
+            th = angle  # remove round-off: the servo ends on its goal
+        self._append(t, th, 0.0, 0.0)
+
+    def torque_off(self, t_s: float) -> None:
+        """Torque off: the gearbox brakes the plate to rest."""
+        th, w = self._restart(t_s)
+        t, th, w = self._ramp(t_s, th, w, 0.0, TORQUE_OFF_DECEL)
+        self._append(t, th, 0.0, 0.0)
+
+    def forget_before(self, t_s: float) -> None:
+        """Drop segments that ended before ``t_s`` (bounded memory in long sessions)."""
+        k = int(np.searchsorted(self._t, t_s, side="right")) - 1
+        if k > 0:
+            del self._t[:k], self._th[:k], self._w[:k], self._a[:k]
+            self._arrays = None
+
+    # -- evaluation -----------------------------------------------------------------
+    def state(self, t_s: np.ndarray | float) -> PlateState:
+        """True (rippled) angle, rate and angular acceleration at times ``t_s``."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        if self._arrays is None:
+            self._arrays = tuple(np.asarray(x) for x in (self._t, self._th, self._w, self._a))
+        T, TH, W, A = self._arrays
+        k = np.clip(np.searchsorted(T, t, side="right") - 1, 0, None)
+        dt = t - T[k]
+        th_n = TH[k] + W[k] * dt + 0.5 * A[k] * dt * dt
+        w_n = W[k] + A[k] * dt
+        a_n = A[k]
+        eps, n = self.ripple_fraction, self.ripple_order
+        s, c = np.sin(n * th_n), np.cos(n * th_n)
+        angle = th_n + (eps / n) * s
+        rate = w_n * (1.0 + eps * c)
+        accel = a_n * (1.0 + eps * c) - eps * n * w_n * w_n * s
+        return PlateState(t_s=t, angle=angle, rate=rate, accel=accel)
