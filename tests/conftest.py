@@ -1,0 +1,36 @@
+"""Shared pytest set-up.
+
+Tests that need real hardware live in ``*_with_device.py`` files, carry the
+``hardware`` marker and are skipped unless a device is named on the command line:
+
+    pytest --i2c-bus 1            # IMUs on /dev/i2c-1
+    pytest --dxl-port /dev/ttyUSB0 [--dxl-baud 57600] [--dxl-id 1]
+"""
+
+from __future__ import annotations
+
+import pytest
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    group = parser.getgroup("modbench hardware")
+    group.addoption("--i2c-bus", type=int, default=None, help="real I2C bus number to test on")
+    group.addoption("--dxl-port", default=None, help="real Dynamixel port (e.g. /dev/ttyUSB0)")
+    group.addoption("--dxl-baud", type=int, default=57600, help="baud rate of the real servo")
+    group.addoption("--dxl-id", type=int, default=1, help="id of the real servo")
+
+
+@pytest.fixture
+def i2c_bus_number(request: pytest.FixtureRequest) -> int:
+    n = request.config.getoption("--i2c-bus")
+    if n is None:
+        pytest.skip("no real I2C bus named (use --i2c-bus N)")
+    return n
+
+
+@pytest.fixture
+def dxl_port(request: pytest.FixtureRequest) -> tuple[str, int, int]:
+    port = request.config.getoption("--dxl-port")
+    if port is None:
+        pytest.skip("no real Dynamixel port named (use --dxl-port PATH)")
+    return port, request.config.getoption("--dxl-baud"), request.config.getoption("--dxl-id")
