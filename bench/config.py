@@ -1,0 +1,527 @@
+"""Bench configuration: one TOML file describes a bench, validated strictly.
+
+Every mistake is refused before anything moves, with the file, the key path and
+what is allowed: unknown keys, wrong types, out-of-range values. Nothing is
+clamped. ``DEFAULT_BENCH_TOML`` is the built-in simulated bench; ``bench config
+default`` prints it as a template to copy.
+
+Frames (see docs/estimator-model.md): ``B`` is the base, ``z_B`` the turntable
+axis; ``T`` the plate. A sensor's ``mount`` gives its axes in ``B`` (stator) or
+``T`` (rotor): ``v_frame = M @ v_sensor``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drivers.specs import CHIP_SPECS
+
+DEFAULT_BENCH_TOML = """\
+# modbench: the built-in simulated bench (print it with `bench config default`).
+[site]
+name = "default lab"
+latitude_deg = 52.2          # site latitude, degrees north
+height_m = 50.0              # height above the WGS-84 ellipsoid, m
+# gravity_mps2 = 9.8128      # measured local gravity, overrides the normal-gravity model
+
+[base]
+axis = "up"                  # turntable axis in the local level: up, down, north, south, east, west
+heading_deg = 0.0            # vertical axis: azimuth of the encoder zero (x_B) from north
+tilt_deg = [0.0, 0.0]        # static tilt of the base about x_B and y_B, degrees
+motion = "still"             # still | vibrating | tilting
+vibration_rms_mps2 = 0.0     # with motion = "vibrating"
+tilt_amplitude_deg = 0.0     # with motion = "tilting"
+tilt_period_s = 300.0
+
+[turntable]
+port = "sim"                 # "sim" or a serial device such as /dev/ttyUSB0
+baud = 1000000
+servo_id = 1
+model = "XM430-W350"
+max_rate_rpm = 20.0          # profiles may not ask for more
+max_accel_rpm_s = 30.0       # rpm per second
+cable_wrap_turns = 3.0       # allowed net turns either way from the start; ignored with slip_ring
+slip_ring = false
+watchdog_ms = 500            # servo stops itself when the host is silent this long
+
+[[imu]]
+name = "stator"
+role = "stator"
+chip = "ICM-42688-P"
+bus = 1
+address = 0x68
+odr_hz = 1000
+accel_range_g = 4
+gyro_range_dps = 500
+mount = "identity"
+lever_arm_m = [0.0, 0.0, 0.0]
+
+[[imu]]
+name = "rotor"
+role = "rotor"
+chip = "ICM-42688-P"
+bus = 1
+address = 0x69
+odr_hz = 1000
+accel_range_g = 4
+gyro_range_dps = 500
+mount = "diagonal-111"       # the sensor's (1,1,1) diagonal along the turntable axis
+lever_arm_m = [0.02, 0.0, 0.0]
+
+[session]
+profile = "carousel"
+duration_s = 600.0
+output_dir = "sessions"
+
+[simulation]
+seed = 1
+error_model = "realistic"    # realistic | noise-only | ideal
+"""
+
+ROLES = ("stator", "rotor")
+AXES = ("up", "down", "north", "south", "east", "west")
+BASE_MOTIONS = ("still", "vibrating", "tilting")
+ERROR_MODELS = ("realistic", "noise-only", "ideal")
+TURNTABLE_MODELS = ("XM430-W350", "XL430-W250", "XM540-W270", "XH430-W350")
+BAUDS = (9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000)
+MOUNT_NAMES = ("identity", "diagonal-111", "upside-down")
+ACCEL_RANGES_G = (2, 4, 8, 16)
+GYRO_RANGES_DPS = (15.625, 31.25, 62.5, 125, 250, 500, 1000, 2000)
+ODRS_HZ = (12.5, 25, 50, 100, 200, 500, 1000, 2000, 4000, 8000)
+
+#: simulation error-model overrides accepted per IMU, with their units
+ERROR_OVERRIDES = {
+    "accel_noise_density_ug": "ug/sqrt(Hz)",
+    "gyro_noise_density_mdps": "mdps/sqrt(Hz)",
+    "accel_turn_on_mg": "mg",
+    "gyro_turn_on_dps": "dps",
+    "accel_bias_instability_ug": "ug",
+    "gyro_bias_instability_dph": "deg/h",
+    "accel_random_walk_ug_rts": "ug/sqrt(s)",
+    "gyro_random_walk_dph_rts": "(deg/h)/sqrt(s)",
+    "bias_correlation_s": "s",
+    "accel_tempco_mg_per_c": "mg/degC",
+    "gyro_tempco_dps_per_c": "dps/degC",
+    "scale_error_pct": "%",
+    "cross_axis_pct": "%",
+    "odr_error_pct": "%",
+    "misalignment_deg": "deg (1-sigma per axis)",
+    "warmup_delta_c": "degC",
+    "warmup_tau_s": "s",
+    "powered_before_s": "s",
+    "ambient_c": "degC",
+}
+
+
+class ConfigError(ValueError):
+    """A configuration or profile mistake, with the file and key it concerns."""
+
+
+@dataclass(frozen=True)
+class SiteConfig:
+    name: str
+    latitude_deg: float
+    height_m: float
+    gravity_mps2: float | None
+
+
+@dataclass(frozen=True)
+class BaseConfig:
+    axis: str
+    heading_deg: float
+    tilt_deg: tuple[float, float]
+    motion: str
+    vibration_rms_mps2: float
+    tilt_amplitude_deg: float
+    tilt_period_s: float
+
+
+@dataclass(frozen=True)
+class TurntableConfig:
+    port: str
+    baud: int
+    servo_id: int
+    model: str
+    max_rate_rpm: float
+    max_accel_rpm_s: float
+    cable_wrap_turns: float
+    slip_ring: bool
+    watchdog_ms: int
+
+    @property
+    def simulated(self) -> bool:
+        return self.port == "sim"
+
+    @property
+    def max_rate(self) -> float:
+        """rad/s"""
+        return self.max_rate_rpm * 2 * math.pi / 60
+
+    @property
+    def max_accel(self) -> float:
+        """rad/s^2"""
+        return self.max_accel_rpm_s * 2 * math.pi / 60
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    name: str
+    role: str
+    chip: str
+    bus: int
+    address: int
+    odr_hz: float
+    accel_range_g: float
+    gyro_range_dps: float
+    mount: tuple[tuple[float, float, float], ...]  # 3x3 rows, sensor axes in B or T
+    lever_arm_m: tuple[float, float, float]
+
+    @property
+    def mount_matrix(self) -> np.ndarray:
+        return np.array(self.mount, dtype=float)
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    profile: str
+    duration_s: float
+    output_dir: str
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    seed: int
+    error_model: str
+    overrides: Mapping[str, Mapping[str, float]] = field(default_factory=dict)  # by IMU name
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    source: str  # the file it came from, or "<built-in default bench>"
+    site: SiteConfig
+    base: BaseConfig
+    turntable: TurntableConfig
+    imus: tuple[ImuConfig, ...]
+    session: SessionConfig
+    simulation: SimulationConfig
+    raw: Mapping[str, Any] = field(default_factory=dict, repr=False)  # the parsed TOML
+
+    def imu(self, role_or_name: str) -> ImuConfig:
+        for imu in self.imus:
+            if role_or_name in (imu.role, imu.name):
+                return imu
+        raise KeyError(role_or_name)
+
+    @property
+    def rotor(self) -> ImuConfig | None:
+        return next((i for i in self.imus if i.role == "rotor"), None)
+
+    @property
+    def stator(self) -> ImuConfig | None:
+        return next((i for i in self.imus if i.role == "stator"), None)
+
+
+# -- mounts ---------------------------------------------------------------------------
+def named_mount(name: str) -> np.ndarray:
+    """Mount matrices by name. Columns: sensor x, y, z axes in the frame."""
+    if name == "identity":
+        return np.eye(3)
+    if name == "upside-down":  # turned over about x
+        return np.diag([1.0, -1.0, -1.0])
+    if name == "diagonal-111":
+        # Rows of M are the frame axes in sensor coordinates; the third row (the
+        # turntable axis) is the sensor's (1,1,1) diagonal: M.T @ z = (1,1,1)/sqrt(3).
+        return np.array(
+            [
+                [1 / math.sqrt(2), -1 / math.sqrt(2), 0.0],
+                [1 / math.sqrt(6), 1 / math.sqrt(6), -2 / math.sqrt(6)],
+                [1 / math.sqrt(3), 1 / math.sqrt(3), 1 / math.sqrt(3)],
+            ]
+        )
+    raise KeyError(name)
+
+
+# -- the validator --------------------------------------------------------------------
+class _Checker:
+    """Reads one TOML table strictly; every error names file and key path."""
+
+    def __init__(self, source: str, table: Mapping[str, Any], path: str) -> None:
+        self.source = source
+        self.table = table
+        self.path = path
+        self.used: set[str] = set()
+
+    def fail(self, key: str, message: str) -> ConfigError:
+        where = f"{self.path}.{key}" if self.path else key
+        return ConfigError(f"{self.source}: {where}: {message}")
+
+    def _get(self, key: str, default: Any) -> Any:
+        self.used.add(key)
+        if key in self.table:
+            return self.table[key]
+        if default is _REQUIRED:
+            raise self.fail(key, "missing (required)")
+        return default
+
+    def number(
+        self,
+        key: str,
+        default: Any = None,
+        *,
+        lo: float | None = None,
+        hi: float | None = None,
+        allowed: tuple[float, ...] | None = None,
+        integer: bool = False,
+        optional: bool = False,
+    ) -> Any:
+        v = self._get(key, default)
+        if v is None and optional:
+            return None
+        kind = "an integer" if integer else "a number"
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, int | float)
+            or (integer and not isinstance(v, int))
+        ):
+            raise self.fail(key, f"expected {kind}, found {v!r}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise self.fail(key, f"expected a finite number, found {v!r}")
+        if allowed is not None and v not in allowed:
+            raise self.fail(key, f"{v!r} is not allowed; allowed: {', '.join(map(str, allowed))}")
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            raise self.fail(key, f"{v!r} is out of range; allowed: {lo} to {hi}")
+        return v
+
+    def string(
+        self, key: str, default: Any = None, *, allowed: tuple[str, ...] | None = None
+    ) -> str:
+        v = self._get(key, default)
+        if not isinstance(v, str):
+            raise self.fail(key, f"expected a string, found {v!r}")
+        if allowed is not None and v not in allowed:
+            raise self.fail(key, f"{v!r} is not allowed; allowed: {', '.join(allowed)}")
+        return v
+
+    def boolean(self, key: str, default: Any = None) -> bool:
+        v = self._get(key, default)
+        if not isinstance(v, bool):
+            raise self.fail(key, f"expected true or false, found {v!r}")
+        return v
+
+    def vector(self, key: str, default: Any, n: int, *, limit: float) -> tuple[float, ...]:
+        v = self._get(key, default)
+        if (
+            not isinstance(v, list)
+            or len(v) != n
+            or any(isinstance(x, bool) or not isinstance(x, int | float) for x in v)
+        ):
+            raise self.fail(key, f"expected a list of {n} numbers, found {v!r}")
+        if any(abs(x) > limit for x in v):
+            raise self.fail(key, f"{v!r} is out of range; each value within +/-{limit}")
+        return tuple(float(x) for x in v)
+
+    def done(self) -> None:
+        extra = sorted(set(self.table) - self.used)
+        if extra:
+            allowed = ", ".join(sorted(self.used))
+            raise self.fail(extra[0], f"unknown key; allowed here: {allowed}")
+
+
+_REQUIRED = object()
+
+
+def _table(source: str, doc: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+    v = doc.get(key, {})
+    if not isinstance(v, dict):
+        raise ConfigError(f"{source}: {key}: expected a table [{key}], found {v!r}")
+    return v
+
+
+def _mount(c: _Checker, default: str) -> tuple[tuple[float, float, float], ...]:
+    v = c._get("mount", default)
+    if isinstance(v, str):
+        try:
+            m = named_mount(v)
+        except KeyError:
+            raise c.fail(
+                "mount",
+                f"{v!r} is not a known mount; allowed: {', '.join(MOUNT_NAMES)} "
+                "or a 3x3 rotation matrix (rows)",
+            ) from None
+    else:
+        ok = (
+            isinstance(v, list)
+            and len(v) == 3
+            and all(
+                isinstance(r, list)
+                and len(r) == 3
+                and all(isinstance(x, int | float) and not isinstance(x, bool) for x in r)
+                for r in v
+            )
+        )
+        if not ok:
+            raise c.fail("mount", f"expected a mount name or a 3x3 list of numbers, found {v!r}")
+        m = np.array(v, dtype=float)
+        if np.abs(m @ m.T - np.eye(3)).max() > 1e-6 or np.linalg.det(m) < 0:
+            raise c.fail("mount", "must be a proper rotation matrix (orthonormal, det +1)")
+    return tuple(tuple(float(x) for x in row) for row in m)
+
+
+def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
+    """Validate a parsed TOML document; raise ConfigError naming source and key."""
+    top = _Checker(source, doc, "")
+    for k in ("site", "base", "turntable", "imu", "session", "simulation"):
+        top.used.add(k)
+    top.done()
+
+    c = _Checker(source, _table(source, doc, "site"), "site")
+    site = SiteConfig(
+        name=c.string("name", "unnamed site"),
+        latitude_deg=c.number("latitude_deg", _REQUIRED, lo=-90, hi=90),
+        height_m=c.number("height_m", 0.0, lo=-500, hi=9000),
+        gravity_mps2=c.number("gravity_mps2", None, lo=9.76, hi=9.84, optional=True),
+    )
+    c.done()
+
+    c = _Checker(source, _table(source, doc, "base"), "base")
+    base = BaseConfig(
+        axis=c.string("axis", "up", allowed=AXES),
+        heading_deg=c.number("heading_deg", 0.0, lo=-360, hi=360),
+        tilt_deg=c.vector("tilt_deg", [0.0, 0.0], 2, limit=10.0),  # type: ignore[arg-type]
+        motion=c.string("motion", "still", allowed=BASE_MOTIONS),
+        vibration_rms_mps2=c.number("vibration_rms_mps2", 0.0, lo=0, hi=5),
+        tilt_amplitude_deg=c.number("tilt_amplitude_deg", 0.0, lo=0, hi=5),
+        tilt_period_s=c.number("tilt_period_s", 300.0, lo=1, hi=1e5),
+    )
+    c.done()
+
+    c = _Checker(source, _table(source, doc, "turntable"), "turntable")
+    turntable = TurntableConfig(
+        port=c.string("port", "sim"),
+        baud=c.number("baud", 57600, allowed=BAUDS, integer=True),
+        servo_id=c.number("servo_id", 1, lo=0, hi=252, integer=True),
+        model=c.string("model", "XM430-W350", allowed=TURNTABLE_MODELS),
+        max_rate_rpm=c.number("max_rate_rpm", 20.0, lo=0.1, hi=60),
+        max_accel_rpm_s=c.number("max_accel_rpm_s", 30.0, lo=0.1, hi=600),
+        cable_wrap_turns=c.number("cable_wrap_turns", 3.0, lo=0.25, hi=1000),
+        slip_ring=c.boolean("slip_ring", False),
+        watchdog_ms=c.number("watchdog_ms", 500, lo=0, hi=2540, integer=True),
+    )
+    c.done()
+
+    imus_raw = doc.get("imu", None)
+    if not isinstance(imus_raw, list) or not imus_raw:
+        raise ConfigError(f"{source}: imu: expected one or more [[imu]] tables, found none")
+    imus: list[ImuConfig] = []
+    for i, t in enumerate(imus_raw):
+        if not isinstance(t, dict):
+            raise ConfigError(f"{source}: imu[{i}]: expected a table, found {t!r}")
+        c = _Checker(source, t, f"imu[{i}]")
+        role = c.string("role", _REQUIRED, allowed=ROLES)
+        imus.append(
+            ImuConfig(
+                name=c.string("name", role),
+                role=role,
+                chip=c.string("chip", _REQUIRED, allowed=tuple(CHIP_SPECS)),
+                bus=c.number("bus", _REQUIRED, lo=0, hi=255, integer=True),
+                address=c.number("address", _REQUIRED, allowed=(0x68, 0x69), integer=True),
+                odr_hz=c.number("odr_hz", 1000, allowed=ODRS_HZ),
+                accel_range_g=c.number("accel_range_g", 4, allowed=ACCEL_RANGES_G),
+                gyro_range_dps=c.number("gyro_range_dps", 500, allowed=GYRO_RANGES_DPS),
+                mount=_mount(c, "identity"),
+                lever_arm_m=c.vector("lever_arm_m", [0.0, 0.0, 0.0], 3, limit=0.5),  # type: ignore[arg-type]
+            )
+        )
+        c.done()
+    names = [i.name for i in imus]
+    for i, imu in enumerate(imus):
+        if names.count(imu.name) > 1:
+            raise ConfigError(
+                f"{source}: imu[{i}].name: {imu.name!r} is used twice; names must differ"
+            )
+        if [x.role for x in imus].count(imu.role) > 1:
+            raise ConfigError(
+                f"{source}: imu[{i}].role: more than one {imu.role!r}; "
+                "allowed: one stator, one rotor"
+            )
+        clash = [x for x in imus[:i] if (x.bus, x.address) == (imu.bus, imu.address)]
+        if clash:
+            raise ConfigError(
+                f"{source}: imu[{i}].address: 0x{imu.address:02x} on bus {imu.bus} is already "
+                f"{clash[0].name!r}; give one chip AD0 high (0x69)"
+            )
+
+    c = _Checker(source, _table(source, doc, "session"), "session")
+    session = SessionConfig(
+        profile=c.string("profile", "carousel"),
+        duration_s=c.number("duration_s", 600.0, lo=0.1, hi=7 * 86400),
+        output_dir=c.string("output_dir", "sessions"),
+    )
+    c.done()
+
+    sim_t = _table(source, doc, "simulation")
+    c = _Checker(source, sim_t, "simulation")
+    seed = c.number("seed", 1, lo=0, hi=2**63 - 1, integer=True)
+    error_model = c.string("error_model", "realistic", allowed=ERROR_MODELS)
+    c.used.add("imu")
+    c.done()
+    overrides_t = sim_t.get("imu", {})
+    if not isinstance(overrides_t, dict):
+        raise ConfigError(f"{source}: simulation.imu: expected tables [simulation.imu.<name>]")
+    overrides: dict[str, dict[str, float]] = {}
+    for name, t in overrides_t.items():
+        if name not in names:
+            raise ConfigError(
+                f"{source}: simulation.imu.{name}: no IMU of that name; allowed: {', '.join(names)}"
+            )
+        if not isinstance(t, dict):
+            raise ConfigError(f"{source}: simulation.imu.{name}: expected a table")
+        oc = _Checker(source, t, f"simulation.imu.{name}")
+        extra = sorted(set(t) - set(ERROR_OVERRIDES))
+        if extra:
+            raise oc.fail(extra[0], f"unknown key; allowed here: {', '.join(ERROR_OVERRIDES)}")
+        overrides[name] = {k: oc.number(k, None, lo=0, hi=1e6) for k in t}
+    simulation = SimulationConfig(seed=seed, error_model=error_model, overrides=overrides)
+
+    return BenchConfig(
+        source=source,
+        site=site,
+        base=base,
+        turntable=turntable,
+        imus=tuple(imus),
+        session=session,
+        simulation=simulation,
+        raw=dict(doc),
+    )
+
+
+def load_config(path: str | Path | None = None) -> BenchConfig:
+    """Read and validate a bench file; ``None`` gives the built-in simulated bench."""
+    if path is None:
+        return parse_config(tomllib.loads(DEFAULT_BENCH_TOML), "<built-in default bench>")
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such config file") from None
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read config file ({e.strerror})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    return parse_config(doc, str(p))
+
+
+def with_overrides(cfg: BenchConfig, **changes: Any) -> BenchConfig:
+    """A copy of ``cfg`` with top-level sections replaced (``session=...`` etc.)."""
+    from dataclasses import replace
+
+    return replace(cfg, **changes)

@@ -1,0 +1,70 @@
+"""Motion of the base (the bench itself): still, vibrating, or slowly tilting.
+
+The base's specific force and angular rate, in base axes B, as smooth functions of
+time that can be evaluated at any vector of instants, so two sensors sampled at
+different times see one consistent world.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from drivers.mock.site import base_attitude, earth_rate_enu, normal_gravity
+
+
+class BaseMotion:
+    """Specific force f_B(t) and angular rate w_B(t) of the base.
+
+    * still: gravity's reaction and Earth rate, constant in B;
+    * vibrating: plus a sum of 24 sinusoids between 5 and 80 Hz with random phases,
+      scaled to ``vibration_rms`` (m/s^2, per axis);
+    * tilting: the base turns about x_B and y_B by ``A sin(2 pi t / P + phi)``;
+      small-angle model (tilts of a few degrees at most).
+    """
+
+    def __init__(
+        self,
+        latitude_deg: float,
+        height_m: float,
+        gravity: float | None,
+        axis: str,
+        heading_deg: float,
+        tilt_deg: tuple[float, float],
+        motion: str = "still",
+        vibration_rms: float = 0.0,
+        tilt_amplitude_deg: float = 0.0,
+        tilt_period_s: float = 300.0,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        rng = rng if rng is not None else np.random.default_rng(0)
+        self.gravity = gravity if gravity is not None else normal_gravity(latitude_deg, height_m)
+        self.C_NB = base_attitude(axis, heading_deg, tilt_deg)
+        self.f0 = self.C_NB.T @ np.array([0.0, 0.0, self.gravity])  # specific force, B
+        self.w0 = self.C_NB.T @ earth_rate_enu(latitude_deg)  # Earth rate, B
+        self.motion = motion
+        n = 24
+        self._vib_f = rng.uniform(5.0, 80.0, size=(n, 3))
+        self._vib_p = rng.uniform(0, 2 * math.pi, size=(n, 3))
+        self._vib_a = vibration_rms * math.sqrt(2.0 / n) if motion == "vibrating" else 0.0
+        self._tilt_a = math.radians(tilt_amplitude_deg) if motion == "tilting" else 0.0
+        self._tilt_w = 2 * math.pi / tilt_period_s
+        self._tilt_p = rng.uniform(0, 2 * math.pi, size=2)
+
+    def state(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(f_B, w_B) at times t_s: two (n, 3) arrays, m/s^2 and rad/s."""
+        t = np.asarray(t_s, dtype=float)[:, None]
+        f = np.broadcast_to(self.f0, (t.shape[0], 3)).copy()
+        w = np.broadcast_to(self.w0, (t.shape[0], 3)).copy()
+        if self._vib_a:
+            ph = 2 * math.pi * self._vib_f[None] * t[:, :, None] + self._vib_p[None]
+            f += self._vib_a * np.sin(ph).sum(axis=1)
+        if self._tilt_a:
+            arg = self._tilt_w * t + self._tilt_p[None]  # (n, 2)
+            d = np.zeros((t.shape[0], 3))
+            d[:, :2] = self._tilt_a * np.sin(arg)
+            w[:, :2] += self._tilt_a * self._tilt_w * np.cos(arg)
+            # f in a frame turned by small rotation d: f' = f - d x f
+            f -= np.cross(d, f)
+        return f, w

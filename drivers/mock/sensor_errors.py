@@ -1,0 +1,196 @@
+"""The error model of one simulated IMU, drawn once per sensor from a seed.
+
+What a MEMS sensor gets wrong, with the chip's datasheet figures as defaults
+(``drivers.specs``), each overridable per IMU in the config's
+``[simulation.imu.<name>]`` table:
+
+* turn-on bias, uniform within the datasheet's offset bound;
+* bias instability: a first-order Gauss-Markov process whose Allan-deviation peak
+  equals the configured instability (``sigma = B / GM_ADEV_PEAK``), correlation
+  time ``bias_correlation_s``;
+* bias random walk (rate random walk), ``K`` per sqrt(s);
+* temperature: a warm-up curve ``T = ambient + dT (1 - exp(-(t + t_on)/tau))`` and a
+  bias temperature coefficient per axis, uniform within the datasheet bound;
+* white noise at the datasheet noise density, flat to Nyquist: the standard
+  deviation of one sample is ``ND * sqrt(ODR / 2)``;
+* scale-factor and cross-axis errors: a matrix ``I + S`` applied to the truth;
+* mount misalignment: the true mount is the nominal one turned by a small rotation
+  (``misalignment_deg`` 1-sigma per axis), drawn per sensor;
+* oscillator error: the chip's true ODR is ``nominal * (1 + odr_error)``.
+
+Quantisation and range clipping belong to the chip's ADC: the fake chips apply them.
+
+Error-model levels (``[simulation] error_model``): ``realistic`` (all of the
+above), ``noise-only`` (biases, drift and noise but perfect geometry, scale and
+clock), ``ideal`` (nothing at all: truth in, truth out).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.mock.site import small_rotation
+from drivers.specs import DEG, DPH, G0, ChipSpec
+
+
+def gm_allan_variance(tau: np.ndarray, sigma: float, corr: float) -> np.ndarray:
+    """Allan variance of a first-order Gauss-Markov process (variance sigma^2, time corr)."""
+    x = np.asarray(tau, dtype=float) / corr
+    return sigma**2 * (2 / x) * (1 - (3 - 4 * np.exp(-x) + np.exp(-2 * x)) / (2 * x))
+
+
+def _gm_peak() -> float:
+    x = np.logspace(-1, 2, 20001)
+    return float(np.sqrt(gm_allan_variance(x, 1.0, 1.0).max()))
+
+
+#: peak Allan deviation of a unit-variance Gauss-Markov process (about 0.62)
+GM_ADEV_PEAK = _gm_peak()
+
+#: spacing of the knots on which the slow bias processes are generated and then
+#: linearly interpolated to sample times; their spectra have no power at this scale
+BIAS_KNOT_S = 0.5
+
+
+@dataclass(frozen=True)
+class ErrorParams:
+    """One sensor's drawn error parameters, SI units."""
+
+    accel_turn_on: np.ndarray  # (3,) m/s^2
+    gyro_turn_on: np.ndarray  # (3,) rad/s
+    accel_gm_sigma: float  # m/s^2
+    gyro_gm_sigma: float  # rad/s
+    accel_rw: float  # m/s^2 per sqrt(s)
+    gyro_rw: float  # rad/s per sqrt(s)
+    corr_s: float
+    accel_tempco: np.ndarray  # (3,) m/s^2 per degC
+    gyro_tempco: np.ndarray  # (3,) rad/s per degC
+    accel_noise_sigma: float  # m/s^2 per sample
+    gyro_noise_sigma: float  # rad/s per sample
+    accel_scale: np.ndarray  # (3, 3): I + S
+    gyro_scale: np.ndarray  # (3, 3)
+    misalignment: np.ndarray  # (3, 3): true mount = nominal @ misalignment
+    odr_error: float
+    ambient_c: float
+    warmup_delta_c: float
+    warmup_tau_s: float
+    powered_before_s: float
+    reference_c: float = 25.0  # temperature at which the tempco term is zero
+
+
+def draw_errors(
+    spec: ChipSpec,
+    odr_hz: float,
+    level: str,
+    overrides: Mapping[str, float],
+    rng: np.random.Generator,
+) -> ErrorParams:
+    """Draw one sensor's errors from the chip spec, config overrides and an RNG."""
+    o = dict(overrides)
+
+    def fig(name: str) -> float:
+        return float(o.get(name, getattr(spec, name)))
+
+    realistic = level == "realistic"
+    ideal = level == "ideal"
+    on = 0.0 if ideal else 1.0
+    geo = 1.0 if realistic else 0.0
+
+    def uni(bound: float, shape: int | tuple[int, ...] = 3) -> np.ndarray:
+        return rng.uniform(-bound, bound, size=shape)
+
+    # draw everything unconditionally so the stream (and so other draws) do not
+    # depend on the level: switching a level off changes only that term
+    a_on = uni(fig("accel_turn_on_mg") * 1e-3 * G0)
+    g_on = uni(fig("gyro_turn_on_dps") * DEG)
+    a_tc = uni(fig("accel_tempco_mg_per_c") * 1e-3 * G0)
+    g_tc = uni(fig("gyro_tempco_dps_per_c") * DEG)
+    sf = fig("scale_error_pct") * 1e-2
+    ca = fig("cross_axis_pct") * 1e-2
+    a_s = np.diag(uni(sf)) + (uni(ca, (3, 3)) * (1 - np.eye(3)))
+    g_s = np.diag(uni(sf)) + (uni(ca, (3, 3)) * (1 - np.eye(3)))
+    mis = rng.normal(0.0, math.radians(o.get("misalignment_deg", 0.3)), size=3)
+    odr_err = float(rng.uniform(-1, 1) * fig("odr_error_pct") * 1e-2)
+    nyq = math.sqrt(odr_hz / 2.0)
+    return ErrorParams(
+        accel_turn_on=on * a_on,
+        gyro_turn_on=on * g_on,
+        accel_gm_sigma=on * fig("accel_bias_instability_ug") * 1e-6 * G0 / GM_ADEV_PEAK,
+        gyro_gm_sigma=on * fig("gyro_bias_instability_dph") * DPH / GM_ADEV_PEAK,
+        accel_rw=on * fig("accel_random_walk_ug_rts") * 1e-6 * G0,
+        gyro_rw=on * fig("gyro_random_walk_dph_rts") * DPH,
+        corr_s=fig("bias_correlation_s"),
+        accel_tempco=on * a_tc,
+        gyro_tempco=on * g_tc,
+        accel_noise_sigma=on * fig("accel_noise_density_ug") * 1e-6 * G0 * nyq,
+        gyro_noise_sigma=on * fig("gyro_noise_density_mdps") * 1e-3 * DEG * nyq,
+        accel_scale=np.eye(3) + geo * a_s,
+        gyro_scale=np.eye(3) + geo * g_s,
+        misalignment=small_rotation(geo * mis),
+        odr_error=geo * odr_err,
+        ambient_c=float(o.get("ambient_c", 25.0)),
+        warmup_delta_c=float(o.get("warmup_delta_c", 3.0)) * on,
+        warmup_tau_s=float(o.get("warmup_tau_s", 300.0)),
+        powered_before_s=float(o.get("powered_before_s", 900.0)),
+    )
+
+
+class BiasProcess:
+    """Gauss-Markov + random walk bias of 6 axes (accel xyz, gyro xyz), on knots.
+
+    Generated forward in time on a grid of ``BIAS_KNOT_S`` and linearly interpolated
+    to sample times; asking for earlier times than already forgotten is an error.
+    """
+
+    def __init__(self, p: ErrorParams, rng: np.random.Generator, t0_s: float = 0.0) -> None:
+        self.dt = BIAS_KNOT_S
+        self.phi = math.exp(-self.dt / p.corr_s)
+        gm = np.array([p.accel_gm_sigma] * 3 + [p.gyro_gm_sigma] * 3)
+        rw = np.array([p.accel_rw] * 3 + [p.gyro_rw] * 3)
+        self.gm_step = gm * math.sqrt(1 - self.phi**2)
+        self.rw_step = rw * math.sqrt(self.dt)
+        self.rng = rng
+        self.t0 = t0_s
+        # start in the stationary distribution of the GM part, random walk at zero
+        gm0 = gm * rng.standard_normal(6)
+        self._gm = [gm0]
+        self._rw = [np.zeros(6)]
+        self._first = 0  # index of knot 0 in absolute knot numbering
+
+    def _extend_to(self, k_last: int) -> None:
+        have = self._first + len(self._gm) - 1
+        if k_last <= have:
+            return
+        n = k_last - have
+        w = self.rng.standard_normal((n, 2, 6))
+        gm, rw = self._gm[-1], self._rw[-1]
+        for i in range(n):  # one step per knot: cheap (2 knots per simulated second)
+            gm = self.phi * gm + self.gm_step * w[i, 0]
+            rw = rw + self.rw_step * w[i, 1]
+            self._gm.append(gm)
+            self._rw.append(rw)
+
+    def at(self, t_s: np.ndarray) -> np.ndarray:
+        """(n, 6) bias wander (GM + random walk) at times t_s."""
+        t = np.asarray(t_s, dtype=float)
+        if t.size == 0:
+            return np.zeros((0, 6))
+        u = (t - self.t0) / self.dt
+        k_lo = int(math.floor(u.min()))
+        if k_lo < self._first:
+            raise ValueError("bias asked for a time already forgotten")
+        self._extend_to(int(math.floor(u.max())) + 1)
+        knots = np.asarray(self._gm) + np.asarray(self._rw)
+        idx = np.floor(u).astype(int) - self._first
+        frac = (u - np.floor(u))[:, None]
+        out = knots[idx] * (1 - frac) + knots[idx + 1] * frac
+        # forget knots well behind (readers never go back more than a block)
+        drop = idx.min() - 4
+        if drop > 64:
+            del self._gm[:drop], self._rw[:drop]
+            self._first += drop
+        return out

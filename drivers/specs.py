@@ -1,0 +1,99 @@
+"""Datasheet figures of the supported IMU chips, and the assumptions that fill gaps.
+
+These numbers seed the simulator's error models (``drivers.mock.sensor_errors``)
+and the estimator's process and measurement noise (``estimator``). Each figure says
+where it comes from. "DS" means the chip's datasheet; "assumed" means the datasheet
+gives no figure and the value is an engineering estimate for a part of that class.
+Units are the ones people use on datasheets; ``.si()`` converts.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+G0 = 9.80665  # m/s^2 per g (the unit, not local gravity)
+DEG = math.pi / 180.0
+DPH = DEG / 3600.0  # one degree per hour in rad/s
+
+
+@dataclass(frozen=True)
+class ChipSpec:
+    """Error figures of one chip, datasheet units (see field comments)."""
+
+    name: str
+    accel_noise_density_ug: float  # ug/sqrt(Hz)
+    gyro_noise_density_mdps: float  # mdps/sqrt(Hz)
+    accel_turn_on_mg: float  # +/- mg, turn-on (zero-g) offset bound
+    gyro_turn_on_dps: float  # +/- dps, zero-rate offset bound
+    accel_bias_instability_ug: float  # ug, Allan-deviation floor
+    gyro_bias_instability_dph: float  # deg/h, Allan-deviation floor
+    accel_random_walk_ug_rts: float  # ug/sqrt(s), bias random walk
+    gyro_random_walk_dph_rts: float  # (deg/h)/sqrt(s), bias random walk
+    bias_correlation_s: float  # s, correlation time of the bias-instability process
+    accel_tempco_mg_per_c: float  # +/- mg/degC, zero-g offset temperature coefficient
+    gyro_tempco_dps_per_c: float  # +/- dps/degC, zero-rate offset temperature coefficient
+    scale_error_pct: float  # +/- %, sensitivity tolerance (accel and gyro)
+    cross_axis_pct: float  # +/- %, cross-axis sensitivity
+    odr_error_pct: float  # +/- %, output data rate (oscillator) error bound
+    sources: str  # where the numbers come from
+
+    def si(self) -> dict[str, float]:
+        """The figures in SI units (m/s^2, rad/s, per sqrt(Hz), per sqrt(s))."""
+        return {
+            "accel_noise_density": self.accel_noise_density_ug * 1e-6 * G0,
+            "gyro_noise_density": self.gyro_noise_density_mdps * 1e-3 * DEG,
+            "accel_turn_on": self.accel_turn_on_mg * 1e-3 * G0,
+            "gyro_turn_on": self.gyro_turn_on_dps * DEG,
+            "accel_bias_instability": self.accel_bias_instability_ug * 1e-6 * G0,
+            "gyro_bias_instability": self.gyro_bias_instability_dph * DPH,
+            "accel_random_walk": self.accel_random_walk_ug_rts * 1e-6 * G0,
+            "gyro_random_walk": self.gyro_random_walk_dph_rts * DPH,
+            "bias_correlation": self.bias_correlation_s,
+            "accel_tempco": self.accel_tempco_mg_per_c * 1e-3 * G0,
+            "gyro_tempco": self.gyro_tempco_dps_per_c * DEG,
+            "scale_error": self.scale_error_pct * 1e-2,
+            "cross_axis": self.cross_axis_pct * 1e-2,
+            "odr_error": self.odr_error_pct * 1e-2,
+        }
+
+
+ICM_42688_P = ChipSpec(
+    name="ICM-42688-P",
+    accel_noise_density_ug=70.0,  # DS: 70 ug/rtHz, low-noise mode
+    gyro_noise_density_mdps=2.8,  # DS: 0.0028 dps/rtHz
+    accel_turn_on_mg=20.0,  # DS: zero-g offset +/-20 mg (board level)
+    gyro_turn_on_dps=0.5,  # DS: zero-rate offset +/-0.5 dps (board level)
+    accel_bias_instability_ug=30.0,  # assumed: DS gives none; typical of this class
+    gyro_bias_instability_dph=3.0,  # assumed: DS gives none; typical of this class
+    accel_random_walk_ug_rts=0.3,  # assumed
+    gyro_random_walk_dph_rts=0.03,  # assumed
+    bias_correlation_s=600.0,  # assumed: slow bias wander, minutes
+    accel_tempco_mg_per_c=0.15,  # DS: zero-g level change vs temperature +/-0.15 mg/C
+    gyro_tempco_dps_per_c=0.005,  # DS: ZRO variation vs temperature +/-0.005 dps/C
+    scale_error_pct=0.5,  # DS: sensitivity scale factor tolerance +/-0.5 %
+    cross_axis_pct=1.0,  # DS: cross-axis sensitivity +/-1 %
+    odr_error_pct=2.0,  # assumed bound: internal RC oscillator, DS gives none tighter
+    sources="TDK ICM-42688-P datasheet DS-000347 rev 1.x; gaps assumed as marked",
+)
+
+MPU_6050 = ChipSpec(
+    name="MPU-6050",
+    accel_noise_density_ug=400.0,  # DS: power spectral density 400 ug/rtHz
+    gyro_noise_density_mdps=5.0,  # DS: rate noise spectral density 0.005 dps/rtHz
+    accel_turn_on_mg=50.0,  # DS: zero-g initial calibration tolerance +/-50 mg (X,Y)
+    gyro_turn_on_dps=20.0,  # DS: initial ZRO tolerance +/-20 dps
+    accel_bias_instability_ug=100.0,  # assumed
+    gyro_bias_instability_dph=20.0,  # assumed
+    accel_random_walk_ug_rts=1.0,  # assumed
+    gyro_random_walk_dph_rts=0.2,  # assumed
+    bias_correlation_s=600.0,  # assumed
+    accel_tempco_mg_per_c=0.28,  # DS: +/-35 mg over -40..85 C
+    gyro_tempco_dps_per_c=0.16,  # DS: +/-20 dps over -40..85 C
+    scale_error_pct=3.0,  # DS: sensitivity initial tolerance +/-3 %
+    cross_axis_pct=2.0,  # DS: cross-axis sensitivity +/-2 %
+    odr_error_pct=1.0,  # DS: gyro clock frequency tolerance +/-1 % (internal oscillator)
+    sources="InvenSense MPU-6000/6050 product specification PS-MPU-6000A rev 3.4",
+)
+
+CHIP_SPECS: dict[str, ChipSpec] = {s.name: s for s in (ICM_42688_P, MPU_6050)}
