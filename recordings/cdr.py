@@ -1,0 +1,137 @@
+"""ROS 2 message definitions (``ros2msg``) and their CDR encoding, for numpy arrays.
+
+The sample-block channels of a recording are ``ros2msg`` schemas encoded as CDR
+(little-endian, XCDR1, as ROS 2 writes it), so Foxglove, the mcap CLI and ROS 2
+tools decode them from the schema stored in the file. Only what modbench's own
+schemas use is supported: primitive fields, unbounded sequences of primitives
+(``int16[]``), and strings.
+
+CDR lays a sequence out as a uint32 element count, aligned to 4, then the
+elements, aligned to their own size; alignment is relative to the end of the
+4-byte encapsulation header. That is why a sequence of numbers encodes and
+decodes as one contiguous numpy buffer: no Python object per sample.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+#: ros2msg primitive -> numpy little-endian dtype
+PRIMITIVES: dict[str, np.dtype] = {
+    "bool": np.dtype("u1"),
+    "byte": np.dtype("u1"),
+    "char": np.dtype("u1"),
+    "uint8": np.dtype("u1"),
+    "int8": np.dtype("i1"),
+    "uint16": np.dtype("<u2"),
+    "int16": np.dtype("<i2"),
+    "uint32": np.dtype("<u4"),
+    "int32": np.dtype("<i4"),
+    "uint64": np.dtype("<u8"),
+    "int64": np.dtype("<i8"),
+    "float32": np.dtype("<f4"),
+    "float64": np.dtype("<f8"),
+}
+
+CDR_LE_HEADER = b"\x00\x01\x00\x00"
+
+
+@dataclass(frozen=True)
+class Field:
+    name: str
+    type: str  # primitive name or "string"
+    sequence: bool
+
+
+@dataclass(frozen=True)
+class MessageDef:
+    """A parsed ros2msg definition."""
+
+    name: str  # e.g. "modbench/msg/ImuBlock"
+    text: str  # the definition as stored in the MCAP schema
+    fields: tuple[Field, ...]
+
+    @staticmethod
+    def parse(name: str, text: str) -> MessageDef:
+        fields = []
+        for raw in text.splitlines():
+            line = raw.split("#", 1)[0].strip()
+            if not line:
+                continue
+            typ, fname = line.split()[:2]
+            seq = typ.endswith("[]")
+            base = typ[:-2] if seq else typ
+            if base not in PRIMITIVES and base != "string":
+                raise ValueError(f"{name}: unsupported field type {typ!r}")
+            if seq and base == "string":
+                raise ValueError(f"{name}: string sequences are not supported")
+            fields.append(Field(fname, base, seq))
+        return MessageDef(name, text, tuple(fields))
+
+    def encode(self, values: dict[str, Any]) -> bytes:
+        """Encode a dict of field values (numpy arrays for sequences) as CDR."""
+        out = bytearray(CDR_LE_HEADER)
+        for f in self.fields:
+            v = values[f.name]
+            if f.type == "string":
+                b = str(v).encode("utf-8") + b"\x00"
+                _pad(out, 4)
+                out += struct.pack("<I", len(b)) + b
+            elif f.sequence:
+                dt = PRIMITIVES[f.type]
+                arr = np.ascontiguousarray(v, dtype=dt).reshape(-1)
+                _pad(out, 4)
+                out += struct.pack("<I", arr.size)
+                if arr.size:
+                    _pad(out, dt.itemsize)
+                    out += arr.tobytes()
+            else:
+                dt = PRIMITIVES[f.type]
+                _pad(out, dt.itemsize)
+                out += np.asarray(v, dtype=dt).tobytes()
+        return bytes(out)
+
+    def decode(self, data: bytes | memoryview) -> dict[str, Any]:
+        """Decode CDR bytes into a dict (sequences as read-only numpy views)."""
+        buf = memoryview(data)
+        if bytes(buf[:4]) != CDR_LE_HEADER:
+            raise ValueError(f"{self.name}: not little-endian CDR (header {bytes(buf[:4])!r})")
+        pos = 4
+        out: dict[str, Any] = {}
+        for f in self.fields:
+            if f.type == "string":
+                pos = _align(pos, 4)
+                (n,) = struct.unpack_from("<I", buf, pos)
+                pos += 4
+                out[f.name] = bytes(buf[pos : pos + n - 1]).decode("utf-8")
+                pos += n
+            elif f.sequence:
+                dt = PRIMITIVES[f.type]
+                pos = _align(pos, 4)
+                (n,) = struct.unpack_from("<I", buf, pos)
+                pos += 4
+                if n:
+                    pos = _align(pos, dt.itemsize)
+                out[f.name] = np.frombuffer(buf, dtype=dt, count=n, offset=pos)
+                pos += n * dt.itemsize
+            else:
+                dt = PRIMITIVES[f.type]
+                pos = _align(pos, dt.itemsize)
+                v = np.frombuffer(buf, dtype=dt, count=1, offset=pos)[0]
+                out[f.name] = bool(v) if f.type == "bool" else v.item()
+                pos += dt.itemsize
+        return out
+
+
+def _align(pos: int, size: int) -> int:
+    # alignment counts from the end of the 4-byte encapsulation header
+    rel = pos - 4
+    return pos + (-rel) % size
+
+
+def _pad(out: bytearray, size: int) -> None:
+    out += b"\x00" * ((-(len(out) - 4)) % size)

@@ -1,0 +1,221 @@
+"""Reading a session back: numpy arrays per topic, and recovery of unfinished files.
+
+The reader walks the file sequentially (``mcap.stream_reader``), which works on a
+finished file and on one cut short by a crash alike: every record up to the last
+complete chunk is recovered, and the recording says ``complete = False`` and why it
+stopped. Sample blocks decode straight into numpy buffers (``recordings.cdr``).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples, concat_imu
+from recordings.schemas import (
+    ESTIMATE_BLOCK,
+    IMU_BLOCK,
+    TOPIC_COMMANDS,
+    TOPIC_ESTIMATE,
+    TOPIC_EVENTS,
+    TOPIC_TURNTABLE,
+    TRUTH_BLOCK,
+    TURNTABLE_BLOCK,
+)
+
+
+class NotARecording(ValueError):
+    """The file is not an MCAP file (or not one this reader understands)."""
+
+
+@dataclass
+class EstimateTrack:
+    t_ns: np.ndarray
+    names: list[str]
+    x: np.ndarray  # (n, k)
+    sigma: np.ndarray  # (n, k)
+
+
+@dataclass
+class Recording:
+    """Everything in one session file."""
+
+    path: Path
+    complete: bool = False  # the file was finished (footer present)
+    error: str | None = None  # why reading stopped early, if it did
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    imu: dict[str, ImuSamples] = field(default_factory=dict)
+    truth: dict[str, TruthSamples] = field(default_factory=dict)
+    turntable: TurntableSamples | None = None
+    events: list[dict[str, Any]] = field(default_factory=list)
+    commands: list[dict[str, Any]] = field(default_factory=list)
+    estimate: EstimateTrack | None = None
+    message_counts: dict[str, int] = field(default_factory=dict)
+    file_size: int = 0
+
+    def meta_json(self, record: str, key: str, default: Any = None) -> Any:
+        """A metadata value stored as JSON by the recorder."""
+        v = self.metadata.get(record, {}).get(key)
+        return default if v is None else json.loads(v)
+
+    @property
+    def stop_event(self) -> dict[str, Any] | None:
+        return next((e for e in reversed(self.events) if e["kind"] == "stop"), None)
+
+
+def _imu_block(name: str, d: dict[str, Any]) -> ImuSamples:
+    return ImuSamples(
+        name=name,
+        t_ns=d["t_ns"],
+        raw_accel=d["raw_accel"].reshape(-1, 3),
+        raw_gyro=d["raw_gyro"].reshape(-1, 3),
+        accel_lsb=d["accel_lsb"],
+        gyro_lsb=d["gyro_lsb"],
+        temperature=d["temperature"],
+        drain_t_ns=d["drain_t_ns"],
+        overflow=d["overflow"],
+    )
+
+
+def _truth_block(name: str, d: dict[str, Any]) -> TruthSamples:
+    return TruthSamples(
+        name=name,
+        t_ns=d["t_ns"],
+        specific_force=d["specific_force"].reshape(-1, 3),
+        rate=d["rate"].reshape(-1, 3),
+        accel_bias=d["accel_bias"].reshape(-1, 3),
+        gyro_bias=d["gyro_bias"].reshape(-1, 3),
+        temperature=d["temperature"],
+        plate_angle=d["plate_angle"],
+    )
+
+
+def _turntable_block(d: dict[str, Any]) -> TurntableSamples:
+    return TurntableSamples(**d)
+
+
+def iter_records(path: str | Path, state: Recording) -> Iterator[tuple[str, Any]]:
+    """Yield (topic, decoded payload) in file order; fills ``state``'s bookkeeping.
+
+    Stops quietly at the first damaged or missing record, noting why in
+    ``state.error``; ``state.complete`` is set when the footer is reached.
+    """
+    p = Path(path)
+    try:
+        f = open(p, "rb")  # noqa: SIM115 - closed below
+    except OSError as e:
+        raise NotARecording(f"{p}: cannot open ({e.strerror})") from None
+    state.file_size = p.stat().st_size
+    channels: dict[int, Channel] = {}
+    schemas: dict[int, Schema] = {}
+    with f:
+        head = f.read(8)
+        if head != b"\x89MCAP0\r\n":
+            raise NotARecording(f"{p}: not an MCAP file (no MCAP magic at the start)")
+        f.seek(0)
+        reader = StreamReader(f, record_size_limit=1 << 30)
+        it = reader.records
+        while True:
+            try:
+                rec = next(it)
+            except StopIteration:
+                break
+            except Exception as e:  # truncated or damaged: keep what came before
+                state.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+                break
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Metadata):
+                state.metadata[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Footer):
+                state.complete = True
+            elif isinstance(rec, Message):
+                ch = channels.get(rec.channel_id)
+                if ch is None:
+                    continue
+                state.message_counts[ch.topic] = state.message_counts.get(ch.topic, 0) + 1
+                yield ch.topic, _decode(ch, schemas.get(ch.schema_id), rec.data)
+
+
+def _decode(ch: Channel, schema: Schema | None, data: bytes) -> Any:
+    if ch.message_encoding == "json":
+        return json.loads(data)
+    name = schema.name if schema else ""
+    for mdef in (IMU_BLOCK, TURNTABLE_BLOCK, TRUTH_BLOCK, ESTIMATE_BLOCK):
+        if mdef.name == name:
+            return mdef.decode(data)
+    return data  # an unknown channel: raw bytes
+
+
+def iter_blocks(path: str | Path, state: Recording | None = None) -> Iterator[Any]:
+    """The session's blocks in file order, rebuilt as the scheduler streamed them.
+
+    Yields ImuSamples, TurntableSamples, TruthSamples and event dicts; this is what
+    replay feeds the same consumers (estimator, display) that ran live.
+    """
+    state = state if state is not None else Recording(Path(path))
+    for topic, d in iter_records(path, state):
+        if topic.startswith("/imu/"):
+            yield _imu_block(topic[5:], d)
+        elif topic == TOPIC_TURNTABLE:
+            yield _turntable_block(d)
+        elif topic.startswith("/truth/"):
+            yield _truth_block(topic[7:], d)
+        elif topic == TOPIC_EVENTS:
+            yield d
+
+
+def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
+    """Read a whole session file into arrays (recovering what it can)."""
+    rec = Recording(Path(path))
+    imu: dict[str, list[ImuSamples]] = {}
+    tru: dict[str, list[TruthSamples]] = {}
+    tt: list[dict[str, Any]] = []
+    est: list[dict[str, Any]] = []
+    for topic, d in iter_records(path, rec):
+        if topic.startswith("/imu/"):
+            imu.setdefault(topic[5:], []).append(_imu_block(topic[5:], d))
+        elif topic == TOPIC_TURNTABLE:
+            tt.append(d)
+        elif topic.startswith("/truth/"):
+            if truth:
+                tru.setdefault(topic[7:], []).append(_truth_block(topic[7:], d))
+        elif topic == TOPIC_EVENTS:
+            rec.events.append(d)
+        elif topic == TOPIC_COMMANDS:
+            rec.commands.append(d)
+        elif topic == TOPIC_ESTIMATE:
+            est.append(d)
+    rec.imu = {k: concat_imu(v) for k, v in imu.items()}
+    for k, v in tru.items():
+        rec.truth[k] = TruthSamples(
+            name=k,
+            **{
+                f: np.concatenate([getattr(b, f) for b in v])
+                for f in TruthSamples.__dataclass_fields__
+                if f != "name"
+            },
+        )
+    if tt:
+        rec.turntable = TurntableSamples(
+            **{f: np.concatenate([d[f] for d in tt]) for f in TurntableSamples.__dataclass_fields__}
+        )
+    if est:
+        names = est[0]["state_names"].split(",")
+        k = len(names)
+        rec.estimate = EstimateTrack(
+            t_ns=np.concatenate([d["t_ns"] for d in est]),
+            names=names,
+            x=np.concatenate([d["x"] for d in est]).reshape(-1, k),
+            sigma=np.concatenate([d["sigma"] for d in est]).reshape(-1, k),
+        )
+    return rec

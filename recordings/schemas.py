@@ -1,0 +1,114 @@
+"""The channels of a modbench recording and their schemas (see docs/recording-format.md)."""
+
+from __future__ import annotations
+
+import json
+
+from recordings.cdr import MessageDef
+
+FORMAT_VERSION = "modbench-session/1"
+PROFILE = "modbench"
+
+IMU_BLOCK = MessageDef.parse(
+    "modbench/msg/ImuBlock",
+    """\
+# A block of samples drained from one IMU's FIFO, sensor axes.
+int64[] t_ns            # sample times, ns, session host clock (monotonic)
+int64 drain_t_ns        # host time of the FIFO drain
+float64 accel_lsb       # m/s^2 per accelerometer count
+float64 gyro_lsb        # rad/s per gyro count
+int16[] raw_accel       # counts, n x 3 row-major (x, y, z)
+int16[] raw_gyro        # counts, n x 3 row-major
+float32[] temperature   # degC per sample
+bool overflow           # the FIFO overflowed before this drain
+""",
+)
+
+TURNTABLE_BLOCK = MessageDef.parse(
+    "modbench/msg/TurntableBlock",
+    """\
+# A block of turntable state reads; each stamped at the middle of its transaction.
+int64[] t_ns            # ns, session host clock
+int32[] latency_ns      # duration of each read transaction
+int32[] position        # encoder counts, multi-turn (4096 per turn)
+float64[] angle         # unwrapped plate angle, rad
+float32[] velocity      # rad/s, the servo's own estimate
+float32[] current       # A
+float32[] voltage       # V
+float32[] temperature   # degC
+uint8[] hardware_error  # Hardware Error Status bits
+""",
+)
+
+TRUTH_BLOCK = MessageDef.parse(
+    "modbench/msg/TruthBlock",
+    """\
+# Simulation only: the truth behind one IMU, at a decimation of its sample times.
+int64[] t_ns
+float64[] specific_force  # n x 3, sensor axes, m/s^2
+float64[] rate            # n x 3, sensor axes, rad/s
+float64[] accel_bias      # n x 3, m/s^2
+float64[] gyro_bias       # n x 3, rad/s
+float32[] temperature     # degC
+float64[] plate_angle     # rad (zero for the stator)
+""",
+)
+
+ESTIMATE_BLOCK = MessageDef.parse(
+    "modbench/msg/EstimateBlock",
+    """\
+# The live estimator's state at some times (see docs/estimator-model.md).
+int64[] t_ns
+string state_names        # comma-separated names of the state vector's entries
+float64[] x               # n x k state estimates
+float64[] sigma           # n x k 1-sigma (square roots of the covariance diagonal)
+""",
+)
+
+EVENT_SCHEMA = {
+    "title": "modbench.Event",
+    "description": "A session event: start, profile segment, warning, fault, stop.",
+    "type": "object",
+    "properties": {
+        "t_ns": {"type": "integer", "description": "ns, session host clock"},
+        "kind": {"type": "string", "enum": ["start", "segment", "warning", "fault", "stop"]},
+        "message": {"type": "string"},
+        "data": {"type": "object"},
+    },
+    "required": ["t_ns", "kind", "message"],
+}
+
+COMMAND_SCHEMA = {
+    "title": "modbench.TurntableCommand",
+    "description": "A command sent to the turntable.",
+    "type": "object",
+    "properties": {
+        "t_ns": {"type": "integer"},
+        "kind": {
+            "type": "string",
+            "enum": ["velocity", "position", "torque_on", "torque_off", "mode", "stop"],
+        },
+        "rate_rad_s": {"type": "number"},
+        "angle_rad": {"type": "number"},
+        "accel_rad_s2": {"type": "number"},
+        "mode": {"type": "string"},
+    },
+    "required": ["t_ns", "kind"],
+}
+
+TOPIC_EVENTS = "/session/events"
+TOPIC_COMMANDS = "/turntable/command"
+TOPIC_TURNTABLE = "/turntable/state"
+TOPIC_ESTIMATE = "/estimate"
+
+
+def topic_imu(name: str) -> str:
+    return f"/imu/{name}"
+
+
+def topic_truth(name: str) -> str:
+    return f"/truth/{name}"
+
+
+def json_schema_bytes(schema: dict) -> bytes:
+    return json.dumps(schema, separators=(",", ":")).encode()

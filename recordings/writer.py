@@ -1,0 +1,229 @@
+"""Writing a session to one MCAP file, safely.
+
+* The file is created exclusively: an existing file is refused unless the caller
+  says ``force`` (then it is replaced, on purpose).
+* Chunks are closed, written and fsync'd at least every ``flush_interval_s`` of
+  wall time, so a crash (SIGKILL, power loss) loses at most that much; what was
+  written before stays readable by ``recordings.reader`` (stream recovery).
+* ``close(reason)`` writes the stop event and a ``session_end`` metadata record,
+  then the summary and footer. It is safe to call twice.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+
+from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
+from recordings.schemas import (
+    COMMAND_SCHEMA,
+    ESTIMATE_BLOCK,
+    EVENT_SCHEMA,
+    FORMAT_VERSION,
+    IMU_BLOCK,
+    PROFILE,
+    TOPIC_COMMANDS,
+    TOPIC_ESTIMATE,
+    TOPIC_EVENTS,
+    TOPIC_TURNTABLE,
+    TRUTH_BLOCK,
+    TURNTABLE_BLOCK,
+    json_schema_bytes,
+    topic_imu,
+    topic_truth,
+)
+
+
+class RecordingError(OSError):
+    """The output file cannot be created or written."""
+
+
+def check_output_path(path: str | Path, force: bool) -> Path:
+    """Refuse, before anything moves, an output that would overwrite or cannot be written."""
+    p = Path(path)
+    if p.exists() and not force:
+        raise RecordingError(f"{p}: already exists; use --force to replace it or choose --out")
+    if p.exists() and p.is_dir():
+        raise RecordingError(f"{p}: is a directory; give a file name")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.exists():
+        raise RecordingError(f"{p}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise RecordingError(f"{p}: folder {parent} is not writable")
+    return p
+
+
+class SessionRecorder:
+    """One session, one MCAP file. Feed it blocks; close it with a reason."""
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        force: bool = False,
+        flush_interval_s: float = 1.0,
+        chunk_size: int = 4 * 1024 * 1024,
+    ) -> None:
+        self.path = check_output_path(path, force)
+        try:
+            if force and self.path.exists():
+                self.path.unlink()
+            self._file = open(self.path, "xb")  # noqa: SIM115 - closed in close()
+        except OSError as e:
+            raise RecordingError(f"{self.path}: cannot create ({e.strerror})") from None
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile=PROFILE, library=f"modbench {FORMAT_VERSION}")
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._seq: dict[int, int] = {}
+        self.flush_interval_s = flush_interval_s
+        self._last_flush = time.monotonic()
+        self.closed = False
+        self.message_count = 0
+
+    # -- channels ---------------------------------------------------------------------
+    def _channel(
+        self, topic: str, schema_name: str, encoding: str, data: bytes, msg_enc: str
+    ) -> int:
+        ch = self._channels.get(topic)
+        if ch is None:
+            sid = self._schemas.get(schema_name)
+            if sid is None:
+                sid = self._writer.register_schema(schema_name, encoding, data)
+                self._schemas[schema_name] = sid
+            ch = self._writer.register_channel(topic, msg_enc, sid)
+            self._channels[topic] = ch
+        return ch
+
+    def _cdr_channel(self, topic: str, mdef) -> int:
+        return self._channel(topic, mdef.name, "ros2msg", mdef.text.encode(), "cdr")
+
+    def _json_channel(self, topic: str, schema: dict) -> int:
+        return self._channel(
+            topic, schema["title"], "jsonschema", json_schema_bytes(schema), "json"
+        )
+
+    def _put(self, ch: int, log_ns: int, pub_ns: int, data: bytes) -> None:
+        if self.closed:
+            raise RecordingError(f"{self.path}: recording already closed")
+        seq = self._seq.get(ch, 0)
+        self._seq[ch] = seq + 1
+        self._writer.add_message(
+            ch, log_time=int(log_ns), data=data, publish_time=int(pub_ns), sequence=seq
+        )
+        self.message_count += 1
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the chunk in progress and push it to the disk (fsync)."""
+        self._writer.flush()
+        try:
+            os.fsync(self._file.fileno())
+        except OSError:
+            pass  # not all files support fsync (pipes); the flush above still happened
+        self._last_flush = time.monotonic()
+
+    # -- what a session writes ----------------------------------------------------------
+    def metadata(self, name: str, data: dict[str, Any]) -> None:
+        """A metadata record; values that are not strings are stored as JSON."""
+        self._writer.add_metadata(
+            name, {k: v if isinstance(v, str) else json.dumps(v) for k, v in data.items()}
+        )
+
+    def event(self, t_ns: int, kind: str, message: str, data: dict | None = None) -> None:
+        ch = self._json_channel(TOPIC_EVENTS, EVENT_SCHEMA)
+        rec: dict[str, Any] = {"t_ns": int(t_ns), "kind": kind, "message": message}
+        if data:
+            rec["data"] = data
+        self._put(ch, t_ns, t_ns, json.dumps(rec).encode())
+
+    def command(self, t_ns: int, kind: str, **fields: Any) -> None:
+        ch = self._json_channel(TOPIC_COMMANDS, COMMAND_SCHEMA)
+        rec = {"t_ns": int(t_ns), "kind": kind, **fields}
+        self._put(ch, t_ns, t_ns, json.dumps(rec).encode())
+
+    def imu(self, b: ImuSamples) -> None:
+        if b.n == 0:
+            return
+        ch = self._cdr_channel(topic_imu(b.name), IMU_BLOCK)
+        data = IMU_BLOCK.encode(
+            {
+                "t_ns": b.t_ns,
+                "drain_t_ns": b.drain_t_ns,
+                "accel_lsb": b.accel_lsb,
+                "gyro_lsb": b.gyro_lsb,
+                "raw_accel": b.raw_accel,
+                "raw_gyro": b.raw_gyro,
+                "temperature": b.temperature,
+                "overflow": b.overflow,
+            }
+        )
+        self._put(ch, b.drain_t_ns, int(b.t_ns[0]), data)
+
+    def turntable(self, b: TurntableSamples) -> None:
+        if b.n == 0:
+            return
+        ch = self._cdr_channel(TOPIC_TURNTABLE, TURNTABLE_BLOCK)
+        data = TURNTABLE_BLOCK.encode({f: getattr(b, f) for f in _TT_FIELDS})
+        self._put(ch, int(b.t_ns[-1]), int(b.t_ns[0]), data)
+
+    def truth(self, b: TruthSamples) -> None:
+        if b.n == 0:
+            return
+        ch = self._cdr_channel(topic_truth(b.name), TRUTH_BLOCK)
+        data = TRUTH_BLOCK.encode({f: getattr(b, f) for f in _TRUTH_FIELDS})
+        self._put(ch, int(b.t_ns[-1]), int(b.t_ns[0]), data)
+
+    def estimate(self, t_ns, state_names: list[str], x, sigma) -> None:
+        ch = self._cdr_channel(TOPIC_ESTIMATE, ESTIMATE_BLOCK)
+        data = ESTIMATE_BLOCK.encode(
+            {"t_ns": t_ns, "state_names": ",".join(state_names), "x": x, "sigma": sigma}
+        )
+        self._put(ch, int(t_ns[-1]), int(t_ns[0]), data)
+
+    def close(self, reason: str, t_ns: int, summary: dict[str, Any] | None = None) -> None:
+        """Write the stop record and finish the file. Safe to call twice."""
+        if self.closed:
+            return
+        try:
+            self.event(t_ns, "stop", reason, summary or {})
+            self.metadata(
+                "session_end", {"stop_reason": reason, "t_ns": str(t_ns), **(summary or {})}
+            )
+            self._writer.finish()
+            self._file.flush()
+            try:
+                os.fsync(self._file.fileno())
+            except OSError:
+                pass
+        finally:
+            self.closed = True
+            self._file.close()
+
+
+_TT_FIELDS = (
+    "t_ns",
+    "latency_ns",
+    "position",
+    "angle",
+    "velocity",
+    "current",
+    "voltage",
+    "temperature",
+    "hardware_error",
+)
+_TRUTH_FIELDS = (
+    "t_ns",
+    "specific_force",
+    "rate",
+    "accel_bias",
+    "gyro_bias",
+    "temperature",
+    "plate_angle",
+)
