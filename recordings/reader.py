@@ -31,7 +31,7 @@ from recordings.schemas import (
 )
 
 
-class NotARecording(ValueError):
+class NotARecordingError(ValueError):
     """The file is not an MCAP file (or not one this reader understands)."""
 
 
@@ -111,14 +111,14 @@ def iter_records(path: str | Path, state: Recording) -> Iterator[tuple[str, Any]
     try:
         f = open(p, "rb")  # noqa: SIM115 - closed below
     except OSError as e:
-        raise NotARecording(f"{p}: cannot open ({e.strerror})") from None
+        raise NotARecordingError(f"{p}: cannot open ({e.strerror})") from None
     state.file_size = p.stat().st_size
     channels: dict[int, Channel] = {}
     schemas: dict[int, Schema] = {}
     with f:
         head = f.read(8)
         if head != b"\x89MCAP0\r\n":
-            raise NotARecording(f"{p}: not an MCAP file (no MCAP magic at the start)")
+            raise NotARecordingError(f"{p}: not an MCAP file (no MCAP magic at the start)")
         f.seek(0)
         reader = StreamReader(f, record_size_limit=1 << 30)
         it = reader.records

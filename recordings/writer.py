@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -123,10 +124,9 @@ class SessionRecorder:
     def flush(self) -> None:
         """Close the chunk in progress and push it to the disk (fsync)."""
         self._writer.flush()
-        try:
+        # not all files support fsync (pipes); the flush above still happened
+        with contextlib.suppress(OSError):
             os.fsync(self._file.fileno())
-        except OSError:
-            pass  # not all files support fsync (pipes); the flush above still happened
         self._last_flush = time.monotonic()
 
     # -- what a session writes ----------------------------------------------------------
@@ -198,10 +198,8 @@ class SessionRecorder:
             )
             self._writer.finish()
             self._file.flush()
-            try:
+            with contextlib.suppress(OSError):
                 os.fsync(self._file.fileno())
-            except OSError:
-                pass
         finally:
             self.closed = True
             self._file.close()

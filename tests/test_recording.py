@@ -9,7 +9,7 @@ import pytest
 
 from recordings.blocks import ImuSamples, TurntableSamples
 from recordings.cdr import MessageDef
-from recordings.reader import NotARecording, read_recording
+from recordings.reader import NotARecordingError, read_recording
 from recordings.writer import RecordingError, SessionRecorder
 
 
@@ -129,5 +129,5 @@ def test_a_cut_file_gives_back_every_flushed_chunk(tmp_path):
 def test_not_an_mcap_file(tmp_path):
     p = tmp_path / "x.mcap"
     p.write_text("hello")
-    with pytest.raises(NotARecording, match="not an MCAP file"):
+    with pytest.raises(NotARecordingError, match="not an MCAP file"):
         read_recording(p)
