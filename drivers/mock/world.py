@@ -75,16 +75,17 @@ class SimulatedImu:
         self.lever_arm = np.asarray(cfg.lever_arm_m, dtype=float)
         self.rotor = cfg.role == "rotor"
         self._noise_rng = np.random.default_rng(rng.integers(2**63))
-        self._bias = BiasProcess(params, np.random.default_rng(rng.integers(2**63)))
+        self._bias = BiasProcess(
+            params, np.random.default_rng(rng.integers(2**63)), t0_s=world.t_start_s
+        )
         self.keep_truth = True
         self._truth: list[ImuTruth] = []
 
     # -- truth ----------------------------------------------------------------------
     def temperature(self, t: np.ndarray) -> np.ndarray:
         p = self.params
-        return p.ambient_c + p.warmup_delta_c * (
-            1 - np.exp(-(t + p.powered_before_s) / p.warmup_tau_s)
-        )
+        since_on = t - self.world.t_start_s + p.powered_before_s
+        return p.ambient_c + p.warmup_delta_c * (1 - np.exp(-since_on / p.warmup_tau_s))
 
     def biases(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(accel bias, gyro bias, temperature) at times t: the truth of the biases."""
@@ -156,6 +157,7 @@ class World:
     def __init__(self, config: BenchConfig, clock: Clock | None = None) -> None:
         self.config = config
         self.clock = clock if clock is not None else VirtualClock()
+        self.t_start_s = self.clock.now_ns() * 1e-9  # world time zero: the session's start
         seq = np.random.SeedSequence(config.simulation.seed)
         base_seed, plate_seed, *imu_seeds = seq.spawn(2 + len(config.imus))
         b = config.base
@@ -174,7 +176,7 @@ class World:
         )
         level = config.simulation.error_model
         ripple = 0.005 if level == "realistic" else 0.0
-        self.plate = PlatePlant(ripple_fraction=ripple, t0_s=self.clock.now_ns() * 1e-9)
+        self.plate = PlatePlant(ripple_fraction=ripple, t0_s=self.t_start_s)
         self.imus: dict[str, SimulatedImu] = {}
         for cfg, s in zip(config.imus, imu_seeds, strict=True):
             rng = np.random.default_rng(s)
