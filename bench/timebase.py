@@ -1,0 +1,109 @@
+"""Sample times from FIFO drains: the chip's clock fitted to the host's.
+
+A FIFO does not say when its samples were taken. What the host knows, at each
+drain, is the host time of the drain and how many samples have arrived since the
+FIFO started; the last of them was taken at most one sample period (plus the bus
+latency) before the drain. The chip's oscillator is off by up to a few percent, so
+the period is fitted, not assumed:
+
+* the period is the least-squares slope of drain time against sample count over
+  the stream (running sums: O(1) per drain), once the span is long enough to beat
+  the drain jitter; until then, the nominal period;
+* the offset is the lower envelope: every drain time is an upper bound on the last
+  sample's time (delays only ever add: bus latency, scheduling stalls), so the
+  smallest residual over the recent drains is the best estimate of "sample taken".
+
+A FIFO reset (after an overflow) breaks the count: a new segment starts, keeping
+the fitted period.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: seconds of drains the lower envelope looks back over
+ENVELOPE_WINDOW_S = 30.0
+#: at most this many drains in the envelope window
+ENVELOPE_SLOTS = 2048
+#: the slope is trusted once the fit spans this many seconds
+MIN_FIT_SPAN_S = 5.0
+
+
+class SampleClock:
+    """Reconstructs per-sample host times for one IMU's FIFO stream."""
+
+    def __init__(self, nominal_odr_hz: float) -> None:
+        self.nominal_period_ns = 1e9 / nominal_odr_hz
+        self.period_ns = self.nominal_period_ns
+        self._fit_period: float | None = None
+        self._reset_segment()
+        # least-squares sums over all drains of all segments (k relative to segment)
+        self._n = 0
+        self._sk = self._st = self._skk = self._skt = 0.0
+        self._seg_k0: float = 0.0
+        self._seg_t0: float = 0.0
+
+    def _reset_segment(self) -> None:
+        self.count = 0  # samples so far in this segment
+        # ring of recent drains for the lower envelope: (k_last, drain_t_ns)
+        self._env_k = np.zeros(ENVELOPE_SLOTS)
+        self._env_t = np.zeros(ENVELOPE_SLOTS)
+        self._env_n = 0
+        self._first_t: int | None = None
+
+    def restart(self) -> None:
+        """The FIFO was reset: sample counting starts again (period kept)."""
+        self._reset_segment()
+        # keep the slope sums but forget the intercept: refit slope within segments
+        self._n = 0
+        self._sk = self._st = self._skk = self._skt = 0.0
+
+    @property
+    def fitted(self) -> bool:
+        return self._fit_period is not None
+
+    def stamp(self, n: int, drain_t_ns: int) -> np.ndarray:
+        """Times (int64 ns) of the ``n`` samples that a drain at ``drain_t_ns`` returned."""
+        if self._first_t is None:
+            self._first_t = drain_t_ns
+        k_last = self.count + n - 1
+        self.count += n
+        if n > 0:
+            self._observe(k_last, drain_t_ns)
+        if n == 0:
+            return np.zeros(0, dtype=np.int64)
+        T = self.period_ns
+        # lower envelope of (t - T k) over the recent window
+        m = min(self._env_n, ENVELOPE_SLOTS)
+        t_env, k_env = self._env_t[:m], self._env_k[:m]
+        recent = t_env >= drain_t_ns - ENVELOPE_WINDOW_S * 1e9
+        resid = float((t_env[recent] - T * k_env[recent]).min())
+        k = np.arange(k_last - n + 1, k_last + 1, dtype=np.float64)
+        return np.round(resid + T * k).astype(np.int64)
+
+    def _observe(self, k: int, t: int) -> None:
+        i = self._env_n % ENVELOPE_SLOTS
+        self._env_k[i], self._env_t[i] = k, t
+        self._env_n += 1
+        # running least squares of t against k, centred on the first point for precision
+        if self._n == 0:
+            self._seg_k0, self._seg_t0 = float(k), float(t)
+        x, y = k - self._seg_k0, t - self._seg_t0
+        self._n += 1
+        self._sk += x
+        self._st += y
+        self._skk += x * x
+        self._skt += x * y
+        span_ns = x * self.period_ns
+        if self._n >= 3 and span_ns >= MIN_FIT_SPAN_S * 1e9:
+            den = self._n * self._skk - self._sk**2
+            if den > 0:
+                slope = (self._n * self._skt - self._sk * self._st) / den
+                # a wildly wrong slope (stalls early on) is not taken: +-5 % of nominal
+                if abs(slope / self.nominal_period_ns - 1) < 0.05:
+                    self._fit_period = slope
+                    self.period_ns = slope
+
+    @property
+    def odr_hz(self) -> float:
+        return 1e9 / self.period_ns
