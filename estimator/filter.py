@@ -1,0 +1,186 @@
+"""The bias estimator: windows in, estimates with honest uncertainty out.
+
+One :class:`BiasEstimator` holds the two filters (accelerometers, gyros) and a
+:class:`~estimator.windows.WindowBuilder`. It is a subscriber: the scheduler calls
+it with every block live, and replay calls it with the same blocks from the file,
+so both give the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bench.config import BenchConfig
+from estimator.kalman import ExtendedKalmanFilter
+from estimator.models import ENCODER_SIGMA, AccelModel, GyroModel
+from estimator.windows import Window, WindowBuilder
+
+DEFAULT_WINDOW_S = 1.0
+
+
+@dataclass
+class Snapshot:
+    """Filter state at the end of one window (what /estimate records)."""
+
+    t_ns: int
+    x: np.ndarray
+    sigma: np.ndarray
+
+
+@dataclass
+class FilterTrack:
+    t_ns: list[int] = field(default_factory=list)
+    x: list[np.ndarray] = field(default_factory=list)
+    sigma: list[np.ndarray] = field(default_factory=list)
+
+
+class BiasEstimator:
+    """Two EKFs over windows; subscribe it to a session or feed it a recording."""
+
+    def __init__(
+        self,
+        cfg: BenchConfig,
+        model: str = "two-sensor",
+        base: str = "still",
+        window_s: float = DEFAULT_WINDOW_S,
+        on_estimate: Callable[[str, int, list[str], np.ndarray, np.ndarray], None] | None = None,
+    ) -> None:
+        if model not in ("two-sensor", "single-sensor"):
+            raise ValueError(f"model {model!r}: allowed: two-sensor, single-sensor")
+        if base not in ("still", "moving"):
+            raise ValueError(f"base {base!r}: allowed: still, moving")
+        single = model == "single-sensor" or cfg.stator is None
+        self.cfg = cfg
+        self.model_name = "single-sensor" if single else "two-sensor"
+        self.base = base
+        self.window_s = window_s
+        self.accel = AccelModel(cfg, base, single)
+        self.gyro = GyroModel(cfg, base, single)
+        xa, Pa = self.accel.prior()
+        xg, Pg = self.gyro.prior()
+        self.prior = {"accel": (xa.copy(), Pa.copy()), "gyro": (xg.copy(), Pg.copy())}
+        self.kf = {"accel": ExtendedKalmanFilter(xa, Pa), "gyro": ExtendedKalmanFilter(xg, Pg)}
+        names = {imu.name for _, imu in self.accel.sensors()}
+        self.builder = WindowBuilder(window_s, {cfg.rotor.name}, names)
+        self.on_estimate = on_estimate
+        self.windows = 0
+        self.last_t_ns: int | None = None
+        self.rates_seen: list[float] = []  # mean plate rate per window (profile content)
+        self.nis: dict[str, list[float]] = {"accel": [], "gyro": []}
+        self._cols = {
+            k: np.arange(m.L.size) for k, m in (("accel", self.accel), ("gyro", self.gyro))
+        }
+        self._temps: dict[str, float] = {}
+
+    # -- the subscriber ------------------------------------------------------------------
+    def __call__(self, block: object) -> None:
+        for w in self.builder.push(block):
+            self._step(w)
+
+    def finish(self) -> None:
+        for w in self.builder.finish():
+            self._step(w)
+
+    # -- one window ------------------------------------------------------------------------
+    def _step(self, win: Window) -> None:
+        dt = (win.t1_ns - win.t0_ns) * 1e-9
+        rotor = self.cfg.rotor.name
+        rw = win.sensors.get(rotor)
+        if rw is not None:
+            self.rates_seen.append(rw.dtheta / rw.span_s if rw.span_s else 0.0)
+        for name, w in win.sensors.items():
+            self._temps[name] = w.temperature
+        # accelerometers
+        kf = self.kf["accel"]
+        kf.predict(self.accel.process_noise(dt))
+        m = self.accel.measurement(kf.x, win, {})
+        if m is not None:
+            z, h, R = m
+            H = kf.jacobian(h, self._cols["accel"])
+            self.nis["accel"].append(kf.update(z, h(kf.x), H, R))
+        # gyros: the encoder error at the window's far boundary joins the state
+        kf = self.kf["gyro"]
+        kf.predict(self.gyro.process_noise(dt))
+        m = self.gyro.measurement(kf.x, win, {})
+        if m is not None:
+            z, h, R = m
+            if rw is None or not win.contiguous.get(rotor, False):
+                # a gap: the boundary error of the previous window is not this one's
+                ie = self.gyro.L["e"]
+                kf.x[ie] = 0.0
+                kf.P[ie, :] = 0.0
+                kf.P[:, ie] = 0.0
+                kf.P[ie, ie] = ENCODER_SIGMA**2
+            self._update_with_new_boundary(kf, h, z, R)
+        self.windows += 1
+        self.last_t_ns = win.t1_ns
+        if self.on_estimate:
+            for kind in ("accel", "gyro"):
+                f = self.kf[kind]
+                self.on_estimate(
+                    kind, win.t1_ns, self.state_names(kind), f.x.copy(), np.sqrt(np.diag(f.P))
+                )
+
+    def _update_with_new_boundary(self, kf: ExtendedKalmanFilter, h, z, R) -> None:
+        n = kf.x.size
+        ie = self.gyro.L["e"].start
+        # augment: x' = [x, e_new]
+        xa = np.concatenate([kf.x, [0.0]])
+        Pa = np.zeros((n + 1, n + 1))
+        Pa[:n, :n] = kf.P
+        Pa[n, n] = ENCODER_SIGMA**2
+        aug = ExtendedKalmanFilter(xa, Pa)
+
+        def ha(xx: np.ndarray) -> np.ndarray:
+            return h(xx[:n], xx[n])
+
+        H = aug.jacobian(ha, np.arange(n + 1))
+        self.nis["gyro"].append(aug.update(z, ha(aug.x), H, R))
+        # the far boundary becomes the near one of the next window; forget the old one
+        keep = [i for i in range(n + 1) if i != ie]
+        order = keep[:ie] + [n] + keep[ie:-1]
+        kf.x = aug.x[order]
+        kf.P = aug.P[np.ix_(order, order)]
+
+    # -- results ---------------------------------------------------------------------------
+    def state_names(self, kind: str) -> list[str]:
+        m = self.accel if kind == "accel" else self.gyro
+        return m.L.names()
+
+    def bias(self, role: str, kind: str) -> tuple[np.ndarray, np.ndarray]:
+        """(bias, covariance) of one sensor ('rotor'/'stator'), SI, sensor axes."""
+        m = self.accel if kind == "accel" else self.gyro
+        key = ("d_" if kind == "accel" else "b_") + role[0]
+        if key not in m.L:
+            raise KeyError(f"no {role} in the {self.model_name} model")
+        sl = m.L[key]
+        kf = self.kf[kind]
+        return kf.x[sl].copy(), kf.P[sl, sl].copy()
+
+    def prior_cov(self, role: str, kind: str) -> np.ndarray:
+        m = self.accel if kind == "accel" else self.gyro
+        key = ("d_" if kind == "accel" else "b_") + role[0]
+        sl = m.L[key]
+        return self.prior[kind][1][sl, sl]
+
+    def roles(self) -> list[str]:
+        return ["rotor"] + (["stator"] if self.model_name == "two-sensor" else [])
+
+    def temperature(self, role: str) -> float | None:
+        imu = self.cfg.imu(role)
+        return self._temps.get(imu.name)
+
+    @property
+    def reversed_direction(self) -> bool:
+        r = np.asarray(self.rates_seen)
+        return bool((r > 0.01).any() and (r < -0.01).any())
+
+    @property
+    def rate_levels(self) -> int:
+        """How many distinct |plate rate| levels the session held (1-rpm bins)."""
+        r = np.abs(np.asarray(self.rates_seen)) * 60 / (2 * math.pi)
+        return int(np.unique(np.round(r)).size) if r.size else 0

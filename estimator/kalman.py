@@ -1,0 +1,71 @@
+"""A small extended Kalman filter, and the seed paper's closed form.
+
+The filter is generic: the models (``estimator.models``) give it measurement
+functions; Jacobians are taken numerically with steps scaled to each state's own
+uncertainty (exact for the parts that are linear). Updates use the Joseph form so
+the covariance stays symmetric and positive through thousands of windows.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+
+class ExtendedKalmanFilter:
+    def __init__(self, x0: np.ndarray, P0: np.ndarray) -> None:
+        self.x = np.array(x0, dtype=float)
+        self.P = np.array(P0, dtype=float)
+        self.updates = 0
+
+    def predict(self, Q: np.ndarray, F: np.ndarray | None = None) -> None:
+        """x <- F x, P <- F P F' + Q (Q a vector means a diagonal)."""
+        if F is not None:
+            self.x = F @ self.x
+            self.P = F @ self.P @ F.T
+        if Q.ndim == 1:
+            self.P[np.diag_indices_from(self.P)] += Q
+        else:
+            self.P += Q
+
+    def jacobian(self, h: Callable[[np.ndarray], np.ndarray], cols: np.ndarray) -> np.ndarray:
+        """Numerical dh/dx at the current state, for the state columns ``cols``."""
+        x = self.x
+        z0 = h(x)
+        J = np.zeros((z0.size, x.size))
+        sd = np.sqrt(np.maximum(np.diag(self.P), 1e-30))
+        for i in cols:
+            step = 1e-3 * sd[i]
+            xp, xm = x.copy(), x.copy()
+            xp[i] += step
+            xm[i] -= step
+            J[:, i] = (h(xp) - h(xm)) / (2 * step)
+        return J
+
+    def update(self, z: np.ndarray, zhat: np.ndarray, H: np.ndarray, R: np.ndarray) -> float:
+        """Measurement update; returns the innovation's normalised squared size (NIS)."""
+        y = z - zhat
+        PHt = self.P @ H.T
+        S = H @ PHt + R
+        S = 0.5 * (S + S.T)
+        K = np.linalg.solve(S, PHt.T).T
+        self.x = self.x + K @ y
+        IKH = np.eye(self.x.size) - K @ H
+        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T
+        self.P = 0.5 * (self.P + self.P.T)
+        self.updates += 1
+        return float(y @ np.linalg.solve(S, y))
+
+
+def seed_closed_form(za0: float, zb0: float, za1: float, zb1: float) -> tuple[float, ...]:
+    """Hammond (2021) eq. (5)-(8): one 180-degree flip of sensor b between two epochs.
+
+    Returns (x0, x1, delta_a, delta_b): the true accelerations at both epochs and
+    the two biases.
+    """
+    x0 = 0.5 * (+za0 + zb0 - za1 - zb1)
+    x1 = 0.5 * (-za0 + zb0 + za1 - zb1)
+    da = 0.5 * (+za0 - zb0 + za1 + zb1)
+    db = 0.5 * (-za0 + zb0 + za1 + zb1)
+    return x0, x1, da, db

@@ -1,0 +1,334 @@
+"""Measurement models of the bench, as the filter sees them (docs/estimator-model.md).
+
+Two filters run side by side, because accelerometers and gyros share no state:
+
+**Accelerometers.** State: the base's specific force (``f``, 3, in B), each sensor's
+bias (``d_r``, ``d_s``), each sensor's geometry error ``E`` (a general small 3x3:
+scale factor on the diagonal, cross-axis and mount misalignment off it; the sensor
+measures ``(I + E) M^T v`` for a vector ``v`` in its mount frame), and the rotor's
+lever arm in the plate plane (``r_x``, ``r_y``). Per window::
+
+    stator:  mean(z_s) = (I + E_s) M_s^T f + d_s
+    rotor:   mean(z_r) = (I + E_r) M_r^T (Rbar^T f + L) + d_r
+             Rbar = mean Rz(theta),  L = mean(theta'') z x r - mean(theta'^2) r
+
+**Gyroscopes.** State: the base rate ``w`` (3, in B), biases ``b_r``, ``b_s``,
+geometry ``E_r``, ``E_s``, and the encoder's angle error at the current window
+boundary ``e`` (quantisation: consecutive windows share a boundary, so that error is
+carried as a state rather than as independent noise). Per window (integrals)::
+
+    stator:  int(w_s) = (I + E_s) M_s^T w dt + b_s dt
+    rotor:   int(w_r) = (I + E_r) M_r^T (Rbar^T w dt + (dtheta - e' + e) z) + b_r dt
+
+Still-bench knowledge (``base = "still"``): ``|f|`` is local gravity, so ``f`` is
+carried as gravity turned by a small base tilt (two angles) with the magnitude
+known to the gravity model's accuracy; ``w`` is Earth rate with its vertical part
+known from the latitude and its horizontal part (heading) left free. With
+``base = "moving"`` both are free and follow a random walk.
+
+Priors come from the chip specs (``drivers.specs``): turn-on bias bounds, scale and
+cross-axis tolerances, mount misalignment. Bias drift (instability and random walk)
+is the process noise of the bias states.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.config import BenchConfig, ImuConfig
+from drivers.mock.site import base_attitude, earth_rate_enu, normal_gravity, small_rotation
+from drivers.specs import CHIP_SPECS, DPH
+from estimator.windows import SensorWindow, Window
+
+#: one-sigma prior of the base's level (tilt) on a bench set up with a spirit level
+LEVEL_SIGMA = math.radians(1.0)
+#: normal gravity vs the real local value (unknown anomaly), m/s^2; 1e-5 if measured
+GRAVITY_MODEL_SIGMA = 3e-4
+GRAVITY_MEASURED_SIGMA = 1e-5
+#: one-sigma of the mount misalignment prior (3D-printed mounts), rad
+MOUNT_SIGMA = math.radians(0.3)
+#: one-sigma prior of the lever arm in the plate plane, m
+LEVER_SIGMA = 0.002
+#: encoder angle error at a window boundary: quantisation (4096/turn) and timing, rad
+ENCODER_SIGMA = math.hypot(2 * math.pi / 4096 / math.sqrt(12), 2e-4)
+#: random-walk intensity of a moving base: specific force (m/s^2)^2/s, rate (rad/s)^2/s
+MOVING_F_Q = 1.0
+MOVING_W_Q = (math.radians(1.0)) ** 2
+
+
+def _uniform_sigma(bound: float) -> float:
+    return bound / math.sqrt(3.0)
+
+
+@dataclass
+class Block:
+    """A named slice of the state vector."""
+
+    name: str
+    start: int
+    size: int
+
+    @property
+    def sl(self) -> slice:
+        return slice(self.start, self.start + self.size)
+
+
+class Layout:
+    def __init__(self) -> None:
+        self.blocks: dict[str, Block] = {}
+        self.size = 0
+
+    def add(self, name: str, size: int) -> Block:
+        b = Block(name, self.size, size)
+        self.blocks[name] = b
+        self.size += size
+        return b
+
+    def __getitem__(self, name: str) -> slice:
+        return self.blocks[name].sl
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.blocks
+
+    def names(self) -> list[str]:
+        out = []
+        for b in self.blocks.values():
+            out += [f"{b.name}[{i}]" for i in range(b.size)] if b.size > 1 else [b.name]
+        return out
+
+
+def geometry_prior(spec_scale_pct: float, spec_cross_pct: float) -> np.ndarray:
+    """Covariance of vec(E) (row-major 3x3) for E = S - [phi x]: scale, cross-axis, mount."""
+    s_sf = _uniform_sigma(spec_scale_pct * 1e-2)
+    s_ca = _uniform_sigma(spec_cross_pct * 1e-2)
+    C = np.zeros((9, 9))
+    for i in range(3):
+        for j in range(3):
+            k = 3 * i + j
+            C[k, k] = s_sf**2 if i == j else s_ca**2 + MOUNT_SIGMA**2
+    # [phi x] puts -phi_k at (i,j) and +phi_k at (j,i): those pairs are anti-correlated
+    for i, j in ((0, 1), (0, 2), (1, 2)):
+        C[3 * i + j, 3 * j + i] = C[3 * j + i, 3 * i + j] = -(MOUNT_SIGMA**2)
+    return C
+
+
+def _rbar_t(w: SensorWindow) -> np.ndarray:
+    """mean Rz(theta)^T over the window's samples."""
+    c, s = w.cos_mean, w.sin_mean
+    return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class _Model:
+    """Shared plumbing of the accelerometer and gyro models."""
+
+    kind = ""
+
+    def __init__(self, cfg: BenchConfig, base: str, single_sensor: bool) -> None:
+        self.cfg = cfg
+        self.base = base
+        self.rotor: ImuConfig = cfg.rotor  # type: ignore[assignment]
+        if self.rotor is None:
+            raise ValueError("the estimator needs a rotor IMU in the config")
+        self.stator = None if single_sensor else cfg.stator
+        self.M_r = self.rotor.mount_matrix
+        self.M_s = self.stator.mount_matrix if self.stator else None
+        b = cfg.base
+        self.C_NB = base_attitude(b.axis, b.heading_deg, b.tilt_deg)
+        self.gravity = (
+            cfg.site.gravity_mps2
+            if cfg.site.gravity_mps2 is not None
+            else normal_gravity(cfg.site.latitude_deg, cfg.site.height_m)
+        )
+        self.gravity_sigma = (
+            GRAVITY_MEASURED_SIGMA if cfg.site.gravity_mps2 is not None else GRAVITY_MODEL_SIGMA
+        )
+        self.L = Layout()
+
+    def sensors(self) -> list[tuple[str, ImuConfig]]:
+        out = [("r", self.rotor)]
+        if self.stator is not None:
+            out.append(("s", self.stator))
+        return out
+
+    def bias_block(self, role: str) -> str:
+        return ("d_" if self.kind == "accel" else "b_") + role[0]
+
+
+class AccelModel(_Model):
+    kind = "accel"
+
+    def __init__(self, cfg: BenchConfig, base: str = "still", single_sensor: bool = False) -> None:
+        super().__init__(cfg, base, single_sensor)
+        L = self.L
+        if base == "still":
+            L.add("tilt", 2)  # small rotation of the base from its nominal attitude
+            L.add("g", 1)  # gravity magnitude
+        else:
+            L.add("f", 3)
+        for r, _imu in self.sensors():
+            L.add(f"d_{r}", 3)
+        for r, _imu in self.sensors():
+            L.add(f"E_{r}", 9)
+        L.add("lever", 2)
+        self.f0_dir = self.C_NB.T @ np.array([0.0, 0.0, 1.0])
+
+    def specific_force(self, x: np.ndarray) -> np.ndarray:
+        L = self.L
+        if "f" in L:
+            return x[L["f"]]
+        t = x[L["tilt"]]
+        return x[L["g"]][0] * (small_rotation(np.array([t[0], t[1], 0.0])).T @ self.f0_dir)
+
+    def prior(self) -> tuple[np.ndarray, np.ndarray]:
+        L = self.L
+        x = np.zeros(L.size)
+        P = np.zeros((L.size, L.size))
+        if "f" in L:
+            x[L["f"]] = self.gravity * self.f0_dir
+            P[L["f"], L["f"]] = np.eye(3) * (self.gravity * LEVEL_SIGMA) ** 2 * 10
+        else:
+            P[L["tilt"], L["tilt"]] = np.eye(2) * LEVEL_SIGMA**2
+            x[L["g"]] = self.gravity
+            P[L["g"], L["g"]] = self.gravity_sigma**2
+        for r, imu in self.sensors():
+            spec = CHIP_SPECS[imu.chip]
+            si = spec.si()
+            P[L[f"d_{r}"], L[f"d_{r}"]] = np.eye(3) * _uniform_sigma(si["accel_turn_on"]) ** 2
+            P[L[f"E_{r}"], L[f"E_{r}"]] = geometry_prior(spec.scale_error_pct, spec.cross_axis_pct)
+        x[L["lever"]] = self.rotor.lever_arm_m[:2]
+        P[L["lever"], L["lever"]] = np.eye(2) * LEVER_SIGMA**2
+        return x, P
+
+    def process_noise(self, dt: float) -> np.ndarray:
+        L = self.L
+        q = np.zeros(L.size)
+        for r, imu in self.sensors():
+            si = CHIP_SPECS[imu.chip].si()
+            gm = si["accel_bias_instability"] / 0.6174  # GM sigma from the ADEV peak
+            q[L[f"d_{r}"]] = (
+                2 * gm**2 / si["bias_correlation"] + si["accel_random_walk"] ** 2
+            ) * dt
+        if "f" in L:
+            q[L["f"]] = MOVING_F_Q * dt
+        else:
+            q[L["tilt"]] = (1e-7) ** 2 * dt  # a still bench settles very slowly
+        return q
+
+    def predict_sensor(self, x: np.ndarray, r: str, w: SensorWindow) -> np.ndarray:
+        L = self.L
+        f = self.specific_force(x)
+        E = x[L[f"E_{r}"]].reshape(3, 3)
+        if r == "s":
+            v = self.M_s.T @ f
+        else:
+            rx, ry = x[L["lever"]]
+            lever = w.accel_mean_plate * np.array([-ry, rx, 0.0]) - w.rate2_mean * np.array(
+                [rx, ry, 0.0]
+            )
+            v = self.M_r.T @ (_rbar_t(w) @ f + lever)
+        return v + E @ v + x[L[f"d_{r}"]]
+
+    def measurement(self, x: np.ndarray, win: Window, names: dict[str, str]):
+        """(z, h(x) function, R) for the sensors present in this window."""
+        rows = []
+        for r, imu in self.sensors():
+            w = win.sensors.get(imu.name)
+            if w is None:
+                continue
+            si = CHIP_SPECS[imu.chip].si()
+            sigma = si["accel_noise_density"] * math.sqrt(imu.odr_hz / 2)
+            rows.append((r, w, sigma**2 / w.n))
+        if not rows:
+            return None
+        z = np.concatenate([w.accel_mean for _, w, _ in rows])
+        R = np.diag(np.repeat([v for *_, v in rows], 3))
+
+        def h(xx: np.ndarray) -> np.ndarray:
+            return np.concatenate([self.predict_sensor(xx, r, w) for r, w, _ in rows])
+
+        return z, h, R
+
+
+class GyroModel(_Model):
+    kind = "gyro"
+
+    def __init__(self, cfg: BenchConfig, base: str = "still", single_sensor: bool = False) -> None:
+        super().__init__(cfg, base, single_sensor)
+        L = self.L
+        L.add("w", 3)
+        for r, _imu in self.sensors():
+            L.add(f"b_{r}", 3)
+        for r, _imu in self.sensors():
+            L.add(f"E_{r}", 9)
+        L.add("e", 1)
+        self.w_enu = earth_rate_enu(cfg.site.latitude_deg)
+
+    def prior(self) -> tuple[np.ndarray, np.ndarray]:
+        L = self.L
+        x = np.zeros(L.size)
+        P = np.zeros((L.size, L.size))
+        if self.base == "still":
+            x[L["w"]] = self.C_NB.T @ self.w_enu
+            # level frame: the vertical part is known (latitude; tilt couples a little
+            # of the horizontal part in), the horizontal part depends on the heading
+            horiz = float(np.hypot(*self.w_enu[:2]))
+            cov_n = np.diag([horiz**2, horiz**2, (LEVEL_SIGMA * horiz) ** 2])
+            P[L["w"], L["w"]] = self.C_NB.T @ cov_n @ self.C_NB
+        else:
+            P[L["w"], L["w"]] = np.eye(3) * math.radians(1.0) ** 2
+        for r, imu in self.sensors():
+            spec = CHIP_SPECS[imu.chip]
+            si = spec.si()
+            P[L[f"b_{r}"], L[f"b_{r}"]] = np.eye(3) * _uniform_sigma(si["gyro_turn_on"]) ** 2
+            P[L[f"E_{r}"], L[f"E_{r}"]] = geometry_prior(spec.scale_error_pct, spec.cross_axis_pct)
+        P[L["e"], L["e"]] = ENCODER_SIGMA**2
+        return x, P
+
+    def process_noise(self, dt: float) -> np.ndarray:
+        L = self.L
+        q = np.zeros(L.size)
+        for r, imu in self.sensors():
+            si = CHIP_SPECS[imu.chip].si()
+            gm = si["gyro_bias_instability"] / 0.6174
+            q[L[f"b_{r}"]] = (2 * gm**2 / si["bias_correlation"] + si["gyro_random_walk"] ** 2) * dt
+        if self.base != "still":
+            q[L["w"]] = MOVING_W_Q * dt
+        else:
+            q[L["w"]] = (0.01 * DPH) ** 2 * dt
+        return q
+
+    def predict_sensor(self, x: np.ndarray, r: str, w: SensorWindow, e_new: float) -> np.ndarray:
+        L = self.L
+        om = x[L["w"]]
+        E = x[L[f"E_{r}"]].reshape(3, 3)
+        dt = w.span_s
+        if r == "s":
+            v = self.M_s.T @ om * dt
+        else:
+            dth = w.dtheta - e_new + x[L["e"]][0]
+            v = self.M_r.T @ (_rbar_t(w) @ om * dt + np.array([0.0, 0.0, dth]))
+        return v + E @ v + x[L[f"b_{r}"]] * dt
+
+    def measurement(self, x: np.ndarray, win: Window, names: dict[str, str]):
+        """(z, h(x, e_new) function, R) for the sensors present in this window."""
+        rows = []
+        for r, imu in self.sensors():
+            w = win.sensors.get(imu.name)
+            if w is None:
+                continue
+            si = CHIP_SPECS[imu.chip].si()
+            sigma = si["gyro_noise_density"] * math.sqrt(imu.odr_hz / 2)
+            period = w.span_s / w.n
+            rows.append((r, w, (sigma * period) ** 2 * w.n))
+        if not rows:
+            return None
+        z = np.concatenate([w.gyro_integral for _, w, _ in rows])
+        R = np.diag(np.repeat([v for *_, v in rows], 3))
+
+        def h(xx: np.ndarray, e_new: float) -> np.ndarray:
+            return np.concatenate([self.predict_sensor(xx, r, w, e_new) for r, w, _ in rows])
+
+        return z, h, R

@@ -1,0 +1,265 @@
+"""From sample blocks to filter windows: the sufficient statistics of short spans.
+
+The filter's states (biases, base motion, geometry) hardly change in a second, so
+the filter does not need every sample: it needs, per window and per sensor, the
+mean of the accelerometer samples and the integral of the gyro samples, together
+with the same averages of the model's regressors (the plate's ``Rz(theta)`` and
+its rate terms) over the same samples. The measurement model is linear in those
+regressors for states held constant over the window, so averaging them is exact.
+
+Windows are a fixed grid of session time (``t0 + k * W``); a sensor's window holds
+the samples whose times fall in it. Its gyro integral covers the samples' own
+intervals ``[t_first - T/2, t_last + T/2]``, and the encoder angle is interpolated
+to exactly those ends, so the plate angle and the gyro integral cover one span.
+The grid depends only on timestamps, never on how blocks happened to arrive, so
+live and replay give the same windows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from recordings.blocks import ImuSamples, TurntableSamples, concat_imu
+
+#: encoder samples either side used to smooth the plate rate (at 100 Hz: +-50 ms)
+RATE_HALF_SPAN = 5
+
+
+@dataclass(frozen=True)
+class SensorWindow:
+    """One sensor's share of one window."""
+
+    n: int  # samples
+    t_mid_ns: int
+    span_s: float  # gyro integral span: n * T
+    accel_mean: np.ndarray  # (3,) m/s^2
+    gyro_integral: np.ndarray  # (3,) rad
+    temperature: float
+    # plate regressors over the same samples (identity / zeros for a still sensor)
+    cos_mean: float  # mean cos(theta)
+    sin_mean: float  # mean sin(theta)
+    rate2_mean: float  # mean theta_dot^2, (rad/s)^2
+    accel_mean_plate: float  # mean theta_ddot, rad/s^2
+    dtheta: float  # plate angle change over the gyro span, rad
+    # mean of Rz(theta)^T over the samples' intervals for the gyro (same as above,
+    # to within the half-sample edges)
+
+
+@dataclass(frozen=True)
+class Window:
+    index: int
+    t0_ns: int
+    t1_ns: int
+    sensors: dict[str, SensorWindow]
+    contiguous: dict[str, bool]  # this sensor's span starts where its previous ended
+
+
+class PlateTrack:
+    """The encoder's plate angle, with smoothed rate, interpolated to any times."""
+
+    def __init__(self) -> None:
+        self.t = np.zeros(0, dtype=np.int64)
+        self.angle = np.zeros(0)
+
+    def extend(self, b: TurntableSamples) -> None:
+        self.t = np.concatenate([self.t, b.t_ns])
+        self.angle = np.concatenate([self.angle, b.angle])
+
+    @property
+    def last_t(self) -> int | None:
+        return int(self.t[-1]) if self.t.size else None
+
+    def rate_at_reads(self) -> np.ndarray:
+        """Central-difference plate rate at each read over +-RATE_HALF_SPAN reads."""
+        t, a = self.t * 1e-9, self.angle
+        n = t.size
+        k = RATE_HALF_SPAN
+        lo = np.clip(np.arange(n) - k, 0, n - 1)
+        hi = np.clip(np.arange(n) + k, 0, n - 1)
+        dt = t[hi] - t[lo]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r = np.where(dt > 0, (a[hi] - a[lo]) / dt, 0.0)
+        return r
+
+    def forget_before(self, t_ns: int) -> None:
+        keep = np.searchsorted(self.t, t_ns) - 2 * RATE_HALF_SPAN - 2
+        if keep > 0:
+            self.t, self.angle = self.t[keep:], self.angle[keep:]
+
+
+class WindowBuilder:
+    """Streams windows out of IMU and turntable blocks (live or replay alike).
+
+    ``still_sensors`` are on the base (no plate regressors); others ride the plate.
+    A window is emitted once every sensor's samples and the encoder reach past it.
+    """
+
+    def __init__(self, window_s: float, plate_sensors: set[str], all_sensors: set[str]) -> None:
+        self.window_ns = int(round(window_s * 1e9))
+        self.plate_sensors = set(plate_sensors)
+        self.sensors = set(all_sensors)
+        self.t0: int | None = None
+        self.next_index = 0
+        self._pending: dict[str, list[ImuSamples]] = {s: [] for s in self.sensors}
+        self._last_end: dict[str, float | None] = {s: None for s in self.sensors}
+        self.plate = PlateTrack()
+
+    # -- input --------------------------------------------------------------------------
+    def push(self, block: object) -> list[Window]:
+        if isinstance(block, ImuSamples):
+            if block.name in self._pending and block.n:
+                self._pending[block.name].append(block)
+                if self.t0 is None:
+                    self.t0 = int(block.t_ns[0])
+        elif isinstance(block, TurntableSamples):
+            if block.n:
+                self.plate.extend(block)
+        else:
+            return []
+        return self._emit(final=False)
+
+    def finish(self) -> list[Window]:
+        """Emit what is left (the last, possibly short, windows)."""
+        return self._emit(final=True)
+
+    # -- windows ----------------------------------------------------------------------
+    def _ready_until(self) -> int | None:
+        ends = []
+        for s in self.sensors:
+            if not self._pending[s]:
+                return None
+            ends.append(int(self._pending[s][-1].t_ns[-1]))
+        if self.plate_sensors:
+            if self.plate.last_t is None:
+                return None
+            # the encoder must reach beyond the window for interpolation and rate
+            ends.append(self.plate.last_t - int(0.06e9))
+        return min(ends)
+
+    def _emit(self, final: bool) -> list[Window]:
+        if self.t0 is None:
+            return []
+        ready = self._ready_until()
+        if ready is None and not final:
+            return []
+        if final:
+            ready = (
+                max((int(p[-1].t_ns[-1]) for p in self._pending.values() if p), default=self.t0)
+                + self.window_ns
+            )
+        n_ready = (ready - self.t0) // self.window_ns
+        out: list[Window] = []
+        if n_ready <= self.next_index:
+            return out
+        t_end = self.t0 + n_ready * self.window_ns
+        data = {}
+        for s in self.sensors:
+            if not self._pending[s]:
+                data[s] = None
+                continue
+            allb = (
+                concat_imu(self._pending[s]) if len(self._pending[s]) > 1 else self._pending[s][0]
+            )
+            cut = int(np.searchsorted(allb.t_ns, t_end))
+            data[s] = _slice(allb, 0, cut)
+            rest = _slice(allb, cut, allb.n)
+            self._pending[s] = [rest] if rest.n else []
+        out = self._windows(data, self.next_index, n_ready)
+        self.next_index = n_ready
+        self.plate.forget_before(t_end)
+        return out
+
+    def _windows(self, data: dict[str, ImuSamples | None], k0: int, k1: int) -> list[Window]:
+        edges = self.t0 + np.arange(k0, k1 + 1, dtype=np.int64) * self.window_ns
+        per_sensor: dict[str, dict[int, SensorWindow]] = {}
+        contig: dict[str, dict[int, bool]] = {}
+        rate_reads = self.plate.rate_at_reads() if self.plate.t.size else None
+        for s, b in data.items():
+            per_sensor[s], contig[s] = {}, {}
+            if b is None or b.n == 0:
+                continue
+            idx = np.searchsorted(b.t_ns, edges)
+            counts = np.diff(idx)
+            nz = np.nonzero(counts)[0]
+            if nz.size == 0:
+                continue
+            starts = idx[:-1][nz]
+            t = b.t_ns.astype(np.float64)
+            acc = b.accel
+            gyr = b.gyro
+            # sample period from the timestamps (the fitted ODR)
+            period = np.median(np.diff(t)) * 1e-9 if b.n > 1 else 1e-3
+            a_sum = np.add.reduceat(acc, starts, axis=0)
+            g_sum = np.add.reduceat(gyr, starts, axis=0)
+            temp = np.add.reduceat(b.temperature.astype(np.float64), starts)
+            t_first = t[starts]
+            t_last = t[starts + counts[nz] - 1]
+            if s in self.plate_sensors and rate_reads is not None:
+                th = np.interp(t, self.plate.t, self.plate.angle)
+                rate = np.interp(t, self.plate.t, rate_reads)
+                c_sum = np.add.reduceat(np.cos(th), starts)
+                s_sum = np.add.reduceat(np.sin(th), starts)
+                r2_sum = np.add.reduceat(rate * rate, starts)
+                lo_t = t_first - 0.5 * period * 1e9
+                hi_t = t_last + 0.5 * period * 1e9
+                th_lo = np.interp(lo_t, self.plate.t, self.plate.angle)
+                th_hi = np.interp(hi_t, self.plate.t, self.plate.angle)
+                w_lo = np.interp(lo_t, self.plate.t, rate_reads)
+                w_hi = np.interp(hi_t, self.plate.t, rate_reads)
+            else:
+                c_sum = counts[nz].astype(float)
+                s_sum = r2_sum = np.zeros(nz.size)
+                th_lo = th_hi = w_lo = w_hi = np.zeros(nz.size)
+            for j, k in enumerate(nz):
+                n = int(counts[k])
+                span = n * period
+                wi = k0 + int(k)
+                prev_end = self._last_end[s]
+                start = t_first[j] - 0.5 * period * 1e9
+                contig[s][wi] = prev_end is not None and abs(start - prev_end) < 0.25 * period * 1e9
+                self._last_end[s] = t_last[j] + 0.5 * period * 1e9
+                per_sensor[s][wi] = SensorWindow(
+                    n=n,
+                    t_mid_ns=int(0.5 * (t_first[j] + t_last[j])),
+                    span_s=span,
+                    accel_mean=a_sum[j] / n,
+                    gyro_integral=g_sum[j] * period,
+                    temperature=float(temp[j] / n),
+                    cos_mean=float(c_sum[j] / n),
+                    sin_mean=float(s_sum[j] / n),
+                    rate2_mean=float(r2_sum[j] / n),
+                    accel_mean_plate=float((w_hi[j] - w_lo[j]) / span) if span > 0 else 0.0,
+                    dtheta=float(th_hi[j] - th_lo[j]),
+                )
+        out = []
+        for i in range(k1 - k0):
+            wi = k0 + i
+            sens = {s: per_sensor[s][wi] for s in per_sensor if wi in per_sensor[s]}
+            if not sens:
+                continue
+            out.append(
+                Window(
+                    index=wi,
+                    t0_ns=int(edges[i]),
+                    t1_ns=int(edges[i + 1]),
+                    sensors=sens,
+                    contiguous={s: contig[s].get(wi, False) for s in sens},
+                )
+            )
+        return out
+
+
+def _slice(b: ImuSamples, i: int, j: int) -> ImuSamples:
+    return ImuSamples(
+        name=b.name,
+        t_ns=b.t_ns[i:j],
+        raw_accel=b.raw_accel[i:j],
+        raw_gyro=b.raw_gyro[i:j],
+        accel_lsb=b.accel_lsb,
+        gyro_lsb=b.gyro_lsb,
+        temperature=b.temperature[i:j],
+        drain_t_ns=b.drain_t_ns,
+        overflow=b.overflow,
+    )
