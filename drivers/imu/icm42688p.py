@@ -194,8 +194,7 @@ class Icm42688p(FifoImu):
             MAP["PWR_MGMT0"].encode(GYRO_MODE=regs.GYRO_MODE_LN, ACCEL_MODE=regs.ACCEL_MODE_LN),
         )
         self._sleep(STARTUP_WAIT_S)
-        self._flush_fifo()
-        self._read("INT_STATUS")  # clear flags raised during start-up
+        self._restart_fifo()  # drops the start-up packets
 
     def _program_aaf(self, bandwidth_hz: int) -> None:
         delt = regs.AAF_BANDWIDTHS.by_value(bandwidth_hz).code
@@ -221,8 +220,11 @@ class Icm42688p(FifoImu):
         )
         self._select_bank(0)
 
-    def _flush_fifo(self) -> None:
+    def _restart_fifo(self) -> None:
+        """Flush the FIFO and clear INT_STATUS: a full FIFO keeps setting FIFO_FULL_INT
+        until the flush, which must not be taken for a new overflow."""
         self._write("SIGNAL_PATH_RESET", MAP["SIGNAL_PATH_RESET"].encode(FIFO_FLUSH=1))
+        self._read("INT_STATUS")
 
     def _sleep_chip(self) -> None:
         # gyro and accel off (the datasheet wants the gyro on >= 45 ms before; a
@@ -257,7 +259,7 @@ class Icm42688p(FifoImu):
         if full:
             self.overflows += 1
         if full or malformed:
-            self._flush_fifo()
+            self._restart_fifo()
         return self._block(packets, overflow=full, fifo_reset=full or malformed, t_ns=t_ns)
 
     def _read_fifo(self, nbytes: int) -> bytes:

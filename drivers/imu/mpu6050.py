@@ -120,12 +120,14 @@ class Mpu6050(FifoImu):
             MAP["FIFO_EN"].encode(XG_FIFO_EN=1, YG_FIFO_EN=1, ZG_FIFO_EN=1, ACCEL_FIFO_EN=1),
         )
         self._sleep(STARTUP_WAIT_S)
-        self._reset_fifo()
-        self._read("INT_STATUS")  # clear stale flags
+        self._restart_fifo()
 
-    def _reset_fifo(self) -> None:
+    def _restart_fifo(self) -> None:
+        """Empty the FIFO and clear INT_STATUS: a full FIFO keeps overflowing (and setting
+        FIFO_OFLOW_INT) until the reset, which must not be taken for a new overflow."""
         self._write("USER_CTRL", MAP["USER_CTRL"].encode(FIFO_RESET=1))  # FIFO_EN must be 0
         self._write("USER_CTRL", MAP["USER_CTRL"].encode(FIFO_EN=1))
+        self._read("INT_STATUS")
 
     def _sleep_chip(self) -> None:
         self._write("USER_CTRL", 0x00)
@@ -151,7 +153,7 @@ class Mpu6050(FifoImu):
         overflow = overflow or count >= self.FIFO_BYTES
         if overflow:
             self.overflows += 1
-            self._reset_fifo()
+            self._restart_fifo()
             return ImuBlock.empty(
                 self.accel_lsb,
                 self.gyro_lsb,
@@ -164,7 +166,7 @@ class Mpu6050(FifoImu):
         retries_before = self.bus_retries
         data = self._read_fifo(nbytes)
         if self.bus_retries != retries_before:
-            self._reset_fifo()
+            self._restart_fifo()
             return ImuBlock.empty(
                 self.accel_lsb, self.gyro_lsb, with_timestamp=False, fifo_reset=True, t_ns=t_ns
             )
