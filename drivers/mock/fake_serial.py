@@ -28,7 +28,7 @@ POLL_NS = 100_000
 Exchange = tuple[bytes, bytes | None]
 
 
-class ScriptMismatch(AssertionError):
+class ScriptMismatchError(AssertionError):
     """The driver sent something other than the script says."""
 
 
@@ -42,7 +42,7 @@ class ScriptedSerial:
         self.is_open = True
         self.timeout = 0
         self.index = 0
-        self.failure: ScriptMismatch | None = None
+        self.failure: ScriptMismatchError | None = None
         self._rx = bytearray()
 
     def _check(self) -> None:
@@ -62,14 +62,14 @@ class ScriptedSerial:
         self._check()
         data = bytes(data)
         if self.index >= len(self.exchanges):
-            self.failure = ScriptMismatch(
+            self.failure = ScriptMismatchError(
                 f"unexpected write #{self.index + 1} (script has {len(self.exchanges)}): "
                 f"{hexbytes(data)}"
             )
             raise self.failure
         expected, answer = self.exchanges[self.index]
         if data != expected:
-            self.failure = ScriptMismatch(
+            self.failure = ScriptMismatchError(
                 f"write #{self.index + 1} differs:\n  expected {hexbytes(expected)}\n"
                 f"  sent     {hexbytes(data)}"
             )
@@ -134,7 +134,7 @@ class ScriptedPortHandler(PortHandler):
         left = self.exchanges if self.script is None else self.script.remaining
         if left:
             lines = "; ".join(hexbytes(w) for w, _ in left)
-            raise ScriptMismatch(f"{len(left)} expected exchange(s) never happened: {lines}")
+            raise ScriptMismatchError(f"{len(left)} expected exchange(s) never happened: {lines}")
 
 
 @contextmanager
