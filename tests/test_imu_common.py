@@ -175,7 +175,9 @@ def test_two_chips_share_one_bus() -> None:
     clock.advance_ns(20_000_000)
     a, b = icm.read_block(), mpu.read_block()
     assert a.n >= 20 and b.n >= 20 and not (a.overflow or b.overflow)
-    assert np.allclose(a.accel, [0, 0, G0], atol=2e-3) and np.allclose(b.accel, [0, G0, 0], atol=2e-3)
+    assert np.allclose(a.accel, [0, 0, G0], atol=2e-3) and np.allclose(
+        b.accel, [0, G0, 0], atol=2e-3
+    )
 
 
 @pytest.mark.parametrize("chip", CHIPS)

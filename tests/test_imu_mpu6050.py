@@ -78,9 +78,7 @@ def test_connect_on_the_emulated_chip_makes_the_same_transactions() -> None:
     imu.connect()
     got = [(op.kind[0], op.address, op.register, op.data) for op in bus.log]
     want = [(k, a, r, bytes(d)) for k, a, r, d in CONNECT]
-    assert [g if g[0] == "w" else g[:3] for g in got] == [
-        w if w[0] == "w" else w[:3] for w in want
-    ]
+    assert [g if g[0] == "w" else g[:3] for g in got] == [w if w[0] == "w" else w[:3] for w in want]
 
 
 @pytest.mark.parametrize(
