@@ -787,7 +787,8 @@ class Turntable:
         lost = False
         try:
             if self.torque_enabled():
-                self._bring_to_rest(report, timeout_s)
+                self._command_rest(report)
+            self._wait_for_rest(report, timeout_s)
         except (TurntableError, *_PORT_FAILURES) as exc:
             report.failures.append(f"bringing the plate to rest: {exc}")
             lost = isinstance(exc, PortLostError)
@@ -799,7 +800,8 @@ class Turntable:
             log.warning("stop: %s", failure)
         return report
 
-    def _bring_to_rest(self, report: StopReport, timeout_s: float) -> None:
+    def _command_rest(self, report: StopReport) -> None:
+        """With torque on: a goal that stops the plate the way its profile allows."""
         mode = self._read_mode()
         if mode == OperatingMode.VELOCITY:
             try:
@@ -819,13 +821,15 @@ class Turntable:
                 report.actions.append(f"hold refused ({exc})")
         else:
             report.actions.append(f"{mode.name.lower()} mode: torque off only")
-            return
+
+    def _wait_for_rest(self, report: StopReport, timeout_s: float) -> None:
+        """Poll until the plate is still (with torque off, the gearbox brakes it)."""
         try:
             report.final_state = self.wait_until_stopped(timeout_s)
             report.actions.append("plate at rest")
-        except TurntableError as exc:
-            if isinstance(exc, (PortLostError, CommError)):
-                raise
+        except (PortError, CommError):
+            raise
+        except TurntableError:
             report.failures.append(f"plate still moving after {timeout_s:g} s; torque off anyway")
 
     def _torque_off(self, report: StopReport) -> None:
