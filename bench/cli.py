@@ -29,9 +29,12 @@ class BenchGroup(click.Group):
     """Turns the project's own error types into one-line messages."""
 
     def invoke(self, ctx: click.Context):  # type: ignore[override]
+        from recordings.reader import NotARecordingError
+        from recordings.writer import RecordingError
+
         try:
             return super().invoke(ctx)
-        except ConfigError as e:
+        except (ConfigError, RecordingError, NotARecordingError) as e:
             raise UserError(str(e)) from None
 
 
@@ -86,18 +89,189 @@ def config_check(config: Path | None) -> None:
         )
 
 
+def parse_duration(text: str) -> float:
+    """'90', '90s', '10m', '1h', '1h30m' -> seconds."""
+    import re
+
+    t = text.strip().lower()
+    if re.fullmatch(r"\d+(\.\d+)?", t):
+        return float(t)
+    parts = re.findall(r"(\d+(?:\.\d+)?)(h|m|s)", t)
+    if not parts or "".join(a + b for a, b in parts) != t:
+        raise UserError(f"--duration {text!r}: expected seconds or a value like 90s, 10m, 1h30m")
+    return sum(float(a) * {"h": 3600, "m": 60, "s": 1}[b] for a, b in parts)
+
+
+class _Live:
+    """The live line: elapsed, samples, drops, plate angle; a bar when on a terminal."""
+
+    def __init__(self, quiet: bool) -> None:
+        import time
+
+        self.quiet = quiet
+        self.tty = sys.stderr.isatty()
+        self.last_wall = 0.0
+        self.last_pct = -10
+        self._time = time.monotonic
+
+    def __call__(self, st) -> None:
+        if self.quiet:
+            return
+        pct = 100.0 * st.elapsed_s / st.duration_s if st.duration_s else 100.0
+        now = self._time()
+        samples = ", ".join(f"{k} {v}" for k, v in st.samples.items())
+        bar_n = int(pct / 5)
+        line = (
+            f"[{'#' * bar_n}{'.' * (20 - bar_n)}] {st.elapsed_s:7.1f}/{st.duration_s:.0f} s"
+            f"  samples: {samples}  drops {st.drops}  plate {st.angle_deg:9.1f} deg"
+            f" {st.rate_rpm:+6.2f} rpm"
+        )
+        if self.tty:
+            if now - self.last_wall >= 0.2:
+                click.echo("\r" + line, nl=False, err=True)
+                self.last_wall = now
+        elif pct - self.last_pct >= 10:
+            click.echo(line, err=True)
+            self.last_pct = pct
+
+    def done(self) -> None:
+        if self.tty and not self.quiet:
+            click.echo("", err=True)
+
+
+@main.command("profiles")
+def profiles_cmd() -> None:
+    """List the built-in rotation profiles, their parameters and defaults."""
+    from bench.profiles import COMMON, KINDS
+
+    click.echo("Built-in profiles (use --profile NAME or NAME:key=value,key=value,")
+    click.echo("or a TOML file of [[segment]] tables; see bench/profiles.py):\n")
+    for kind, params in KINDS.items():
+        default = " (default)" if kind == "carousel" else ""
+        click.echo(f"{kind}{default}")
+        for key, (dflt, lo, hi, unit, meaning) in {**params, **COMMON}.items():
+            d = (
+                "session's"
+                if dflt is None and key == "duration_s"
+                else ("turntable limit" if dflt is None else dflt)
+            )
+            click.echo(f"    {key:16s} {meaning}; default {d}; {lo:g} to {hi:g} {unit}")
+
+
+@main.command("run")
+@click.argument("config", type=click.Path(path_type=Path), required=False)
+@click.option("--sim", is_flag=True, help="run on the simulated bench (no hardware)")
+@click.option("--profile", help="built-in profile (NAME or NAME:k=v,...) or a profile .toml")
+@click.option("--duration", help="session length: seconds, or 90s, 10m, 1h")
+@click.option("--out", type=click.Path(path_type=Path), help="output .mcap file")
+@click.option("--seed", type=int, help="simulation seed (overrides the config's)")
+@click.option("--realtime", is_flag=True, help="pace a simulated session at wall-clock speed")
+@click.option("--force", is_flag=True, help="replace an existing output file")
+@click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
+@click.option("--no-estimate", is_flag=True, help="record only, no live estimator")
+@click.option("--quiet", "-q", is_flag=True, help="no live line")
+def run_cmd(
+    config, sim, profile, duration, out, seed, realtime, force, calibration, no_estimate, quiet
+) -> None:
+    """Run a calibration session: turn the plate through a profile, record to MCAP.
+
+    With no CONFIG and --sim it runs the built-in simulated bench.
+    """
+    from bench.run import plan_session, run_session
+
+    if config is None and not sim:
+        raise UserError("give a bench CONFIG file, or --sim for the built-in simulated bench")
+    cfg = load_config(config)
+    if calibration is not None and calibration.exists() and not force:
+        raise UserError(f"{calibration}: already exists; use --force to replace it")
+    plan = plan_session(
+        cfg,
+        profile=profile,
+        duration_s=parse_duration(duration) if duration else None,
+        out=out,
+        seed=seed,
+        sim=sim,
+        realtime=realtime,
+        force=force,
+    )
+    where = "simulated bench" if plan.sim else f"{cfg.turntable.port}"
+    click.echo(
+        f"session: {plan.profile.name} for {plan.duration_s:g} s on the {where} -> {plan.out}"
+    )
+    live = _Live(quiet)
+    result, est = run_session(plan, estimate=not no_estimate, on_status=live)
+    live.done()
+    click.echo(f"stop: {result.stop_reason}")
+    for name, st in result.imu.items():
+        click.echo(
+            f"  {name}: {st.samples} samples, {st.gaps} gaps, {st.overflows} overflows, "
+            f"{st.rate_hz:.3f} Hz (fitted ODR {st.odr_hz:.3f} Hz)"
+        )
+    click.echo(
+        f"  turntable: {result.turntable_reads} reads, {result.commands} commands, "
+        f"{result.comm_retries} retries; final angle {result.final_angle_deg:.1f} deg"
+    )
+    click.echo(f"  duration {result.elapsed_s:.2f} s of session time in {result.wall_s:.2f} s")
+    click.echo(f"  file: {plan.out}")
+    if est is not None:
+        click.echo("")
+        click.echo(est.table())
+        if calibration is not None:
+            calibration.write_text(est.calibration_toml(), encoding="utf-8")
+            click.echo(f"calibration: {calibration}")
+    if not result.ok:
+        raise click.exceptions.Exit(EXIT_FAULT)
+
+
+@main.command("info")
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="machine-readable output")
+def info_cmd(file: Path, as_json: bool) -> None:
+    """Summarise a session file (also an unfinished one)."""
+    import json
+
+    from recordings.info import human, info
+
+    s = info(file)
+    click.echo(json.dumps(s, indent=2) if as_json else human(s))
+
+
+@main.command("replay")
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="machine-readable output (SI units)")
+@click.option("--model", type=click.Choice(["two-sensor", "single-sensor"]), default="two-sensor")
+@click.option("--base", type=click.Choice(["still", "moving"]), default="still")
+@click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
+@click.option("--force", is_flag=True, help="replace an existing calibration file")
+def replay_cmd(file: Path, as_json: bool, model: str, base: str, calibration, force) -> None:
+    """Estimate the biases from a recording (the live estimator, fed from the file)."""
+    import json
+
+    from estimator.replay import replay
+
+    if calibration is not None and calibration.exists() and not force:
+        raise UserError(f"{calibration}: already exists; use --force to replace it")
+    res = replay(file, model=model, base=base)
+    click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table())
+    if calibration is not None:
+        calibration.write_text(res.calibration_toml(), encoding="utf-8")
+        if not as_json:
+            click.echo(f"calibration: {calibration}")
+
+
 def _register_optional() -> None:
     """Attach the command groups that live in their own modules."""
+    import importlib.util
+
+    if importlib.util.find_spec("bench.turntable_cli") is None:  # not built yet
+        return
     from bench import turntable_cli
 
     main.add_command(turntable_cli.turntable)
     main.add_command(turntable_cli.devices)
 
 
-try:
-    _register_optional()
-except ImportError as _e:  # pragma: no cover - only while a module is being written
-    _missing = _e
+_register_optional()
 
 
 def run() -> None:  # pragma: no cover - console entry point helper

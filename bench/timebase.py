@@ -7,8 +7,9 @@ latency) before the drain. The chip's oscillator is off by up to a few percent, 
 the period is fitted, not assumed:
 
 * the period is the least-squares slope of drain time against sample count over
-  the stream (running sums: O(1) per drain), once the span is long enough to beat
-  the drain jitter; until then, the nominal period;
+  the stream (running sums: O(1) per drain), from half a second on (the drain
+  jitter of about a sample period is then already below the oscillator's
+  percent-level error); until then, the nominal period;
 * the offset is the lower envelope: every drain time is an upper bound on the last
   sample's time (delays only ever add: bus latency, scheduling stalls), so the
   smallest residual over the recent drains is the best estimate of "sample taken".
@@ -21,12 +22,14 @@ from __future__ import annotations
 
 import numpy as np
 
-#: seconds of drains the lower envelope looks back over
-ENVELOPE_WINDOW_S = 30.0
+#: seconds of drains the lower envelope looks back over: long enough for the drain
+#: phase to have swept a whole sample period, short enough that a slope still being
+#: refined does not tilt it
+ENVELOPE_WINDOW_S = 5.0
 #: at most this many drains in the envelope window
 ENVELOPE_SLOTS = 2048
 #: the slope is trusted once the fit spans this many seconds
-MIN_FIT_SPAN_S = 5.0
+MIN_FIT_SPAN_S = 0.5
 
 
 class SampleClock:

@@ -56,7 +56,7 @@ class Recording:
     turntable: TurntableSamples | None = None
     events: list[dict[str, Any]] = field(default_factory=list)
     commands: list[dict[str, Any]] = field(default_factory=list)
-    estimate: EstimateTrack | None = None
+    estimates: dict[str, EstimateTrack] = field(default_factory=dict)  # by filter kind
     message_counts: dict[str, int] = field(default_factory=dict)
     file_size: int = 0
 
@@ -180,7 +180,7 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
     imu: dict[str, list[ImuSamples]] = {}
     tru: dict[str, list[TruthSamples]] = {}
     tt: list[dict[str, Any]] = []
-    est: list[dict[str, Any]] = []
+    est: dict[str, list[dict[str, Any]]] = {}
     for topic, d in iter_records(path, rec):
         if topic.startswith("/imu/"):
             imu.setdefault(topic[5:], []).append(_imu_block(topic[5:], d))
@@ -193,8 +193,8 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
             rec.events.append(d)
         elif topic == TOPIC_COMMANDS:
             rec.commands.append(d)
-        elif topic == TOPIC_ESTIMATE:
-            est.append(d)
+        elif topic.startswith(TOPIC_ESTIMATE + "/"):
+            est.setdefault(topic[len(TOPIC_ESTIMATE) + 1 :], []).append(d)
     rec.imu = {k: concat_imu(v) for k, v in imu.items()}
     for k, v in tru.items():
         rec.truth[k] = TruthSamples(
@@ -209,13 +209,13 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
         rec.turntable = TurntableSamples(
             **{f: np.concatenate([d[f] for d in tt]) for f in TurntableSamples.__dataclass_fields__}
         )
-    if est:
-        names = est[0]["state_names"].split(",")
+    for kind, ds in est.items():
+        names = ds[0]["state_names"].split(",")
         k = len(names)
-        rec.estimate = EstimateTrack(
-            t_ns=np.concatenate([d["t_ns"] for d in est]),
+        rec.estimates[kind] = EstimateTrack(
+            t_ns=np.concatenate([d["t_ns"] for d in ds]),
             names=names,
-            x=np.concatenate([d["x"] for d in est]).reshape(-1, k),
-            sigma=np.concatenate([d["sigma"] for d in est]).reshape(-1, k),
+            x=np.concatenate([d["x"] for d in ds]).reshape(-1, k),
+            sigma=np.concatenate([d["sigma"] for d in ds]).reshape(-1, k),
         )
     return rec

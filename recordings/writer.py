@@ -180,8 +180,9 @@ class SessionRecorder:
         data = TRUTH_BLOCK.encode({f: getattr(b, f) for f in _TRUTH_FIELDS})
         self._put(ch, int(b.t_ns[-1]), int(b.t_ns[0]), data)
 
-    def estimate(self, t_ns, state_names: list[str], x, sigma) -> None:
-        ch = self._cdr_channel(TOPIC_ESTIMATE, ESTIMATE_BLOCK)
+    def estimate(self, kind: str, t_ns, state_names: list[str], x, sigma) -> None:
+        """The live estimator's state (``kind``: accel or gyro filter) at times t_ns."""
+        ch = self._cdr_channel(f"{TOPIC_ESTIMATE}/{kind}", ESTIMATE_BLOCK)
         data = ESTIMATE_BLOCK.encode(
             {"t_ns": t_ns, "state_names": ",".join(state_names), "x": x, "sigma": sigma}
         )

@@ -1,0 +1,199 @@
+"""The bench's devices, real or simulated, behind one object the scheduler owns.
+
+``open_bench(cfg, sim=...)`` builds every driver (no I/O yet: settings are checked
+here, before anything moves) on either the real transports (``smbus2.SMBus`` on
+``/dev/i2c-N``, a dynamixel-sdk ``PortHandler`` on the configured port) or the
+simulated ones: the fake I2C bus with register-level chip emulations and the
+Protocol 2.0 servo emulator, both backed by one seeded :class:`World` on one clock.
+The driver code is the same in both cases.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from bench.config import BenchConfig, ConfigError
+from bench.profiles import Command
+from drivers.imu import CHIPS, FifoImu, settings_from
+from drivers.mock.clock import Clock, VirtualClock, WallClock
+from drivers.turntable.control_table import OperatingMode
+from drivers.turntable.driver import Turntable
+from drivers.turntable.state import TurntableState
+from recordings.blocks import TurntableSamples
+
+
+@dataclass
+class BenchDevices:
+    cfg: BenchConfig
+    clock: Clock
+    imus: dict[str, FifoImu]
+    turntable: Turntable
+    world: Any = None  # drivers.mock.world.World in simulation
+    buses: dict[int, Any] = field(default_factory=dict)
+    _mode: str | None = None
+    connected: bool = False
+
+    @property
+    def simulated(self) -> bool:
+        return self.world is not None
+
+    @property
+    def max_accel(self) -> float:
+        return self.cfg.turntable.max_accel
+
+    def connect(self) -> None:
+        """Connect every device; the plate ends up in velocity mode, at rest, torque on."""
+        tt = self.cfg.turntable
+        self.turntable.connect(tt.baud, watchdog_s=tt.watchdog_ms / 1000.0)
+        self.connected = True
+        for imu in self.imus.values():
+            imu.connect()
+        self._enter("velocity")
+        self.turntable.set_goal_velocity(0.0)
+
+    def _enter(self, mode: str) -> None:
+        """Change the operating mode (torque must be off for that: stop first)."""
+        if self._mode == mode:
+            return
+        t = self.turntable
+        if t.torque_enabled():
+            t.stop()
+        t.set_mode(
+            OperatingMode.VELOCITY if mode == "velocity" else OperatingMode.EXTENDED_POSITION
+        )
+        t.set_torque(True)
+        self._mode = mode
+
+    def command(self, c: Command) -> None:
+        t = self.turntable
+        if c.kind == "velocity":
+            self._enter("velocity")
+            t.set_profile(c.accel)
+            t.set_goal_velocity(c.rate)
+        else:
+            self._enter("position")
+            t.set_profile(c.accel, c.rate)
+            t.set_goal_position(c.angle)
+
+    def read_turntable(self) -> TurntableState:
+        return self.turntable.read_state()
+
+    @staticmethod
+    def turntable_block(rows: list[TurntableState]) -> TurntableSamples:
+        cur = [r.current_a if r.current_a is not None else math.nan for r in rows]
+        return TurntableSamples(
+            t_ns=np.array([r.t_ns for r in rows], dtype=np.int64),
+            latency_ns=np.array([r.window_ns for r in rows], dtype=np.int32),
+            position=np.array([r.position_counts for r in rows], dtype=np.int32),
+            angle=np.array([r.angle_rad for r in rows], dtype=np.float64),
+            velocity=np.array([r.velocity_rad_s for r in rows], dtype=np.float32),
+            current=np.array(cur, dtype=np.float32),
+            voltage=np.array([r.input_voltage_v for r in rows], dtype=np.float32),
+            temperature=np.array([r.temperature_c for r in rows], dtype=np.float32),
+            hardware_error=np.array([r.hardware_error_bits for r in rows], dtype=np.uint8),
+        )
+
+    def pop_truth(self, name: str):
+        if self.world is None:
+            return None
+        return self.world.imus[name].pop_truth()
+
+    def comm_retries(self) -> int:
+        return int(self.turntable.comm_retries) + sum(imu.bus_retries for imu in self.imus.values())
+
+    def stop_and_close(self) -> list[str]:
+        """Plate to rest, torque off, chips asleep, ports closed. Never raises."""
+        problems: list[str] = []
+        try:
+            report = self.turntable.close()  # stop() then close the port
+            problems += list(getattr(report, "failures", []))
+        except Exception as e:  # pragma: no cover - close() promises not to raise
+            problems.append(f"turntable: {e}")
+        for name, imu in self.imus.items():
+            try:
+                imu.close()
+            except Exception as e:
+                problems.append(f"{name}: {e}")
+        for n, bus in self.buses.items():
+            try:
+                bus.close()
+            except Exception as e:
+                problems.append(f"/dev/i2c-{n}: {e}")
+        return problems
+
+
+def _imu_settings(cfg: BenchConfig) -> dict[str, Any]:
+    """Each IMU's driver settings, checked now (before anything moves)."""
+    out = {}
+    for i, imu in enumerate(cfg.imus):
+        cls = CHIPS[imu.chip]
+        raw = {
+            "odr_hz": imu.odr_hz,
+            "accel_range_g": imu.accel_range_g,
+            "gyro_range_dps": imu.gyro_range_dps,
+        }
+        try:
+            out[imu.name] = settings_from(cls.SETTINGS, raw)
+        except (ValueError, TypeError) as e:
+            raise ConfigError(f"{cfg.source}: imu[{i}] ({imu.chip}): {e}") from None
+    return out
+
+
+def open_bench(cfg: BenchConfig, *, sim: bool, realtime: bool = False) -> BenchDevices:
+    """Build the devices of ``cfg`` (simulated when ``sim`` or the port is "sim")."""
+    settings = _imu_settings(cfg)
+    tt = cfg.turntable
+    if sim or tt.simulated:
+        from drivers.mock.fake_i2c import FakeSMBus
+        from drivers.mock.fake_icm42688 import FakeIcm42688p
+        from drivers.mock.fake_mpu6050 import FakeMpu6050
+        from drivers.mock.servo_port import simulated_turntable_port
+        from drivers.mock.world import World
+
+        clock: Clock = WallClock() if realtime else VirtualClock()
+        world = World(cfg, clock)
+        fakes = {"ICM-42688-P": FakeIcm42688p, "MPU-6050": FakeMpu6050}
+        buses: dict[int, Any] = {}
+        for imu in cfg.imus:
+            bus = buses.setdefault(imu.bus, FakeSMBus(imu.bus, clock))
+            bus.attach(imu.address, fakes[imu.chip](world.imus[imu.name], clock))
+        port = simulated_turntable_port(
+            world.plate, clock, model=tt.model, servo_id=tt.servo_id, baud=tt.baud
+        )
+    else:
+        from dynamixel_sdk import PortHandler
+        from smbus2 import SMBus
+
+        clock = WallClock()
+        world = None
+        buses = {}
+        for imu in cfg.imus:
+            if imu.bus not in buses:
+                try:
+                    buses[imu.bus] = SMBus(imu.bus)
+                except OSError as e:
+                    for b in buses.values():
+                        b.close()
+                    raise ConfigError(
+                        f"{cfg.source}: imu {imu.name}: cannot open /dev/i2c-{imu.bus} "
+                        f"({e.strerror}); is I2C enabled and are you in group i2c?"
+                    ) from None
+        port = PortHandler(tt.port)
+    imus = {
+        imu.name: CHIPS[imu.chip](
+            buses[imu.bus],
+            imu.address,
+            settings[imu.name],
+            clock=clock,
+            bus_name=getattr(buses[imu.bus], "name", f"/dev/i2c-{imu.bus}"),
+        )
+        for imu in cfg.imus
+    }
+    turntable = Turntable(port, tt.servo_id, tt.model, clock=clock)
+    return BenchDevices(
+        cfg=cfg, clock=clock, imus=imus, turntable=turntable, world=world, buses=buses
+    )

@@ -1,0 +1,226 @@
+"""One calibration session, start to finish: check, record, estimate, summarise.
+
+Everything that can be refused is refused before anything moves: the config, the
+profile against the turntable's limits, the output path, the driver settings.
+Then the scheduler runs with the recorder and the live estimator subscribed; every
+way out stops the plate, and the file is closed with a stop record.
+"""
+
+from __future__ import annotations
+
+import getpass
+import json
+import platform
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from datetime import UTC, datetime
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import Any
+
+from bench.config import BenchConfig
+from bench.devices import open_bench
+from bench.profiles import Profile, check_limits, resolve_profile
+from bench.session import Session, SessionResult, SessionSettings, Status
+from drivers.specs import CHIP_SPECS
+from estimator.filter import BiasEstimator
+from estimator.report import EstimateResult, result_from
+from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
+from recordings.schemas import FORMAT_VERSION
+from recordings.writer import SessionRecorder, check_output_path
+
+
+def software_version() -> str:
+    try:
+        return importlib_metadata.version("modbench")
+    except importlib_metadata.PackageNotFoundError:  # pragma: no cover - source tree
+        return "unknown"
+
+
+@dataclass
+class RunPlan:
+    cfg: BenchConfig
+    profile: Profile
+    duration_s: float
+    out: Path
+    sim: bool
+    realtime: bool
+    force: bool
+
+
+def plan_session(
+    cfg: BenchConfig,
+    *,
+    profile: str | None,
+    duration_s: float | None,
+    out: str | Path | None,
+    seed: int | None,
+    sim: bool,
+    realtime: bool,
+    force: bool,
+) -> RunPlan:
+    """Resolve and check everything; raises ConfigError/RecordingError, moves nothing."""
+    if seed is not None:
+        cfg = replace(cfg, simulation=replace(cfg.simulation, seed=seed))
+    prof = resolve_profile(profile or cfg.session.profile)
+    dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
+    where = prof.source if prof.source != "<built-in>" else cfg.source
+    check_limits(prof, dur, cfg.turntable, where)
+    if out is None:
+        stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+        folder = Path(cfg.session.output_dir)
+        folder.mkdir(parents=True, exist_ok=True)
+        out = folder / f"{stamp}-{prof.name.split(':')[0]}.mcap"
+    path = check_output_path(out, force)
+    return RunPlan(cfg, prof, dur, path, sim or cfg.turntable.simulated, realtime, force)
+
+
+def _metadata(plan: RunPlan, clock_kind: str, world: Any) -> dict[str, dict[str, Any]]:
+    cfg = plan.cfg
+    meta: dict[str, dict[str, Any]] = {
+        "session": {
+            "format": FORMAT_VERSION,
+            "software": f"modbench {software_version()}",
+            "started_utc": datetime.now(UTC).isoformat(timespec="milliseconds"),
+            "wall_time_ns": str(time.time_ns()),
+            "clock": clock_kind,
+            "profile": plan.profile.name,
+            "profile_segments": plan.profile.describe(),
+            "duration_s": plan.duration_s,
+            "simulated": plan.sim,
+            "seed": cfg.simulation.seed if plan.sim else None,
+            "config_source": cfg.source,
+            "config": cfg.raw,
+            "host": socket.gethostname(),
+            "user": getpass.getuser() if hasattr(getpass, "getuser") else "",
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+        },
+        "site": {
+            "name": cfg.site.name,
+            "latitude_deg": cfg.site.latitude_deg,
+            "height_m": cfg.site.height_m,
+            "gravity_mps2": cfg.site.gravity_mps2,
+            "base_axis": cfg.base.axis,
+            "base_motion": cfg.base.motion,
+        },
+        "sensors": {
+            imu.name: {
+                "role": imu.role,
+                "chip": imu.chip,
+                "bus": imu.bus,
+                "address": imu.address,
+                "odr_hz": imu.odr_hz,
+                "accel_range_g": imu.accel_range_g,
+                "gyro_range_dps": imu.gyro_range_dps,
+                "mount": imu.mount,
+                "lever_arm_m": imu.lever_arm_m,
+                "spec": CHIP_SPECS[imu.chip].__dict__,
+            }
+            for imu in cfg.imus
+        },
+    }
+    if world is not None:
+        from drivers.mock.world import describe_truth_constants
+
+        meta["truth"] = describe_truth_constants(world)
+    return meta
+
+
+def run_session(
+    plan: RunPlan,
+    *,
+    estimate: bool = True,
+    on_status: Callable[[Status], None] | None = None,
+    on_event: Callable[[int, str, str, dict], None] | None = None,
+    extra_subscribers: list[Callable[[Any], None]] | None = None,
+) -> tuple[SessionResult, EstimateResult | None]:
+    """Run a planned session: record it, estimate live, close the file with its reason."""
+    devices = open_bench(plan.cfg, sim=plan.sim, realtime=plan.realtime)
+    recorder = SessionRecorder(plan.out, force=plan.force)
+    try:
+        clock_kind = (
+            "virtual (simulated, ns)"
+            if plan.sim and not plan.realtime
+            else "host monotonic (time.monotonic_ns)"
+        )
+        for name, data in _metadata(plan, clock_kind, devices.world).items():
+            recorder.metadata(name, data)
+
+        def on_estimate(kind: str, t_ns: int, names: list[str], x, sigma) -> None:
+            recorder.estimate(kind, [t_ns], names, x, sigma)
+
+        estimator = BiasEstimator(plan.cfg, on_estimate=on_estimate) if estimate else None
+        truth_last: dict[str, TruthSamples] = {}
+
+        def record(block: Any) -> None:
+            if isinstance(block, ImuSamples):
+                recorder.imu(block)
+            elif isinstance(block, TurntableSamples):
+                recorder.turntable(block)
+            elif isinstance(block, TruthSamples):
+                recorder.truth(block)
+                truth_last[block.name] = block
+
+        def event(t_ns: int, kind: str, message: str, data: dict) -> None:
+            recorder.event(t_ns, kind, message, data)
+            if on_event:
+                on_event(t_ns, kind, message, data)
+
+        subs: list[Callable[[Any], None]] = [record]
+        if estimator is not None:
+            subs.append(estimator)
+        subs += extra_subscribers or []
+        settings = SessionSettings(duration_s=plan.duration_s, profile=plan.profile)
+        session = Session(devices, settings, subs, on_status=on_status, on_event=event)
+        result = session.run()
+        est_result = None
+        if estimator is not None and result.ok:
+            estimator.finish()
+            truth = truth_at_end(plan.cfg, truth_last)
+            est_result = result_from(estimator, truth, session=str(plan.out))
+            recorder.metadata("estimate", est_result.to_json())
+        summary = summary_of(result)
+    except BaseException:
+        recorder.close("fault: the session could not start", devices.clock.now_ns())
+        raise
+    recorder.close(result.stop_reason, devices.clock.now_ns(), summary)
+    return result, est_result
+
+
+def truth_at_end(cfg: BenchConfig, last: dict[str, TruthSamples]) -> dict[str, dict[str, Any]]:
+    """Each sensor's true bias at its last truth sample, by role."""
+    out = {}
+    for imu in cfg.imus:
+        t = last.get(imu.name)
+        if t is not None and t.n:
+            out[imu.role] = {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
+    return out
+
+
+def summary_of(r: SessionResult) -> dict[str, Any]:
+    return {
+        "elapsed_s": round(r.elapsed_s, 6),
+        "wall_s": round(r.wall_s, 3),
+        "imu": {
+            n: {
+                "samples": s.samples,
+                "gaps": s.gaps,
+                "overflows": s.overflows,
+                "rate_hz": round(s.rate_hz, 4),
+                "fitted_odr_hz": round(s.odr_hz, 4),
+            }
+            for n, s in r.imu.items()
+        },
+        "turntable_reads": r.turntable_reads,
+        "commands": r.commands,
+        "comm_retries": r.comm_retries,
+        "final_angle_deg": round(r.final_angle_deg, 3),
+        "fault": r.fault,
+    }
+
+
+def dumps(obj: Any) -> str:
+    return json.dumps(obj, indent=2, sort_keys=False, default=str)

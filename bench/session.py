@@ -1,0 +1,344 @@
+"""The scheduler: one engine that runs a session.
+
+It owns every bus (one owner per bus), and in one loop on one clock it:
+
+* sends the profile's commands to the turntable when they fall due;
+* reads the turntable state at ``turntable_hz`` (>= 100 Hz), each read stamped
+  with its bus transaction;
+* drains each IMU's FIFO every ``drain_s`` and stamps every sample
+  (``bench.timebase``: drain time, sample count and a fitted ODR);
+* hands the blocks to its subscribers: the recorder, the live estimator, a display.
+
+With simulated devices the clock is virtual: the loop runs as fast as the Python
+stack allows and the same seed gives the same session. ``realtime`` paces it on
+the wall clock instead.
+
+Every way out (the end, Ctrl-C, SIGTERM, an exception, a lost device) goes through
+one ``finally``: the plate is stopped with torque off, then the recording is
+closed with a stop record saying why.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from bench.devices import BenchDevices
+from bench.profiles import Command, Profile
+from bench.timebase import SampleClock
+from recordings.blocks import ImuSamples, TruthSamples
+
+Subscriber = Callable[[Any], None]
+
+
+class SessionInterrupted(Exception):
+    """The session was asked to stop (signal or Ctrl-C)."""
+
+
+class DeviceFault(Exception):
+    """A device failed during the session; the plate was stopped."""
+
+
+@dataclass
+class SessionSettings:
+    duration_s: float
+    profile: Profile
+    # FIFO drain period: well inside the FIFO's capacity (ICM-42688-P: 128 samples),
+    # and short enough that one drain (~7 ms of I2C at 400 kHz) leaves room for the
+    # turntable reads between drains
+    drain_s: float = 0.02
+    turntable_hz: float = 100.0
+    turntable_block_s: float = 0.1  # turntable reads are batched into blocks this long
+    truth_every: int = 10  # simulated truth: every Nth sample (1 kHz -> 100 Hz)
+    status_every_s: float = 1.0  # how often the status callback is called (session time)
+
+
+@dataclass
+class ImuStats:
+    samples: int = 0
+    blocks: int = 0
+    overflows: int = 0
+    gaps: int = 0  # discontinuities in the reconstructed sample times
+    first_t_ns: int | None = None
+    last_t_ns: int | None = None
+    odr_hz: float = 0.0
+
+    @property
+    def rate_hz(self) -> float:
+        if self.first_t_ns is None or self.last_t_ns is None or self.samples < 2:
+            return 0.0
+        return (self.samples - 1) / ((self.last_t_ns - self.first_t_ns) * 1e-9)
+
+
+@dataclass
+class SessionResult:
+    stop_reason: str
+    ok: bool
+    elapsed_s: float  # session time
+    wall_s: float
+    imu: dict[str, ImuStats] = field(default_factory=dict)
+    turntable_reads: int = 0
+    commands: int = 0
+    comm_retries: int = 0
+    final_angle_deg: float = 0.0
+    fault: str | None = None
+
+
+@dataclass
+class Status:
+    """What a live display shows, once a second of session time."""
+
+    elapsed_s: float
+    duration_s: float
+    samples: dict[str, int]
+    drops: int
+    angle_deg: float
+    rate_rpm: float
+
+
+class Session:
+    """Runs one profile on one set of devices, feeding the subscribers."""
+
+    def __init__(
+        self,
+        devices: BenchDevices,
+        settings: SessionSettings,
+        subscribers: list[Subscriber] | None = None,
+        on_status: Callable[[Status], None] | None = None,
+        on_event: Callable[[int, str, str, dict], None] | None = None,
+    ) -> None:
+        self.dev = devices
+        self.s = settings
+        self.subscribers = list(subscribers or [])
+        self.on_status = on_status
+        self.on_event = on_event
+        self.clock = devices.clock
+        self.stats = {name: ImuStats() for name in devices.imus}
+        self._clocks = {name: SampleClock(imu.nominal_odr_hz) for name, imu in devices.imus.items()}
+        self._truth_phase = {name: 0 for name in devices.imus}
+        self._tt_rows: list[Any] = []
+        self._tt_reads = 0
+        self._commands = 0
+        self._last_angle = 0.0
+        self._last_rate = 0.0
+        self._stop_requested: str | None = None
+
+    # -- plumbing --------------------------------------------------------------------
+    def _publish(self, block: Any) -> None:
+        for sub in self.subscribers:
+            sub(block)
+
+    def _event(self, kind: str, message: str, data: dict | None = None) -> None:
+        if self.on_event:
+            self.on_event(self.clock.now_ns(), kind, message, data or {})
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        raise SessionInterrupted(signal.Signals(signum).name)
+
+    # -- the loop ----------------------------------------------------------------------
+    def run(self) -> SessionResult:
+        wall0 = time.perf_counter()
+        old_term = None
+        try:
+            old_term = signal.signal(signal.SIGTERM, self._on_signal)
+        except ValueError:  # not the main thread: the caller handles signals
+            old_term = None
+        reason, fault, ok = "completed", None, True
+        t_start = self.clock.now_ns()
+        try:
+            t_start = self._start()
+            self._loop(t_start)
+        except (KeyboardInterrupt, SessionInterrupted) as e:
+            name = str(e) or "SIGINT"
+            reason, ok = f"interrupted ({name if name != 'SIGINT' else 'Ctrl-C'})", False
+        except Exception as e:  # a device or the code failed: stop safely, say why
+            reason, ok, fault = f"fault: {e}", False, f"{type(e).__name__}: {e}"
+            self._event("fault", str(e), {"type": type(e).__name__})
+        finally:
+            stop_problems = self._shutdown()
+            if old_term is not None:
+                signal.signal(signal.SIGTERM, old_term)
+        if stop_problems:
+            self._event("warning", "stop: " + "; ".join(stop_problems))
+        elapsed = (self.clock.now_ns() - t_start) * 1e-9
+        for name, st in self.stats.items():
+            st.odr_hz = self._clocks[name].odr_hz
+        return SessionResult(
+            stop_reason=reason,
+            ok=ok,
+            elapsed_s=elapsed,
+            wall_s=time.perf_counter() - wall0,
+            imu=self.stats,
+            turntable_reads=self._tt_reads,
+            commands=self._commands,
+            comm_retries=self.dev.comm_retries(),
+            final_angle_deg=math.degrees(self._last_angle),
+            fault=fault,
+        )
+
+    def _start(self) -> int:
+        self.dev.connect()
+        t0 = self.clock.now_ns()
+        self._event(
+            "start",
+            "session started",
+            {"profile": self.s.profile.name, "duration_s": self.s.duration_s},
+        )
+        # the FIFOs were started by connect(): drop what they gathered meanwhile
+        for imu in self.dev.imus.values():
+            imu.read_block()
+        return self.clock.now_ns() if t0 is None else t0
+
+    def _loop(self, t_start: int) -> None:
+        s = self.s
+        end = t_start + int(s.duration_s * 1e9)
+        cmds: list[Command] = s.profile.commands(s.duration_s, self.dev.max_accel)
+        ci = 0
+        tt_period = int(1e9 / s.turntable_hz)
+        drain_period = int(s.drain_s * 1e9)
+        next_tt = t_start
+        next_block = t_start + int(s.turntable_block_s * 1e9)
+        # stagger the IMU drains so two chips do not share every tick
+        names = list(self.dev.imus)
+        next_drain = {
+            n: t_start + drain_period * (i + 1) // (len(names) + 1) for i, n in enumerate(names)
+        }
+        next_status = t_start + int(s.status_every_s * 1e9)
+        segment = -1
+        while True:
+            now = self.clock.now_ns()
+            while ci < len(cmds) and t_start + int(cmds[ci].t_s * 1e9) <= now:
+                c = cmds[ci]
+                if c.segment != segment:
+                    segment = c.segment
+                    seg = s.profile.segments[segment]
+                    self._event("segment", seg.describe(), {"index": segment, "kind": seg.kind})
+                self.dev.command(c)
+                self._commands += 1
+                ci += 1
+            if now >= next_tt:
+                self._read_turntable()
+                next_tt += tt_period
+                if next_tt <= now - tt_period:  # fell far behind (a stall): resync
+                    next_tt = now + tt_period
+            if now >= next_block:
+                self._flush_turntable()
+                next_block += int(s.turntable_block_s * 1e9)
+            for n in names:
+                if now >= next_drain[n]:
+                    self._drain(n)
+                    next_drain[n] += drain_period
+                    if next_drain[n] <= now:
+                        next_drain[n] = now + drain_period
+            if now >= next_status:
+                self._status(now - t_start)
+                next_status += int(s.status_every_s * 1e9)
+            if now >= end:
+                break
+            upcoming = min(next_tt, next_block, *next_drain.values(), end)
+            if ci < len(cmds):
+                upcoming = min(upcoming, t_start + int(cmds[ci].t_s * 1e9))
+            wait = upcoming - self.clock.now_ns()
+            if wait > 0:
+                self.clock.sleep(wait * 1e-9)
+        # the last samples of the session
+        for n in names:
+            self._drain(n)
+        self._flush_turntable()
+
+    def _read_turntable(self) -> None:
+        st = self.dev.read_turntable()
+        self._tt_rows.append(st)
+        self._tt_reads += 1
+        self._last_angle, self._last_rate = st.angle_rad, st.velocity_rad_s
+        if st.hardware_error_bits:
+            raise DeviceFault(f"turntable hardware error: {', '.join(st.hardware_errors)}")
+
+    def _flush_turntable(self) -> None:
+        rows, self._tt_rows = self._tt_rows, []
+        if rows:
+            self._publish(self.dev.turntable_block(rows))
+
+    def _drain(self, name: str) -> None:
+        blk = self.dev.imus[name].read_block()
+        drain_t = blk.t_ns if blk.t_ns is not None else self.clock.now_ns()
+        st = self.stats[name]
+        sc = self._clocks[name]
+        if blk.overflow:
+            st.overflows += 1
+            self._event("warning", f"{name}: FIFO overflow, samples lost", {"imu": name})
+        t_ns = sc.stamp(blk.n, drain_t)
+        if blk.n:
+            if st.last_t_ns is not None and (
+                blk.overflow or t_ns[0] - st.last_t_ns > 1.5 * sc.period_ns
+            ):
+                st.gaps += 1
+            st.samples += blk.n
+            st.blocks += 1
+            st.first_t_ns = st.first_t_ns if st.first_t_ns is not None else int(t_ns[0])
+            st.last_t_ns = int(t_ns[-1])
+            self._publish(
+                ImuSamples(
+                    name=name,
+                    t_ns=t_ns,
+                    raw_accel=np.asarray(blk.raw_accel, dtype=np.int16),
+                    raw_gyro=np.asarray(blk.raw_gyro, dtype=np.int16),
+                    accel_lsb=float(blk.accel_lsb),
+                    gyro_lsb=float(blk.gyro_lsb),
+                    temperature=np.asarray(blk.temperature, dtype=np.float32),
+                    drain_t_ns=int(drain_t),
+                    overflow=bool(blk.overflow),
+                )
+            )
+        if blk.overflow or getattr(blk, "fifo_reset", False):
+            sc.restart()
+        truth = self.dev.pop_truth(name)
+        if truth is not None and truth.t_s.size:
+            k = self.s.truth_every
+            ph = self._truth_phase[name]
+            idx = np.arange((-ph) % k, truth.t_s.size, k)
+            self._truth_phase[name] = (ph + truth.t_s.size) % k
+            self._publish(
+                TruthSamples(
+                    name=name,
+                    t_ns=np.round(truth.t_s[idx] * 1e9).astype(np.int64),
+                    specific_force=truth.specific_force[idx],
+                    rate=truth.rate[idx],
+                    accel_bias=truth.accel_bias[idx],
+                    gyro_bias=truth.gyro_bias[idx],
+                    temperature=truth.temperature[idx].astype(np.float32),
+                    plate_angle=truth.plate_angle[idx],
+                )
+            )
+
+    def _status(self, elapsed_ns: int) -> None:
+        if self.on_status is None:
+            return
+        self.on_status(
+            Status(
+                elapsed_s=elapsed_ns * 1e-9,
+                duration_s=self.s.duration_s,
+                samples={n: st.samples for n, st in self.stats.items()},
+                drops=sum(st.overflows for st in self.stats.values()),
+                angle_deg=math.degrees(self._last_angle),
+                rate_rpm=self._last_rate * 60 / (2 * math.pi),
+            )
+        )
+
+    def _shutdown(self) -> list[str]:
+        """Stop the plate (always first), then release the devices. Never raises."""
+        problems = self.dev.stop_and_close()
+        self._flush_turntable_safely()
+        return problems
+
+    def _flush_turntable_safely(self) -> None:
+        try:
+            self._flush_turntable()
+        except Exception:  # a subscriber failing here must not hide the stop reason
+            self._tt_rows = []

@@ -1,0 +1,242 @@
+"""What the estimator concludes: biases, honest sigmas, and what the session could not see.
+
+Observability is read off the filter's own information: along each eigen-direction
+of a bias's prior-relative covariance, a session that shrank the variance by less
+than a factor of four left that direction essentially where the prior put it. Such
+directions are reported by name (along the turntable axis, or all directions)
+with the physical reason, rather than printed as a confident number.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+
+from drivers.specs import DPH, G0
+from estimator.filter import BiasEstimator
+
+#: posterior/prior variance ratio above which a direction counts as unobservable
+UNOBSERVABLE_RATIO = 0.25
+KINDS = ("accel", "gyro")
+UNITS = {"accel": (1e-3 * G0, "mg"), "gyro": (DPH, "deg/h")}
+
+
+@dataclass
+class SensorResult:
+    role: str
+    accel_bias: np.ndarray
+    accel_cov: np.ndarray
+    gyro_bias: np.ndarray
+    gyro_cov: np.ndarray
+    temperature_c: float | None
+
+    def sigma(self, kind: str) -> np.ndarray:
+        return np.sqrt(np.diag(self.accel_cov if kind == "accel" else self.gyro_cov))
+
+    def bias(self, kind: str) -> np.ndarray:
+        return self.accel_bias if kind == "accel" else self.gyro_bias
+
+
+@dataclass
+class EstimateResult:
+    model: str
+    base: str
+    windows: int
+    sensors: dict[str, SensorResult]
+    unobservable: list[str]
+    truth: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    session: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "model": self.model,
+            "base": self.base,
+            "windows": self.windows,
+            "session": self.session,
+            "sensors": {},
+        }
+        for role, s in self.sensors.items():
+            out["sensors"][role] = {
+                "accel_bias": s.accel_bias.tolist(),
+                "accel_bias_sigma": s.sigma("accel").tolist(),
+                "gyro_bias": s.gyro_bias.tolist(),
+                "gyro_bias_sigma": s.sigma("gyro").tolist(),
+                "accel_bias_cov": s.accel_cov.tolist(),
+                "gyro_bias_cov": s.gyro_cov.tolist(),
+                "temperature_c": s.temperature_c,
+            }
+        out["unobservable"] = list(self.unobservable)
+        if self.truth:
+            out["truth"] = {
+                role: {k: np.asarray(v).tolist() for k, v in t.items()}
+                for role, t in self.truth.items()
+            }
+        out["units"] = {"accel_bias": "m/s^2", "gyro_bias": "rad/s", "axes": "each sensor's own"}
+        return out
+
+    def table(self) -> str:
+        """The human table: bias and 1-sigma in mg and deg/h, truth when known."""
+        lines = []
+        has_truth = bool(self.truth)
+        head = f"{'sensor':7s} {'quantity':14s} {'axis':4s} {'bias':>10s} {'1-sigma':>9s}"
+        if has_truth:
+            head += f" {'true':>10s} {'error/sigma':>11s}"
+        lines.append(head)
+        for role, s in self.sensors.items():
+            for kind in KINDS:
+                scale, unit = UNITS[kind]
+                b, sg = s.bias(kind) / scale, s.sigma(kind) / scale
+                label = f"{kind} ({unit})"
+                for i, ax in enumerate("xyz"):
+                    row = f"{role:7s} {label:14s} {ax:4s} {b[i]:10.3f} {sg[i]:9.3f}"
+                    t = self.truth.get(role, {}).get(f"{kind}_bias")
+                    if t is not None:
+                        tt = np.asarray(t)[i] / scale
+                        row += f" {tt:10.3f} {(b[i] - tt) / sg[i]:11.2f}"
+                    lines.append(row)
+        if self.unobservable:
+            lines.append("")
+            lines.append("not observable in this session (sigmas above are the prior's):")
+            lines += [f"  - {u}" for u in self.unobservable]
+        return "\n".join(lines)
+
+    def calibration_toml(self) -> str:
+        """A calibration file: biases, sigmas, temperature, session, time (SI units)."""
+        now = datetime.now(UTC).isoformat(timespec="seconds")
+        out = [
+            "# modbench calibration (SI units: m/s^2, rad/s; each sensor's own axes)",
+            f'created_utc = "{now}"',
+            f'session = "{self.session}"',
+            f'model = "{self.model}"',
+            f'base = "{self.base}"',
+            "unobservable = [" + ", ".join(_q(u) for u in self.unobservable) + "]",
+        ]
+        for role, s in self.sensors.items():
+            out.append("")
+            out.append(f"[{role}]")
+            out.append(f"accel_bias_mps2 = {_vec(s.accel_bias)}")
+            out.append(f"accel_bias_sigma_mps2 = {_vec(s.sigma('accel'))}")
+            out.append(f"gyro_bias_rad_s = {_vec(s.gyro_bias)}")
+            out.append(f"gyro_bias_sigma_rad_s = {_vec(s.sigma('gyro'))}")
+            if s.temperature_c is not None:
+                out.append(f"temperature_c = {s.temperature_c:.3f}")
+        return "\n".join(out) + "\n"
+
+
+def _vec(v: np.ndarray) -> str:
+    return "[" + ", ".join(f"{x:.9g}" for x in v) + "]"
+
+
+def _q(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _axis_in_sensor(est: BiasEstimator, role: str) -> np.ndarray:
+    imu = est.cfg.imu(role)
+    return imu.mount_matrix.T @ np.array([0.0, 0.0, 1.0])
+
+
+def unobservable_directions(est: BiasEstimator) -> list[str]:
+    """Name each bias direction the session left (almost) where the prior put it."""
+    out: list[str] = []
+    gravity_along_axis = abs(est.accel.f0_dir[2]) > 0.9
+    for role in est.roles():
+        axis = _axis_in_sensor(est, role)
+        for kind in KINDS:
+            _, P = est.bias(role, kind)
+            P0 = est.prior_cov(role, kind)
+            # generalised eigenproblem P v = l P0 v: l = posterior/prior variance ratio
+            Lc = np.linalg.cholesky(P0)
+            Li = np.linalg.inv(Lc)
+            lam, U = np.linalg.eigh(Li @ P @ Li.T)
+            dirs = [(lam[i], Lc @ U[:, i]) for i in range(3) if lam[i] > UNOBSERVABLE_RATIO]
+            if not dirs:
+                continue
+            scale, unit = UNITS[kind]
+            what = "accelerometer" if kind == "accel" else "gyro"
+            if len(dirs) == 3:
+                sig = math.sqrt(np.max(np.diag(P))) / scale
+                reason = _reason(est, role, kind, gravity_along_axis, all_dirs=True)
+                out.append(
+                    f"{role} {what} bias, all directions (sigma up to {sig:.3g} {unit}, "
+                    f"prior-limited): {reason}"
+                )
+                continue
+            for lam_i, v in dirs:
+                v = v / np.linalg.norm(v)
+                sig = math.sqrt(float(v @ P @ v)) / scale
+                along = abs(float(v @ axis)) > 0.9
+                where = (
+                    "along the turntable axis"
+                    if along
+                    else "direction [" + ", ".join(f"{c:+.2f}" for c in v) + "]"
+                )
+                reason = _reason(est, role, kind, gravity_along_axis, all_dirs=False, along=along)
+                out.append(
+                    f"{role} {what} bias {where} (sigma {sig:.3g} {unit}, "
+                    f"{100 * math.sqrt(lam_i):.0f}% of prior): {reason}"
+                )
+    return out
+
+
+def _reason(
+    est: BiasEstimator,
+    role: str,
+    kind: str,
+    gravity_along_axis: bool,
+    *,
+    all_dirs: bool,
+    along: bool = False,
+) -> str:
+    if kind == "accel":
+        if gravity_along_axis:
+            return (
+                "gravity lies along the turntable axis, so turning the plate does not "
+                "modulate it and the bias cannot be told from the sensor's own scale, "
+                "cross-axis and mount errors times g; tilt the axis (horizontal is best) "
+                "or add a second mounting"
+            )
+        if along:
+            return (
+                "the specific force along the axis is not modulated by turning; only "
+                "|f| = g and the level prior constrain it"
+            )
+        return "limited by the mount and scale-factor prior"
+    if est.base != "still" and along:
+        return "no Earth-rate knowledge (moving base): the rate along the axis is unknown"
+    if not est.reversed_direction and along:
+        return (
+            "the plate turned one way only, so the bias cannot be told from the axis "
+            "scale factor; use the carousel (CW/CCW) profile"
+        )
+    if along:
+        return (
+            "the base rate along the axis is not known well enough (Earth rate's "
+            "horizontal part depends on the unknown heading)"
+        )
+    if role == "stator":
+        return "the stator is not modulated; its bias is tied to the base rate and its mount"
+    return "too short a session to move it far from the prior"
+
+
+def result_from(
+    est: BiasEstimator, truth: dict[str, dict[str, np.ndarray]] | None = None, session: str = ""
+) -> EstimateResult:
+    sensors = {}
+    for role in est.roles():
+        ab, aP = est.bias(role, "accel")
+        gb, gP = est.bias(role, "gyro")
+        sensors[role] = SensorResult(role, ab, aP, gb, gP, est.temperature(role))
+    return EstimateResult(
+        model=est.model_name,
+        base=est.base,
+        windows=est.windows,
+        sensors=sensors,
+        unobservable=unobservable_directions(est),
+        truth=truth or {},
+        session=session,
+    )

@@ -1,0 +1,118 @@
+"""`bench info`: what a session file holds, even when it was never finished."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from recordings.reader import Recording, read_recording
+
+
+def gaps_in(t_ns: np.ndarray) -> int:
+    """Discontinuities: steps longer than 1.5 median sample periods."""
+    if t_ns.size < 3:
+        return 0
+    d = np.diff(t_ns)
+    return int(np.count_nonzero(d > 1.5 * np.median(d)))
+
+
+def summarize(rec: Recording) -> dict[str, Any]:
+    imu: dict[str, Any] = {}
+    sensors = {}
+    if "sensors" in rec.metadata:
+        sensors = {k: rec.meta_json("sensors", k) for k in rec.metadata["sensors"]}
+    t_lo, t_hi = [], []
+    for name, b in rec.imu.items():
+        role = sensors.get(name, {}).get("role", name)
+        rate = (b.n - 1) / ((b.t_ns[-1] - b.t_ns[0]) * 1e-9) if b.n > 1 else 0.0
+        imu[role] = {
+            "name": name,
+            "samples": int(b.n),
+            "gaps": gaps_in(b.t_ns),
+            "rate_hz": round(float(rate), 4),
+            "overflow_blocks": int(0),
+            "temperature_c": [float(b.temperature.min()), float(b.temperature.max())]
+            if b.n
+            else None,
+        }
+        if b.n:
+            t_lo.append(int(b.t_ns[0]))
+            t_hi.append(int(b.t_ns[-1]))
+    if rec.turntable is not None and rec.turntable.n:
+        t_lo.append(int(rec.turntable.t_ns[0]))
+        t_hi.append(int(rec.turntable.t_ns[-1]))
+    duration = (max(t_hi) - min(t_lo)) * 1e-9 if t_lo else 0.0
+    stop = rec.stop_event
+    out: dict[str, Any] = {
+        "file": str(rec.path),
+        "size_bytes": rec.file_size,
+        "complete": rec.complete,
+        "recovered": not rec.complete,
+        "read_error": rec.error,
+        "duration_s": round(duration, 6),
+        "stop_reason": stop["message"] if stop else None,
+        "imu": imu,
+        "turntable": None,
+        "messages": dict(sorted(rec.message_counts.items())),
+        "events": [
+            {k: e[k] for k in ("t_ns", "kind", "message")}
+            for e in rec.events
+            if e["kind"] in ("start", "warning", "fault", "stop")
+        ][:50],
+        "metadata": {k: sorted(v) for k, v in rec.metadata.items()},
+    }
+    if rec.turntable is not None and rec.turntable.n:
+        tt = rec.turntable
+        out["turntable"] = {
+            "reads": int(tt.n),
+            "rate_hz": round(float((tt.n - 1) / ((tt.t_ns[-1] - tt.t_ns[0]) * 1e-9)), 3)
+            if tt.n > 1
+            else 0.0,
+            "turns_range": [
+                float(tt.angle.min() / (2 * np.pi)),
+                float(tt.angle.max() / (2 * np.pi)),
+            ],
+        }
+    if "session" in rec.metadata:
+        s = rec.metadata["session"]
+        out["session"] = {
+            k: s[k]
+            for k in ("software", "started_utc", "profile", "clock", "simulated", "seed")
+            if k in s
+        }
+    return out
+
+
+def info(path: str | Path) -> dict[str, Any]:
+    return summarize(read_recording(path, truth=False))
+
+
+def human(s: dict[str, Any]) -> str:
+    lines = [
+        f"file:        {s['file']} ({s['size_bytes'] / 1e6:.2f} MB)",
+        f"complete:    {'yes' if s['complete'] else 'NO (recovered what was written; ' + str(s['read_error']) + ')'}",
+        f"stop reason: {s['stop_reason'] or 'none recorded (the session did not end cleanly)'}",
+        f"duration:    {s['duration_s']:.3f} s",
+    ]
+    if "session" in s:
+        ss = s["session"]
+        lines.append(
+            f"session:     {ss.get('profile')} on {ss.get('started_utc')}, "
+            f"{'simulated' if ss.get('simulated') == 'true' else 'hardware'}, "
+            f"{ss.get('software')}"
+        )
+    for role, d in s["imu"].items():
+        lines.append(
+            f"imu {role:7s} {d['name']}: {d['samples']} samples at {d['rate_hz']:.3f} Hz,"
+            f" {d['gaps']} gaps"
+        )
+    if s["turntable"]:
+        t = s["turntable"]
+        lines.append(
+            f"turntable:   {t['reads']} reads at {t['rate_hz']:.1f} Hz, turns "
+            f"{t['turns_range'][0]:+.2f} to {t['turns_range'][1]:+.2f}"
+        )
+    lines.append("messages:    " + ", ".join(f"{k} {v}" for k, v in s["messages"].items()))
+    return "\n".join(lines)
