@@ -258,7 +258,8 @@ def resolve_profile(spec: str) -> Profile:
         return load_profile(spec)
     if spec.partition(":")[0] not in KINDS:
         raise ConfigError(
-            f"profile {spec!r}: not a built-in profile or a .toml file; built in: {', '.join(KINDS)}"
+            f"profile {spec!r}: not a built-in profile or a .toml file; "
+            f"built in: {', '.join(KINDS)}"
         )
     return builtin_profile(spec)
 

@@ -37,11 +37,11 @@ from recordings.blocks import ImuSamples, TruthSamples
 Subscriber = Callable[[Any], None]
 
 
-class SessionInterrupted(Exception):
+class SessionInterruptedError(Exception):
     """The session was asked to stop (signal or Ctrl-C)."""
 
 
-class DeviceFault(Exception):
+class DeviceFaultError(Exception):
     """A device failed during the session; the plate was stopped."""
 
 
@@ -139,7 +139,7 @@ class Session:
             self.on_event(self.clock.now_ns(), kind, message, data or {})
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
-        raise SessionInterrupted(signal.Signals(signum).name)
+        raise SessionInterruptedError(signal.Signals(signum).name)
 
     # -- the loop ----------------------------------------------------------------------
     def run(self) -> SessionResult:
@@ -154,7 +154,7 @@ class Session:
         try:
             t_start = self._start()
             self._loop(t_start)
-        except (KeyboardInterrupt, SessionInterrupted) as e:
+        except (KeyboardInterrupt, SessionInterruptedError) as e:
             name = str(e) or "SIGINT"
             reason, ok = f"interrupted ({name if name != 'SIGINT' else 'Ctrl-C'})", False
         except Exception as e:  # a device or the code failed: stop safely, say why
@@ -258,7 +258,7 @@ class Session:
         self._tt_reads += 1
         self._last_angle, self._last_rate = st.angle_rad, st.velocity_rad_s
         if st.hardware_error_bits:
-            raise DeviceFault(f"turntable hardware error: {', '.join(st.hardware_errors)}")
+            raise DeviceFaultError(f"turntable hardware error: {', '.join(st.hardware_errors)}")
 
     def _flush_turntable(self) -> None:
         rows, self._tt_rows = self._tt_rows, []

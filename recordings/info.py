@@ -32,7 +32,6 @@ def summarize(rec: Recording) -> dict[str, Any]:
             "samples": int(b.n),
             "gaps": gaps_in(b.t_ns),
             "rate_hz": round(float(rate), 4),
-            "overflow_blocks": int(0),
             "temperature_c": [float(b.temperature.min()), float(b.temperature.max())]
             if b.n
             else None,
@@ -92,7 +91,8 @@ def info(path: str | Path) -> dict[str, Any]:
 def human(s: dict[str, Any]) -> str:
     lines = [
         f"file:        {s['file']} ({s['size_bytes'] / 1e6:.2f} MB)",
-        f"complete:    {'yes' if s['complete'] else 'NO (recovered what was written; ' + str(s['read_error']) + ')'}",
+        "complete:    "
+        + ("yes" if s["complete"] else f"NO (recovered what was written; {s['read_error']})"),
         f"stop reason: {s['stop_reason'] or 'none recorded (the session did not end cleanly)'}",
         f"duration:    {s['duration_s']:.3f} s",
     ]
