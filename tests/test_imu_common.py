@@ -54,7 +54,7 @@ def one_chip(chip: str, source=None, settings=None, address=0x68):
 
 
 def test_registry() -> None:
-    assert CHIPS == {"ICM-42688-P": Icm42688p, "MPU-6050": Mpu6050}
+    assert {"ICM-42688-P": Icm42688p, "MPU-6050": Mpu6050} == CHIPS
     assert Icm42688p(FakeSMBus(1), 0x68).fifo_capacity_samples == 128
     assert Mpu6050(FakeSMBus(1), 0x69).fifo_capacity_samples == 85
     assert (Icm42688p.BYTES_PER_SAMPLE, Mpu6050.BYTES_PER_SAMPLE) == (16, 12)
@@ -193,3 +193,58 @@ def test_context_manager_connects_and_puts_the_chip_to_sleep(chip: str) -> None:
     clock.advance_ns(50_000_000)
     bus.read_byte_data(0x68, 0x75)
     assert fake.samples_generated == generated and not imu.connected
+
+
+def test_world_model_through_driver_and_fake_bus_matches_its_truth() -> None:
+    """The default simulated bench: what the drivers deliver is the world's truth,
+    scaled and biased by the drawn sensor errors, plus noise and rounding only."""
+    from bench.config import load_config
+    from drivers.mock.world import World
+
+    cfg = load_config(None)
+    clock = VirtualClock()
+    world = World(cfg, clock)
+    bus = FakeSMBus(1, clock)
+    for c in cfg.imus:
+        bus.attach(c.address, FAKES[c.chip](world.imu(c.name), clock))
+    drivers = {
+        c.name: open_imu(
+            c.chip,
+            bus,
+            c.address,
+            {
+                "odr_hz": c.odr_hz,
+                "accel_range_g": c.accel_range_g,
+                "gyro_range_dps": c.gyro_range_dps,
+            },
+            clock=clock,
+        )
+        for c in cfg.imus
+    }
+    for d in drivers.values():
+        d.read_block()  # discard what gathered while the other chip was connecting
+    for name in drivers:
+        world.imu(name).pop_truth()
+    blocks: dict[str, list] = {name: [] for name in drivers}
+    for _ in range(60):
+        clock.advance_ns(20_000_000)
+        for name, d in drivers.items():
+            blocks[name].append(d.read_block())
+    for name, d in drivers.items():
+        sim = world.imu(name)
+        truth = sim.pop_truth()
+        p = sim.params
+        accel = np.concatenate([b.accel for b in blocks[name]])
+        gyro = np.concatenate([b.gyro for b in blocks[name]])
+        temp = np.concatenate([b.temperature for b in blocks[name]])
+        assert not any(b.overflow for b in blocks[name])
+        assert abs(truth.t_s.size - accel.shape[0]) <= 3  # the last burst's stragglers
+        want_a = (truth.specific_force @ p.accel_scale.T + truth.accel_bias).mean(axis=0)
+        want_g = (truth.rate @ p.gyro_scale.T + truth.gyro_bias).mean(axis=0)
+        n = accel.shape[0]
+        se_a = np.hypot(p.accel_noise_sigma, d.accel_lsb / np.sqrt(12)) / np.sqrt(n)
+        se_g = np.hypot(p.gyro_noise_sigma, d.gyro_lsb / np.sqrt(12)) / np.sqrt(n)
+        assert np.all(np.abs(accel.mean(axis=0) - want_a) < 4 * se_a + 1e-9)
+        assert np.all(np.abs(gyro.mean(axis=0) - want_g) < 4 * se_g + 1e-9)
+        assert abs(np.linalg.norm(accel.mean(axis=0)) - world.gravity) < 0.05 * world.gravity
+        assert abs(temp.mean() - truth.temperature.mean()) < 0.5 / 2.07 + 0.05

@@ -221,9 +221,10 @@ def test_wrong_chip_is_named() -> None:
 
 def test_unknown_identity_after_checking_the_bank() -> None:
     script = [("r", A, 0x75, [0x5A]), ("r", A, 0x76, [0x00])]
-    with ScriptedSMBus(script, name="/dev/i2c-7") as bus:
-        with pytest.raises(ImuIdentityError, match="on /dev/i2c-7, found 0x5A .*another device"):
-            Icm42688p(bus, A, clock=VirtualClock()).connect()
+    bus = ScriptedSMBus(script, name="/dev/i2c-7")
+    with pytest.raises(ImuIdentityError, match="on /dev/i2c-7, found 0x5A .*another device"):
+        Icm42688p(bus, A, clock=VirtualClock()).connect()
+    bus.assert_done()
 
 
 def test_a_bank_left_selected_by_a_previous_session_is_recovered() -> None:
@@ -253,9 +254,10 @@ def test_absent_device_message_says_what_to_check() -> None:
 
 
 def test_enxio_from_the_adapter_also_means_absent() -> None:
-    with ScriptedSMBus([("err", A, errno.ENXIO)]) as bus:
-        with pytest.raises(ImuNotFoundError, match="no device answered at 0x68 on /dev/i2c-1"):
-            Icm42688p(bus, A, clock=VirtualClock()).connect()
+    bus = ScriptedSMBus([("err", A, errno.ENXIO)])
+    with pytest.raises(ImuNotFoundError, match="no device answered at 0x68 on /dev/i2c-1"):
+        Icm42688p(bus, A, clock=VirtualClock()).connect()
+    bus.assert_done()
 
 
 def test_reset_wait_is_needed_the_chip_nacks_for_1_ms() -> None:
