@@ -87,4 +87,5 @@ __all__ = [
     "Mpu6050Settings",
     "open_imu",
     "probe",
+    "settings_from",
 ]

@@ -24,6 +24,7 @@ continuous, the loss is at its end, and the driver reports it and flushes.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -109,7 +110,8 @@ class Icm42688p(FifoImu):
     SETTINGS = Icm42688pSettings
     HAS_CHIP_TIMESTAMP = True
 
-    def __init__(self, *args, **kwargs) -> None:
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        """Same arguments as :class:`~drivers.imu.base.FifoImu`."""
         super().__init__(*args, **kwargs)
         self._bank: int | None = None  # unknown until the soft reset
         #: FIFO packets dropped because their header was not a packet-3 header
