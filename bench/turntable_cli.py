@@ -1,0 +1,387 @@
+"""`bench turntable ...` and `bench devices`: the technician's turntable commands.
+
+    bench turntable status --port /dev/ttyUSB0 [--baud 57600] [--id 1] [--model XM430-W350]
+    bench turntable spin --rpm 6 --seconds 30 --port /dev/ttyUSB0
+    bench turntable goto 90 --port /dev/ttyUSB0
+    bench turntable stop --port /dev/ttyUSB0
+    bench devices [CONFIG] [--port /dev/ttyUSB0] [--scan-bauds]
+
+``--port sim`` runs the same commands on an emulated servo (wall clock), to try them
+with no hardware. Every command leaves the plate stopped and torque off, however it
+ends (normal end, Ctrl-C, SIGTERM, an error). Errors are one line on stderr and a
+non-zero exit code, no traceback.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import click
+from dynamixel_sdk import PortHandler
+
+from drivers.mock.clock import WallClock
+from drivers.mock.plate import PlatePlant
+from drivers.mock.servo_port import simulated_turntable_port
+from drivers.turntable.control_table import BAUD_CODES, CONTROL_TABLES
+from drivers.turntable.driver import Turntable
+from drivers.turntable.errors import SCAN_BAUDS, NoServoError, TurntableError
+from drivers.turntable.scan import FoundServo, scan
+from drivers.turntable.state import TurntableState
+
+RPM = 2 * math.pi / 60
+SIM_PORT = "sim"
+
+
+def make_port(port: str, model: str, servo_id: int, baud: int) -> tuple[PortHandler, WallClock]:
+    """The port to talk on: a real serial device, or an emulated servo for ``sim``."""
+    clock = WallClock()
+    if port == SIM_PORT:
+        plant = PlatePlant(t0_s=clock.now_s())
+        return (
+            simulated_turntable_port(plant, clock, model=model, servo_id=servo_id, baud=baud),
+            clock,
+        )
+    return PortHandler(port), clock
+
+
+@contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """SIGTERM ends the command like Ctrl-C does, so the plate is stopped on the way out."""
+
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread: leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextmanager
+def connected(port: str, baud: int, servo_id: int, model: str) -> Iterator[Turntable]:
+    """A connected turntable; stopped, torque off and closed on every way out."""
+    port_handler, clock = make_port(port, model, servo_id, baud)
+    tt = Turntable(port_handler, servo_id, model, clock=clock)
+    silent = False
+    try:
+        with _sigterm_raises():
+            try:
+                tt.connect(baud)
+            except NoServoError:
+                silent = True  # nothing to stop
+                raise
+            yield tt
+    except TurntableError as exc:
+        raise click.ClickException(str(exc)) from None
+    finally:
+        if port_handler.is_open and not silent:
+            report = tt.close()
+            if not report.ok:
+                click.echo(f"warning: stop: {report.summary()}", err=True)
+        elif port_handler.is_open:
+            port_handler.closePort()
+
+
+def servo_options(f: Any) -> Any:
+    """--port/--baud/--id/--model, shared by the turntable commands."""
+    f = click.option(
+        "--model",
+        default="XM430-W350",
+        show_default=True,
+        type=click.Choice(sorted(CONTROL_TABLES)),
+        help="servo model (checked against what answers)",
+    )(f)
+    f = click.option("--id", "servo_id", default=1, show_default=True, type=click.IntRange(0, 252))(
+        f
+    )
+    f = click.option(
+        "--baud",
+        default=57600,
+        show_default=True,
+        type=click.Choice([str(b) for b in sorted(BAUD_CODES)]),
+        callback=lambda ctx, param, value: int(value),
+        help="servo baud rate",
+    )(f)
+    return click.option(
+        "--port",
+        required=True,
+        help="serial port of the U2D2 (e.g. /dev/ttyUSB0), or 'sim' for an emulated servo",
+    )(f)
+
+
+def _line(state: TurntableState) -> str:
+    return (
+        f"{state.angle_deg:9.2f} deg  {state.rpm:7.2f} rpm  {state.temperature_c:4.0f} degC  "
+        f"{state.input_voltage_v:5.1f} V"
+    )
+
+
+def _check_alarm(state: TurntableState, port: str) -> None:
+    if state.hardware_errors:
+        raise TurntableError(
+            f"hardware error: {', '.join(state.hardware_errors)}; fix the cause, then "
+            f"`bench turntable reboot --port {port}` clears it"
+        )
+
+
+@click.group("turntable")
+def turntable() -> None:
+    """Drive the turntable's Dynamixel servo directly (status, spin, goto, stop)."""
+
+
+@turntable.command("status")
+@servo_options
+def status(port: str, baud: int, servo_id: int, model: str) -> None:
+    """Print who answers and how the plate is."""
+    with connected(port, baud, servo_id, model) as tt:
+        info = tt.info
+        assert info is not None
+        state = tt.read_state()
+        mode = tt.operating_mode.name.lower().replace("_", " ") if tt.operating_mode else "?"
+        torque = "on" if tt.torque_enabled() else "off"
+        click.echo(
+            f"servo     {info.model} (model {info.model_number}), firmware v{info.firmware}, "
+            f"id {info.servo_id} on {info.port} at {info.baud} baud"
+        )
+        click.echo(
+            f"position  {state.angle_deg:.2f} deg ({state.position_counts} counts), "
+            f"{state.rpm:.2f} rpm, {'moving' if state.moving else 'still'}"
+        )
+        click.echo(f"mode      {mode}, torque {torque}")
+        load = (
+            f"current {state.current_a:.3f} A"
+            if state.current_a is not None
+            else f"load {state.load_percent:.1f} %"
+        )
+        click.echo(
+            f"supply    {state.input_voltage_v:.1f} V, temperature {state.temperature_c:.0f} degC, "
+            f"{load}"
+        )
+        click.echo(f"watchdog  {tt.watchdog_s:.2f} s (the servo stops if the host goes silent)")
+        click.echo(f"errors    {', '.join(state.hardware_errors) or 'none'}")
+        try:
+            _check_alarm(state, port)
+        except TurntableError as exc:
+            raise click.ClickException(str(exc)) from None
+
+
+@turntable.command("spin")
+@servo_options
+@click.option("--rpm", type=float, required=True, help="rate, rev/min (negative: clockwise)")
+@click.option("--seconds", type=click.FloatRange(min=0), required=True, help="how long")
+@click.option(
+    "--accel", type=click.FloatRange(min=0.1), default=30.0, show_default=True, help="rpm/s"
+)
+def spin(
+    port: str, baud: int, servo_id: int, model: str, rpm: float, seconds: float, accel: float
+) -> None:
+    """Spin at --rpm for --seconds, then stop (Ctrl-C stops the plate too)."""
+    with connected(port, baud, servo_id, model) as tt:
+        _check_alarm(tt.read_state(), port)
+        tt.spin(rpm * RPM, accel * RPM)
+        click.echo(f"spinning at {rpm:g} rpm for {seconds:g} s (Ctrl-C stops)")
+        next_print = 0.0
+        start = tt.clock.now_ns()
+        for state in tt.monitor(seconds, 0.05):
+            elapsed = (state.t_ns - start) * 1e-9
+            if elapsed >= next_print:
+                click.echo(f"  t={elapsed:6.1f} s {_line(state)}")
+                next_print += 1.0
+            _check_alarm(state, port)
+        report = tt.stop()
+        final = report.final_state
+        where = f" at {final.angle_deg:.2f} deg" if final else ""
+        click.echo(f"stopped{where}: {report.summary()}")
+
+
+@turntable.command("goto")
+@servo_options
+@click.argument("degrees", type=float)
+@click.option("--rpm", type=click.FloatRange(min=0.23), default=10.0, show_default=True)
+@click.option(
+    "--accel", type=click.FloatRange(min=0.1), default=30.0, show_default=True, help="rpm/s"
+)
+def goto(
+    port: str, baud: int, servo_id: int, model: str, degrees: float, rpm: float, accel: float
+) -> None:
+    """Turn to DEGREES (absolute, multi-turn; `-- -90` for negative), then torque off."""
+    with connected(port, baud, servo_id, model) as tt:
+        here = tt.read_state()
+        _check_alarm(here, port)
+        distance = abs(math.radians(degrees) - here.angle_rad)
+        rate, acc = rpm * RPM, accel * RPM
+        timeout = distance / rate + 2 * rate / acc + 5.0
+        tt.goto(math.radians(degrees), rate, acc)
+        click.echo(f"going from {here.angle_deg:.2f} to {degrees:g} deg at <= {rpm:g} rpm")
+        state = tt.wait_until_arrived(timeout)
+        report = tt.stop()
+        click.echo(f"at {state.angle_deg:.2f} deg: {report.summary()}")
+
+
+@turntable.command("stop")
+@servo_options
+def stop(port: str, baud: int, servo_id: int, model: str) -> None:
+    """Bring the plate to rest and turn torque off."""
+    with connected(port, baud, servo_id, model) as tt:
+        report = tt.stop()
+        if not report.ok:
+            raise TurntableError(f"stop: {report.summary()}")
+        final = report.final_state
+        click.echo(f"stopped{f' at {final.angle_deg:.2f} deg' if final else ''}, torque off")
+
+
+@turntable.command("reboot")
+@servo_options
+def reboot(port: str, baud: int, servo_id: int, model: str) -> None:
+    """Reboot the servo (clears a latched hardware error once its cause is gone)."""
+    with connected(port, baud, servo_id, model) as tt:
+        tt.reboot()
+        errors = tt.hardware_errors()
+        click.echo(f"rebooted; hardware errors: {', '.join(errors) or 'none'}")
+
+
+# -- bench devices --------------------------------------------------------------------------
+def _scan_dynamixel(
+    port: str, bauds: list[int], expect: tuple[int, str, int] | None, problems: list[str]
+) -> None:
+    """Print what answers on ``port``; note problems against the expected (id, model, baud)."""
+    if port == SIM_PORT:
+        servo_id, model, baud = expect if expect else (1, "XM430-W350", bauds[0])
+        handler, _ = make_port(port, model, servo_id, baud)
+    else:
+        handler = PortHandler(port)
+    try:
+        found = scan(handler, bauds)
+    except TurntableError as exc:
+        problems.append(str(exc))
+        return
+    for servo in found:
+        mark = ""
+        if expect and (servo.servo_id, servo.baud) == (expect[0], expect[2]):
+            mark = "  <- the configured turntable"
+        click.echo(
+            f"dynamixel  {port}  {servo.baud:>7} baud  id {servo.servo_id:>3}  {servo.model} "
+            f"(model {servo.model_number}), firmware v{servo.firmware}{mark}"
+        )
+    if not found:
+        tried = ", ".join(str(b) for b in bauds)
+        hint = (
+            "check the 12 V supply and the TTL cable"
+            if len(bauds) > 1
+            else f"check the 12 V supply and the cable, or scan: bench devices --port {port} "
+            "--scan-bauds"
+        )
+        problems.append(f"no Dynamixel answered on {port} at {tried} baud: {hint}")
+        click.echo(f"dynamixel  {port}: nothing answers at {tried} baud")
+    if expect:
+        _check_expected(found, expect, port, problems)
+
+
+def _check_expected(
+    found: list[FoundServo], expect: tuple[int, str, int], port: str, problems: list[str]
+) -> None:
+    servo_id, model, baud = expect
+    at_id = [s for s in found if s.servo_id == servo_id]
+    exact = [s for s in at_id if s.baud == baud]
+    if exact and exact[0].model != model:
+        problems.append(
+            f"expected {model} at id {servo_id} on {port}, found {exact[0].model} "
+            f"(model {exact[0].model_number}): fix the model in the config"
+        )
+    elif not exact and at_id:
+        problems.append(
+            f"the turntable (id {servo_id}) answers at {at_id[0].baud} baud, the config says "
+            f"{baud}: set baud = {at_id[0].baud} or change the servo with Dynamixel Wizard"
+        )
+    elif not exact and found:
+        ids = ", ".join(str(s.servo_id) for s in found)
+        problems.append(f"no servo at id {servo_id} (found id {ids}): fix servo_id in the config")
+
+
+def _probe_i2c(cfg: Any, problems: list[str]) -> None:
+    if cfg.turntable.simulated:
+        click.echo("i2c        simulated bench (port sim): the IMUs are emulated, no bus to probe")
+        return
+    try:
+        from smbus2 import SMBus
+
+        from drivers.imu import probe
+    except ImportError as exc:  # pragma: no cover - while drivers.imu is being written
+        click.echo(f"i2c        cannot probe: {exc}")
+        return
+    for bus_number in sorted({imu.bus for imu in cfg.imus}):
+        configured = {imu.address: imu for imu in cfg.imus if imu.bus == bus_number}
+        try:
+            bus = SMBus(bus_number)
+        except OSError as exc:
+            problems.append(
+                f"cannot open /dev/i2c-{bus_number} ({exc.strerror or exc}): enable I2C "
+                "(raspi-config / device tree) and add yourself to the i2c group"
+            )
+            click.echo(f"i2c-{bus_number}      cannot open: {exc.strerror or exc}")
+            continue
+        try:
+            for address in sorted(set(configured) | {0x68, 0x69}):
+                chip = probe(bus, address)
+                imu = configured.get(address)
+                note = f"  <- {imu.name} (configured {imu.chip})" if imu else ""
+                click.echo(f"i2c-{bus_number}      0x{address:02x}  {chip or 'nothing'}{note}")
+                if imu and chip is None:
+                    problems.append(
+                        f"IMU {imu.name} ({imu.chip}) not found at 0x{address:02x} on "
+                        f"i2c-{bus_number}: check its wiring and address pin"
+                    )
+                elif imu and chip != imu.chip:
+                    problems.append(
+                        f"IMU {imu.name}: expected {imu.chip} at 0x{address:02x} on "
+                        f"i2c-{bus_number}, found {chip}"
+                    )
+        finally:
+            bus.close()
+
+
+@click.command("devices")
+@click.argument("config", required=False, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--port", help="serial port to scan (default: the config's turntable port)")
+@click.option("--baud", type=int, help="baud rate to ping at (default: the config's)")
+@click.option(
+    "--scan-bauds",
+    is_flag=True,
+    help=f"ping at each of {', '.join(str(b) for b in SCAN_BAUDS)} baud",
+)
+def devices(config: Path | None, port: str | None, baud: int | None, scan_bauds: bool) -> None:
+    """List the Dynamixel servos that answer and the IMUs on the configured I2C buses.
+
+    With CONFIG (or none and no --port: the built-in bench), what answers is checked
+    against the configuration.
+    """
+    cfg = None
+    if config is not None or port is None:
+        from bench.config import load_config
+
+        cfg = load_config(config)
+    problems: list[str] = []
+    port_name = port or cfg.turntable.port  # type: ignore[union-attr]
+    expect = None
+    if cfg is not None and port_name == cfg.turntable.port:
+        t = cfg.turntable
+        expect = (t.servo_id, t.model, baud or t.baud)
+    default_baud = baud or (cfg.turntable.baud if cfg else 57600)
+    bauds = list(SCAN_BAUDS) if scan_bauds else [default_baud]
+    if default_baud not in bauds:
+        bauds.insert(0, default_baud)
+    _scan_dynamixel(port_name, bauds, expect, problems)
+    if cfg is not None:
+        _probe_i2c(cfg, problems)
+    if problems:
+        raise click.ClickException("; ".join(problems))

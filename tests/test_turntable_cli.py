@@ -1,0 +1,174 @@
+"""The technician's commands, run with CliRunner on --port sim (an emulated servo)."""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import numpy as np
+import pytest
+from click.testing import CliRunner, Result
+
+from bench import turntable_cli
+from drivers.mock.servo_port import EmulatedPortHandler
+from drivers.turntable.control_table import VELOCITY_RAD_S
+
+
+@pytest.fixture
+def ports(monkeypatch: pytest.MonkeyPatch) -> list[EmulatedPortHandler]:
+    """The emulated ports the commands create, to look at the plate afterwards."""
+    made: list[EmulatedPortHandler] = []
+    real = turntable_cli.make_port
+
+    def recording(port, model, servo_id, baud):
+        handler, clock = real(port, model, servo_id, baud)
+        if isinstance(handler, EmulatedPortHandler):
+            made.append(handler)
+        return handler, clock
+
+    monkeypatch.setattr(turntable_cli, "make_port", recording)
+    return made
+
+
+def run(*args: str) -> Result:
+    command = turntable_cli.devices if args[0] == "devices" else turntable_cli.turntable
+    return CliRunner().invoke(command, list(args[1:] if args[0] == "devices" else args))
+
+
+def assert_one_line_error(result: Result) -> str:
+    assert result.exit_code != 0
+    assert "Traceback" not in result.output
+    assert isinstance(result.exception, SystemExit)
+    lines = [line for line in result.output.splitlines() if line.startswith("Error: ")]
+    assert len(lines) == 1
+    return lines[0]
+
+
+def assert_plate_stopped(port: EmulatedPortHandler) -> None:
+    servo = port.emulator
+    assert not servo.torque
+    t = servo.clock.now_s() + 0.5  # (the gearbox brakes a coasting plate within this)
+    assert servo.plant.state(t).rate[0] == 0.0
+    assert not port.is_open
+
+
+def test_status(ports) -> None:
+    result = run("status", "--port", "sim")
+    assert result.exit_code == 0, result.output
+    assert "XM430-W350 (model 1020), firmware v46, id 1 on sim at 57600 baud" in result.output
+    assert "supply    12.0 V, temperature 28 degC" in result.output
+    assert "errors    none" in result.output
+    assert_plate_stopped(ports[0])
+
+
+def test_status_of_an_xl430_at_another_id_and_baud(ports) -> None:
+    result = run(
+        "status", "--port", "sim", "--model", "XL430-W250", "--id", "3", "--baud", "1000000"
+    )
+    assert result.exit_code == 0, result.output
+    assert "XL430-W250 (model 1060)" in result.output and "load 0.0 %" in result.output
+
+
+def test_spin_always_stops_after(ports) -> None:
+    result = run("spin", "--port", "sim", "--rpm", "30", "--seconds", "0.6", "--accel", "120")
+    assert result.exit_code == 0, result.output
+    assert "spinning at 30 rpm" in result.output
+    assert "plate stopped, torque off" in result.output
+    (port,) = ports
+    now = port.emulator.clock.now_s()
+    rates = port.emulator.plant.state(np.linspace(now - 3.0, now, 3000)).rate
+    assert rates.max() == pytest.approx(round(30 / 0.229) * VELOCITY_RAD_S, rel=0.01)
+    assert_plate_stopped(port)
+
+
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_interrupted_spin_stops_the_plate(ports, monkeypatch: pytest.MonkeyPatch, how) -> None:
+    from drivers.mock.servo_port import EmulatedSerial
+
+    writes = {"n": 0}
+    real_write = EmulatedSerial.write
+
+    def interrupting_write(self, data):
+        writes["n"] += 1
+        if writes["n"] == 24:  # mid-spin (the 10th read), in the middle of a transaction
+            if how == "ctrl-c":
+                raise KeyboardInterrupt
+            os.kill(os.getpid(), signal.SIGTERM)
+        return real_write(self, data)
+
+    monkeypatch.setattr(EmulatedSerial, "write", interrupting_write)
+    result = run("spin", "--port", "sim", "--rpm", "30", "--seconds", "30")
+    assert result.exit_code != 0
+    assert "Traceback" not in result.output
+    (port,) = ports
+    now = port.emulator.clock.now_s()
+    was_moving = port.emulator.plant.state(np.linspace(now - 2, now, 2000)).rate.max()
+    assert was_moving > 1.0
+    assert port.emulator.register("Goal Velocity") == 0
+    assert_plate_stopped(port)
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handler put back
+
+
+def test_goto(ports) -> None:
+    result = run("goto", "45", "--port", "sim", "--rpm", "40", "--accel", "200")
+    assert result.exit_code == 0, result.output
+    assert "at 45.00 deg" in result.output
+    (port,) = ports
+    angle = port.emulator.plant.state(port.emulator.clock.now_s()).angle[0]
+    assert angle == pytest.approx(0.785398, abs=0.002)
+    assert_plate_stopped(port)
+
+
+def test_stop(ports) -> None:
+    result = run("stop", "--port", "sim")
+    assert result.exit_code == 0, result.output
+    assert "torque off" in result.output
+
+
+def test_a_missing_port_is_one_line() -> None:
+    result = run("status", "--port", "/dev/ttyNONEXISTENT")
+    line = assert_one_line_error(result)
+    assert "serial port /dev/ttyNONEXISTENT does not exist" in line
+
+
+def test_a_refused_rate_is_one_line_and_nothing_moves(ports) -> None:
+    result = run("spin", "--port", "sim", "--rpm", "100", "--seconds", "1")
+    line = assert_one_line_error(result)
+    assert "exceeds the servo's Velocity Limit of 45.80 rpm" in line
+    (port,) = ports
+    assert port.emulator.plant.state(port.emulator.clock.now_s()).angle[0] == 0.0
+    assert_plate_stopped(port)
+
+
+def test_devices_on_the_simulated_port() -> None:
+    result = run("devices", "--port", "sim")
+    assert result.exit_code == 0, result.output
+    assert "57600 baud  id   1  XM430-W350 (model 1020), firmware v46" in result.output
+
+
+def test_devices_with_the_built_in_bench() -> None:
+    result = run("devices")
+    assert result.exit_code == 0, result.output
+    assert "<- the configured turntable" in result.output
+
+
+def test_devices_on_a_missing_port_and_bus(tmp_path) -> None:
+    from bench.config import DEFAULT_BENCH_TOML
+
+    text = DEFAULT_BENCH_TOML.replace('port = "sim"', 'port = "/dev/ttyNONEXISTENT"')
+    text = text.replace("bus = 1", "bus = 97")
+    config = tmp_path / "bench.toml"
+    config.write_text(text)
+    result = run("devices", str(config))
+    line = assert_one_line_error(result)
+    assert "serial port /dev/ttyNONEXISTENT does not exist" in line
+    assert "cannot open /dev/i2c-97" in line
+
+
+def test_registered_in_the_bench_command() -> None:
+    cli = pytest.importorskip("bench.cli")
+    result = CliRunner().invoke(cli.main, ["turntable", "--help"])
+    assert result.exit_code == 0
+    for name in ("status", "spin", "goto", "stop"):
+        assert name in result.output
+    assert CliRunner().invoke(cli.main, ["devices", "--help"]).exit_code == 0
