@@ -17,6 +17,7 @@ from bench.config import DEFAULT_BENCH_TOML, ConfigError, load_config
 #: exit codes
 EXIT_USAGE = 2  # bad config, profile, arguments: nothing moved
 EXIT_FAULT = 1  # a device or the session failed; the plate was stopped
+EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM; the plate was stopped, the file finished
 
 
 class UserError(click.ClickException):
@@ -201,7 +202,7 @@ def run_cmd(
     live = _Live(quiet)
     result, est = run_session(plan, estimate=not no_estimate, on_status=live)
     live.done()
-    click.echo(f"stop: {result.stop_reason}")
+    click.echo(f"stop: {result.stop_reason}; turntable: {result.stop_report}")
     for name, st in result.imu.items():
         click.echo(
             f"  {name}: {st.samples} samples, {st.gaps} gaps, {st.overflows} overflows, "
@@ -220,7 +221,8 @@ def run_cmd(
             calibration.write_text(est.calibration_toml(), encoding="utf-8")
             click.echo(f"calibration: {calibration}")
     if not result.ok:
-        raise click.exceptions.Exit(EXIT_FAULT)
+        interrupted = result.stop_reason.startswith("interrupted")
+        raise click.exceptions.Exit(EXIT_INTERRUPTED if interrupted else EXIT_FAULT)
 
 
 @main.command("info")

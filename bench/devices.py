@@ -105,12 +105,17 @@ class BenchDevices:
     def comm_retries(self) -> int:
         return int(self.turntable.comm_retries) + sum(imu.bus_retries for imu in self.imus.values())
 
-    def stop_and_close(self) -> list[str]:
-        """Plate to rest, torque off, chips asleep, ports closed. Never raises."""
+    def stop_and_close(self) -> tuple[bool, str, list[str]]:
+        """Plate to rest, torque off, chips asleep, ports closed. Never raises.
+
+        Returns (plate confirmed stopped with torque off, what the stop did, problems).
+        """
         problems: list[str] = []
+        stopped, said = False, "turntable never connected"
         try:
             report = self.turntable.close()  # stop() then close the port
-            problems += list(getattr(report, "failures", []))
+            problems += list(report.failures)
+            stopped, said = report.ok, report.summary()
         except Exception as e:  # pragma: no cover - close() promises not to raise
             problems.append(f"turntable: {e}")
         for name, imu in self.imus.items():
@@ -123,7 +128,7 @@ class BenchDevices:
                 bus.close()
             except Exception as e:
                 problems.append(f"/dev/i2c-{n}: {e}")
-        return problems
+        return stopped, said, problems
 
 
 def _imu_settings(cfg: BenchConfig) -> dict[str, Any]:
@@ -164,6 +169,8 @@ def open_bench(cfg: BenchConfig, *, sim: bool, realtime: bool = False) -> BenchD
         port = simulated_turntable_port(
             world.plate, clock, model=tt.model, servo_id=tt.servo_id, baud=tt.baud
         )
+        # the servo's watchdog acts on the plate even while the host is silent
+        world.plate.watchers.append(port.emulator.update)
     else:
         from dynamixel_sdk import PortHandler
         from smbus2 import SMBus

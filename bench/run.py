@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.config import BenchConfig
-from bench.devices import open_bench
+from bench.devices import BenchDevices, open_bench
 from bench.profiles import Profile, check_limits, resolve_profile
 from bench.session import Session, SessionResult, SessionSettings, Status
 from drivers.specs import CHIP_SPECS
@@ -136,9 +136,15 @@ def run_session(
     on_status: Callable[[Status], None] | None = None,
     on_event: Callable[[int, str, str, dict], None] | None = None,
     extra_subscribers: list[Callable[[Any], None]] | None = None,
+    devices: BenchDevices | None = None,
 ) -> tuple[SessionResult, EstimateResult | None]:
-    """Run a planned session: record it, estimate live, close the file with its reason."""
-    devices = open_bench(plan.cfg, sim=plan.sim, realtime=plan.realtime)
+    """Run a planned session: record it, estimate live, close the file with its reason.
+
+    ``devices`` may be given already built (tests reach the simulated devices that
+    way to inject faults); by default they are built from the plan.
+    """
+    if devices is None:
+        devices = open_bench(plan.cfg, sim=plan.sim, realtime=plan.realtime)
     recorder = SessionRecorder(plan.out, force=plan.force)
     try:
         clock_kind = (
@@ -219,6 +225,8 @@ def summary_of(r: SessionResult) -> dict[str, Any]:
         "comm_retries": r.comm_retries,
         "final_angle_deg": round(r.final_angle_deg, 3),
         "fault": r.fault,
+        "plate_stopped": r.plate_stopped,
+        "stop_report": r.stop_report,
     }
 
 

@@ -88,6 +88,8 @@ class SessionResult:
     comm_retries: int = 0
     final_angle_deg: float = 0.0
     fault: str | None = None
+    plate_stopped: bool = False  # the servo confirmed torque off at the end
+    stop_report: str = ""
 
 
 @dataclass
@@ -161,7 +163,7 @@ class Session:
             reason, ok, fault = f"fault: {e}", False, f"{type(e).__name__}: {e}"
             self._event("fault", str(e), {"type": type(e).__name__})
         finally:
-            stop_problems = self._shutdown()
+            stopped, stop_said, stop_problems = self._shutdown()
             if old_term is not None:
                 signal.signal(signal.SIGTERM, old_term)
         if stop_problems:
@@ -180,6 +182,8 @@ class Session:
             comm_retries=self.dev.comm_retries(),
             final_angle_deg=math.degrees(self._last_angle),
             fault=fault,
+            plate_stopped=stopped,
+            stop_report=stop_said,
         )
 
     def _start(self) -> int:
@@ -331,11 +335,11 @@ class Session:
             )
         )
 
-    def _shutdown(self) -> list[str]:
+    def _shutdown(self) -> tuple[bool, str, list[str]]:
         """Stop the plate (always first), then release the devices. Never raises."""
-        problems = self.dev.stop_and_close()
+        out = self.dev.stop_and_close()
         self._flush_turntable_safely()
-        return problems
+        return out
 
     def _flush_turntable_safely(self) -> None:
         try:

@@ -18,6 +18,7 @@ angle: ``theta = theta_n + (eps/N) sin(N theta_n)``, so the rate is
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +61,10 @@ class PlatePlant:
         self._w = [0.0]
         self._a = [0.0]
         self._arrays: tuple[np.ndarray, ...] | None = None
+        #: called before every evaluation, so time-driven servo behaviour (the Bus
+        #: Watchdog of an emulator nobody is talking to) catches up with the clock
+        self.watchers: list[Callable[[], None]] = []
+        self._watching = False
 
     # -- commands -------------------------------------------------------------------
     def nominal(self, t_s: float) -> tuple[float, float]:
@@ -159,6 +164,13 @@ class PlatePlant:
     def state(self, t_s: np.ndarray | float) -> PlateState:
         """True (rippled) angle, rate and angular acceleration at times ``t_s``."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        if self.watchers and not self._watching:
+            self._watching = True
+            try:
+                for w in self.watchers:
+                    w()
+            finally:
+                self._watching = False
         if self._arrays is None:
             self._arrays = tuple(np.asarray(x) for x in (self._t, self._th, self._w, self._a))
         T, TH, W, A = self._arrays

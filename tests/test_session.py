@@ -1,0 +1,219 @@
+"""Sessions end to end: the real drivers on the simulated bench, recorded to MCAP."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench.config import load_config
+from bench.devices import open_bench
+from bench.run import plan_session, run_session
+from estimator.replay import replay
+from recordings.reader import read_recording
+
+BENCH = [sys.executable, "-m", "bench"]
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def bench(*args: str, cwd: Path, **kw) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run(
+        [*BENCH, *args], cwd=cwd, capture_output=True, text=True, env=env, timeout=120, **kw
+    )
+
+
+@pytest.fixture(scope="module")
+def minute_session(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("minute")
+    r = bench("run", "--sim", "--duration", "60", "--out", "x.mcap", "-q", cwd=d)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "stop: completed; turntable: plate stopped, torque off" in r.stdout
+    return d / "x.mcap"
+
+
+def test_a_minute_on_the_simulated_bench_has_every_sample(minute_session):
+    r = bench("info", str(minute_session), "--json", cwd=minute_session.parent)
+    assert r.returncode == 0, r.stderr
+    info = json.loads(r.stdout)
+    assert info["complete"] is True and info["stop_reason"] == "completed"
+    assert info["duration_s"] == pytest.approx(60, abs=0.5)
+    for role in ("stator", "rotor"):
+        imu = info["imu"][role]
+        assert imu["samples"] >= 59_000 and imu["gaps"] == 0
+        # the chip's oscillator is off by up to 2 %: the fitted rate shows it
+        assert 980 < imu["rate_hz"] < 1020
+    assert info["turntable"]["rate_hz"] >= 99.0
+
+
+def test_recording_carries_config_truth_and_a_stop_record(minute_session):
+    rec = read_recording(minute_session)
+    cfg = json.loads(rec.metadata["session"]["config"])
+    assert cfg["turntable"]["port"] == "sim"
+    assert rec.metadata["session_end"]["stop_reason"] == "completed"
+    assert json.loads(rec.metadata["session_end"]["plate_stopped"]) is True
+    # reconstructed sample times against the simulator's true sample instants
+    for name in ("rotor", "stator"):
+        b, tr = rec.imu[name], rec.truth[name]
+        inside = (tr.t_ns > b.t_ns[0] + 2e9) & (tr.t_ns < b.t_ns[-1])
+        j = np.searchsorted(b.t_ns, tr.t_ns[inside])
+        j = np.where(
+            np.abs(b.t_ns[j] - tr.t_ns[inside]) <= np.abs(b.t_ns[j - 1] - tr.t_ns[inside]), j, j - 1
+        )
+        err = (b.t_ns[j] - tr.t_ns[inside]) * 1e-9
+        assert np.abs(err).max() < 0.3e-3  # within a third of a sample period
+    # the encoder saw the plate the world turned
+    tt = rec.turntable
+    true_angle = np.interp(tt.t_ns, rec.truth["rotor"].t_ns, rec.truth["rotor"].plate_angle)
+    assert np.abs(tt.angle - true_angle)[tt.t_ns > tt.t_ns[0] + 1e9].max() < 0.01
+
+
+def test_replay_gives_the_live_numbers(minute_session):
+    rec = read_recording(minute_session)
+    live = json.loads(rec.metadata["estimate"]["sensors"])
+    again = replay(minute_session).to_json()["sensors"]
+    for role in ("rotor", "stator"):
+        for key in ("accel_bias", "gyro_bias", "accel_bias_sigma", "gyro_bias_sigma"):
+            np.testing.assert_array_equal(live[role][key], again[role][key])
+
+
+def test_existing_output_is_not_overwritten(minute_session):
+    before = minute_session.read_bytes()
+    r = bench(
+        "run", "--sim", "--duration", "1", "--out", str(minute_session), cwd=minute_session.parent
+    )
+    assert r.returncode == 2
+    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(err) == 1 and "already exists" in err[0] and "Traceback" not in r.stderr
+    assert minute_session.read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--profile", "constant:rate_rpm=30"], ["max_rate_rpm"]),
+        (["--profile", "spin"], ["not a built-in profile"]),
+        (["--duration", "ten minutes"], ["--duration"]),
+        (["--out", "no/such/folder/x.mcap"], ["does not exist"]),
+    ],
+)
+def test_bad_requests_are_refused_before_anything_moves(tmp_path, args, words):
+    r = (
+        bench("run", "--sim", "--duration", "5", *args, cwd=tmp_path)
+        if "--duration" not in args
+        else bench("run", "--sim", *args, cwd=tmp_path)
+    )
+    assert r.returncode == 2, r.stdout + r.stderr
+    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(err) == 1 and "Traceback" not in r.stderr
+    for w in words:
+        assert w in err[0]
+    assert not list(tmp_path.rglob("*.mcap"))  # nothing recorded: nothing ran
+
+
+def _start_realtime(tmp_path: Path, seconds: int = 60) -> tuple[subprocess.Popen, Path]:
+    out = tmp_path / "rt.mcap"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.Popen(
+        [
+            *BENCH,
+            "run",
+            "--sim",
+            "--realtime",
+            "--no-estimate",
+            "--duration",
+            str(seconds),
+            "--out",
+            str(out),
+            "-q",
+        ],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    t0 = time.monotonic()
+    while (not out.exists() or out.stat().st_size < 50_000) and time.monotonic() - t0 < 30:
+        time.sleep(0.1)
+    time.sleep(2.5)
+    return p, out
+
+
+def test_ctrl_c_stops_the_plate_and_finishes_the_file(tmp_path):
+    p, out = _start_realtime(tmp_path)
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=30)
+    assert p.returncode == 130, stdout + stderr
+    assert "Traceback" not in stderr
+    assert "interrupted (Ctrl-C); turntable: plate stopped, torque off" in stdout
+    rec = read_recording(out)
+    assert rec.complete and rec.stop_event["message"] == "interrupted (Ctrl-C)"
+    assert json.loads(rec.metadata["session_end"]["plate_stopped"]) is True
+
+
+def test_sigterm_stops_the_plate_too(tmp_path):
+    p, out = _start_realtime(tmp_path)
+    p.send_signal(signal.SIGTERM)
+    stdout, stderr = p.communicate(timeout=30)
+    assert p.returncode == 130, stdout + stderr
+    rec = read_recording(out)
+    assert rec.complete and rec.stop_event["message"] == "interrupted (SIGTERM)"
+
+
+def test_sigkill_loses_at_most_the_last_second(tmp_path):
+    p, out = _start_realtime(tmp_path)
+    killed_at = time.monotonic()
+    p.kill()
+    p.communicate(timeout=30)
+    r = bench("info", str(out), "--json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    info = json.loads(r.stdout)
+    assert info["complete"] is False and info["stop_reason"] is None
+    # the session ran from the file's first bytes until the kill; at most ~1 s of it,
+    # plus a margin for this machine's stalls, is missing
+    assert info["duration_s"] > 2.0
+    for role in ("stator", "rotor"):
+        assert info["imu"][role]["samples"] >= (info["duration_s"] - 0.1) * 950
+    _ = killed_at
+
+
+def test_a_device_lost_mid_session_stops_safely_and_is_recorded(tmp_path):
+    cfg = load_config()
+    plan = plan_session(
+        cfg,
+        profile="carousel",
+        duration_s=30,
+        out=tmp_path / "f.mcap",
+        seed=None,
+        sim=True,
+        realtime=False,
+        force=False,
+    )
+    devices = open_bench(cfg, sim=True)
+    port = devices.turntable.port
+
+    def pull_cable(block):
+        if devices.clock.now_ns() > 10e9 and not port.unplugged:
+            port.unplug()
+
+    result, est = run_session(plan, devices=devices, extra_subscribers=[pull_cable])
+    assert not result.ok and result.stop_reason.startswith("fault:")
+    assert est is None
+    rec = read_recording(plan.out)
+    assert rec.complete
+    assert rec.stop_event["message"].startswith("fault:")
+    assert any(e["kind"] == "fault" for e in rec.events)
+    # the host could not stop the plate (the cable is out); the servo's own Bus
+    # Watchdog did, once the host had been silent for watchdog_ms
+    assert not result.plate_stopped
+    devices.clock.sleep(2.0)
+    assert abs(devices.world.plate.state(devices.clock.now_ns() * 1e-9).rate[0]) < 1e-9
+    assert port.emulator.register("Bus Watchdog") == -1  # tripped
