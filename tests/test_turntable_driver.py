@@ -102,6 +102,17 @@ def test_connect_with_the_wrong_id_or_baud(servo_id: int, baud: int) -> None:
     assert port.emulator.packets_received == 0
 
 
+def test_connect_restores_status_return_level() -> None:
+    clock = VirtualClock()
+    port = simulated_turntable_port(PlatePlant(), clock)
+    port.emulator.set_register("Status Return Level", 1)  # another program lowered it
+    tt = Turntable(port, 1, "XM430-W350", clock=clock)
+    tt.connect(57600)  # its writes would go unanswered otherwise
+    assert port.emulator.register("Status Return Level") == 2
+    assert port.emulator.register("Bus Watchdog") == 25
+    assert tt.comm_retries == 0
+
+
 def test_a_missing_port() -> None:
     port = simulated_turntable_port()
     port.unplug()

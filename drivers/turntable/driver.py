@@ -233,6 +233,8 @@ class Turntable:
                 f"({model_name(model_number)}); fix the configured model, or the id"
             )
         config = self.read_block(CONFIG_START, CONFIG_END)
+        if config["Status Return Level"] != 2:
+            self._restore_status_return_level(config["Status Return Level"])
         self._mode = OperatingMode(config["Operating Mode"])
         self._velocity_limit_raw = config["Velocity Limit"]
         self._position_limits = (config["Min Position Limit"], config["Max Position Limit"])
@@ -268,6 +270,24 @@ class Turntable:
                 self.set_watchdog(watchdog_s)
         log.info("connected: %s firmware v%d, %s", self.model, self.info.firmware, self._where())
         return self.info
+
+    def _restore_status_return_level(self, level: int) -> None:
+        """Writes are unacknowledged below level 2; the driver needs every status packet.
+
+        Status Return Level is a RAM item (2 again after a reboot), so only another
+        program can have lowered it. The write that restores it gets no status packet.
+        """
+        log.warning("%s: Status Return Level is %d; setting it to 2", self._where(), level)
+        try:
+            self.ph.write1ByteTxOnly(self.port, self.servo_id, 68, 2)
+        except _PORT_FAILURES as exc:
+            self.port.is_using = False
+            raise PortLostError(f"set Status Return Level: {self.port_name} failed: {exc}") from exc
+        if self.read_item("Status Return Level") != 2:
+            raise TurntableError(
+                f"{self._where()}: Status Return Level is {level} and could not be set to 2; "
+                "set it with Dynamixel Wizard (the driver needs a status packet for every write)"
+            )
 
     def close(self) -> StopReport:
         """Stop the plate (torque off) and close the port. Never raises."""

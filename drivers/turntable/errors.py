@@ -3,17 +3,17 @@
 Every message is one line (the CLI prints it as is)::
 
     TurntableError
-    +-- PortError            the serial port cannot be opened / is not open
-    |   +-- PortLostError         an open port failed (USB cable pulled, adapter reset)
-    +-- CommError            a transaction failed on the wire (retried first)
-    |   +-- CommTimeoutError      no status packet
-    |   |   +-- NoServoError nothing answers at connect()
-    |   +-- CommCorruptError      CRC / framing / wrong length / stale reply
-    +-- ServoStatusError     the servo answered with an error number (1..7)
-    +-- ServoAlarm           the servo's Hardware Error Status is set (alert bit)
-    +-- ModelMismatchError        a different model answers at the id
-    +-- TorqueOnError        refused: needs torque off (EEPROM, operating mode)
-    +-- TurntableLimitError  refused before sending: out of range or limit (ValueError)
+    +-- PortError                the serial port cannot be opened / is not open
+    |   +-- PortLostError        an open port failed (USB cable pulled, adapter reset)
+    +-- CommError                a transaction failed on the wire (retried first)
+    |   +-- CommTimeoutError     no status packet
+    |   |   +-- NoServoError     nothing answers at connect()
+    |   +-- CommCorruptError     CRC / framing / wrong length / stale reply
+    +-- ServoStatusError         the servo answered with an error number (1..7)
+    +-- ServoAlarm               the servo's Hardware Error Status is set (alert bit)
+    +-- ModelMismatchError       a different model answers at the id
+    +-- TorqueOnError            refused: needs torque off (EEPROM, operating mode)
+    +-- TurntableLimitError      refused before sending: out of range or limit (ValueError)
 """
 
 from __future__ import annotations
