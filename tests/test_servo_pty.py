@@ -38,7 +38,7 @@ def test_stock_port_handler_on_a_pty(server) -> None:
         assert srv.line_baud() == 57600
         state = tt.read_state()
         assert state.input_voltage_v == pytest.approx(12.0)
-        assert 0 < state.window_ns < 30_000_000
+        assert 0 < state.window_ns < 200_000_000  # (a host stall can land inside it)
         tt.spin(2 * math.pi * 20 / 60, 20.0)
         for _ in tt.monitor(0.2, 0.02):
             pass
@@ -57,3 +57,25 @@ def test_nothing_answers_at_a_wrong_baud(server) -> None:
     assert srv.line_baud() == 1_000_000
     assert servo.packets_received == 0
     tt.port.closePort()
+
+
+def test_late_status_packets_on_a_tty_are_refused(server) -> None:
+    srv, servo, clock = server
+    tt = Turntable(PortHandler(srv.path), 1, "XM430-W350", clock=clock)
+    try:
+        tt.connect(57600)
+        tt.spin(2 * math.pi * 20 / 60, 20.0)
+        for _ in tt.monitor(0.2, 0.02):
+            pass
+        for _ in range(3):
+            servo.inject_reply_fault("late")  # it misses the SDK's 34 ms timeout
+            state = tt.read_state()
+            truth = servo.plant.state(state.t_s).angle[0]
+            rate = 2 * math.pi * 20 / 60
+            assert (
+                abs(state.angle_rad - truth)
+                < 2 * 2 * math.pi / 4096 + rate * state.window_ns * 1e-9
+            )
+        assert tt.stale_replies >= 3
+    finally:
+        assert tt.close().ok

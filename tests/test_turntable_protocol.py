@@ -28,6 +28,8 @@ READ_POSITION = H("FF FF FD 00 01 07 00 02 84 00 04 00 1D 15")
 POSITION_166 = H("FF FF FD 00 01 08 00 55 00 A6 00 00 00 8C C0")
 WRITE_GOAL_512 = H("FF FF FD 00 01 09 00 03 74 00 00 02 00 00 CA 89")
 OK = H("FF FF FD 00 01 04 00 55 00 A1 0C")
+# Realtime Tick .. Present Temperature of a servo at rest: tick 5 ms, 12.0 V, 28 degC
+STATE = sp.status_packet(1, 0, bytes([5, 0]) + bytes(22) + bytes([120, 0, 28]))
 
 
 def spoiled(packet: bytes) -> bytes:
@@ -82,6 +84,7 @@ def test_connect_pings_reads_the_configuration_and_arms_the_watchdog() -> None:
         (read(0, 99), sp.status_packet(1, 0, config_block("XM430-W210", 38))),
         (read(98, 1), sp.status_packet(1, 0, b"\x00")),
         (write1(98, 25), OK),  # 25 x 20 ms = 0.5 s
+        (read(120, 27), STATE),  # the first state anchors the stale-reply checks
     ]
     with expected_protocol(script, "/dev/ttyUSB0") as port:
         tt = Turntable(port, 1, "XM430-W210", clock=port.clock)
@@ -89,6 +92,7 @@ def test_connect_pings_reads_the_configuration_and_arms_the_watchdog() -> None:
     assert (info.model, info.model_number, info.firmware) == ("XM430-W210", 1030, 38)
     assert info.baud == 57600
     assert tt.watchdog_s == pytest.approx(0.5)
+    assert tt.operating_mode == 3
 
 
 def test_connect_clears_a_tripped_watchdog() -> None:
@@ -97,6 +101,7 @@ def test_connect_clears_a_tripped_watchdog() -> None:
         (PING, PING_STATUS),
         (read(0, 99), sp.status_packet(1, 0, block)),
         (write1(98, 0), OK),
+        (read(120, 27), STATE),
     ]
     with expected_protocol(script) as port:
         Turntable(port, 1, "XM430-W210", clock=port.clock).connect(57600, watchdog_s=0)

@@ -164,6 +164,8 @@ class Turntable:
         self.comm_retries = 0
         #: replies refused as stale (a late status packet to an earlier request)
         self.stale_replies = 0
+        #: quiet time before a retry (longer than the FTDI latency timer's default 16 ms)
+        self.resync_s = 0.02
         self.info: ServoInfo | None = None
         self.watchdog_s = 0.0
         self._mode: OperatingMode | None = None
@@ -268,6 +270,7 @@ class Turntable:
                 )
             else:
                 self.set_watchdog(watchdog_s)
+        self.read_state()  # the first reply that cannot be stale: it anchors the checks
         log.info("connected: %s firmware v%d, %s", self.model, self.info.firmware, self._where())
         return self.info
 
@@ -324,6 +327,9 @@ class Turntable:
         failure: TurntableError | None = None
         for attempt in range(attempts):
             if attempt:
+                # let replies still in flight land, so that the SDK's flush before the
+                # retry removes them instead of the retry taking one for its answer
+                self.clock.sleep(self.resync_s)
                 self.comm_retries += 1
             length = len(params) + 3
             tx = [0] * (10 + len(params))
