@@ -290,6 +290,15 @@ def test_stop_with_torque_already_off_while_coasting(bench: Bench) -> None:
     assert_at_rest_torque_off(bench)
 
 
+def test_stop_in_pwm_mode(bench: Bench) -> None:
+    bench.tt.set_mode(OperatingMode.PWM)
+    bench.tt.set_torque(True)
+    report = bench.tt.stop()
+    assert report.ok, report
+    assert report.actions[0] == "pwm mode: torque off first"
+    assert_at_rest_torque_off(bench)
+
+
 def test_stop_twice(bench: Bench) -> None:
     bench.tt.spin(6 * RPM, 3.0)
     assert bench.tt.stop().ok

@@ -845,8 +845,9 @@ class Turntable:
                 report.actions.append(f"hold at {math.degrees(stop_at):.2f} deg")
             except (ServoStatusError, TurntableLimitError) as exc:
                 report.actions.append(f"hold refused ({exc})")
-        else:
-            report.actions.append(f"{mode.name.lower()} mode: torque off only")
+        else:  # current / PWM: no goal that means "stop"; let the gearbox brake it
+            self.write_item("Torque Enable", 0, alarm_ok=True)
+            report.actions.append(f"{mode.name.lower()} mode: torque off first")
 
     def _wait_for_rest(self, report: StopReport, timeout_s: float) -> None:
         """Poll until the plate is still (with torque off, the gearbox brakes it)."""
