@@ -75,18 +75,48 @@ class BiasEstimator:
             k: np.arange(m.L.size) for k, m in (("accel", self.accel), ("gyro", self.gyro))
         }
         self._temps: dict[str, float] = {}
+        #: linearisation point of each filter (pass 1: the prior mean)
+        self._lin = {k: self.prior[k][0].copy() for k in self.prior}
+        self._history: list[Window] = []
+        self.passes = 1
+        self.finished = False
 
     # -- the subscriber ------------------------------------------------------------------
     def __call__(self, block: object) -> None:
+        if self.finished:
+            raise RuntimeError("the estimator has finished; start a new one")
         for w in self.builder.push(block):
             self._step(w)
 
-    def finish(self) -> None:
+    def finish(self, relinearize: bool = True) -> None:
+        """Take in the last windows; then, by default, the final pass.
+
+        Pass 1 (live) is a Kalman filter linearised at the prior mean. The final
+        numbers come from pass 2: the same windows again from the prior, linearised
+        at pass 1's estimate of the static states (one Gauss-Newton step), so the
+        covariance is that of the model near the truth, not near the nominal.
+        """
+        if self.finished:
+            return
         for w in self.builder.finish():
             self._step(w)
+        if relinearize and self._history:
+            self._lin = {k: self.kf[k].x.copy() for k in self.kf}
+            self.kf = {
+                k: ExtendedKalmanFilter(*(a.copy() for a in self.prior[k])) for k in self.prior
+            }
+            self.nis = {"accel": [], "gyro": []}
+            history, self._history = self._history, []
+            self.windows = 0
+            self.rates_seen = []
+            for w in history:
+                self._step(w, live=False)
+            self.passes = 2
+        self.finished = True
 
     # -- one window ------------------------------------------------------------------------
-    def _step(self, win: Window) -> None:
+    def _step(self, win: Window, live: bool = True) -> None:
+        self._history.append(win)
         dt = (win.t1_ns - win.t0_ns) * 1e-9
         rotor = self.cfg.rotor.name
         rw = win.sensors.get(rotor)
@@ -100,8 +130,10 @@ class BiasEstimator:
         m = self.accel.measurement(kf.x, win, {})
         if m is not None:
             z, h, R = m
-            H = kf.jacobian(h, self._cols["accel"])
-            self.nis["accel"].append(kf.update(z, h(kf.x), H, R))
+            x_lin = self._lin["accel"]
+            H = self._jacobian_at(x_lin, kf, h, self._cols["accel"])
+            zhat = h(x_lin) + H @ (kf.x - x_lin)
+            self.nis["accel"].append(kf.update(z, zhat, H, R))
         # gyros: the encoder error at the window's far boundary joins the state
         kf = self.kf["gyro"]
         kf.predict(self.gyro.process_noise(dt))
@@ -118,12 +150,28 @@ class BiasEstimator:
             self._update_with_new_boundary(kf, h, z, R)
         self.windows += 1
         self.last_t_ns = win.t1_ns
-        if self.on_estimate:
+        if self.on_estimate and live:
             for kind in ("accel", "gyro"):
                 f = self.kf[kind]
                 self.on_estimate(
                     kind, win.t1_ns, self.state_names(kind), f.x.copy(), np.sqrt(np.diag(f.P))
                 )
+
+    @staticmethod
+    def _jacobian_at(x_lin: np.ndarray, kf: ExtendedKalmanFilter, h, cols) -> np.ndarray:
+        """dh/dx at the linearisation point (steps scaled by the filter's sigmas).
+
+        The models are bilinear (geometry times specific force). Jacobians taken at
+        the running estimate let noise-driven estimates of the geometry lend false
+        information to directions the data cannot see (the classic EKF
+        inconsistency); a fixed linearisation point does not.
+        """
+        saved = kf.x
+        kf.x = x_lin
+        try:
+            return kf.jacobian(h, cols)
+        finally:
+            kf.x = saved
 
     def _update_with_new_boundary(self, kf: ExtendedKalmanFilter, h, z, R) -> None:
         n = kf.x.size
@@ -138,8 +186,11 @@ class BiasEstimator:
         def ha(xx: np.ndarray) -> np.ndarray:
             return h(xx[:n], xx[n])
 
-        H = aug.jacobian(ha, np.arange(n + 1))
-        self.nis["gyro"].append(aug.update(z, ha(aug.x), H, R))
+        x_lin = np.concatenate([self._lin["gyro"], [0.0]])
+        x_lin[ie] = 0.0  # the boundary errors are linear: linearise them at zero
+        H = self._jacobian_at(x_lin, aug, ha, np.arange(n + 1))
+        zhat = ha(x_lin) + H @ (aug.x - x_lin)
+        self.nis["gyro"].append(aug.update(z, zhat, H, R))
         # the far boundary becomes the near one of the next window; forget the old one
         keep = [i for i in range(n + 1) if i != ie]
         order = keep[:ie] + [n] + keep[ie:-1]

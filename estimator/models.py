@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.config import BenchConfig, ImuConfig
-from drivers.mock.site import base_attitude, earth_rate_enu, normal_gravity, small_rotation
+from drivers.mock.site import base_attitude, earth_rate_enu, normal_gravity
 from drivers.specs import CHIP_SPECS, DPH
 from estimator.windows import SensorWindow, Window
 
@@ -164,7 +164,7 @@ class AccelModel(_Model):
         super().__init__(cfg, base, single_sensor)
         L = self.L
         if base == "still":
-            L.add("tilt", 2)  # small rotation of the base from its nominal attitude
+            L.add("tilt", 2)  # the base's tilt: gravity's direction off nominal, 2 angles
             L.add("g", 1)  # gravity magnitude
         else:
             L.add("f", 3)
@@ -174,13 +174,19 @@ class AccelModel(_Model):
             L.add(f"E_{r}", 9)
         L.add("lever", 2)
         self.f0_dir = self.C_NB.T @ np.array([0.0, 0.0, 1.0])
+        # two directions across nominal gravity: the tilt moves f along them (and only
+        # them: a rotation about gravity itself changes nothing and is no state)
+        helper = np.array([1.0, 0, 0]) if abs(self.f0_dir[0]) < 0.9 else np.array([0, 1.0, 0])
+        e_a = np.cross(self.f0_dir, helper)
+        e_a /= np.linalg.norm(e_a)
+        self.tilt_dirs = np.vstack([e_a, np.cross(self.f0_dir, e_a)])
 
     def specific_force(self, x: np.ndarray) -> np.ndarray:
         L = self.L
         if "f" in L:
             return x[L["f"]]
-        t = x[L["tilt"]]
-        return x[L["g"]][0] * (small_rotation(np.array([t[0], t[1], 0.0])).T @ self.f0_dir)
+        d = self.f0_dir + x[L["tilt"]] @ self.tilt_dirs
+        return x[L["g"]][0] * d / np.linalg.norm(d)
 
     def prior(self) -> tuple[np.ndarray, np.ndarray]:
         L = self.L

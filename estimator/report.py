@@ -1,10 +1,11 @@
 """What the estimator concludes: biases, honest sigmas, and what the session could not see.
 
-Observability is read off the filter's own information: along each eigen-direction
-of a bias's prior-relative covariance, a session that shrank the variance by less
-than a factor of four left that direction essentially where the prior put it. Such
-directions are reported by name (along the turntable axis, or all directions)
-with the physical reason, rather than printed as a confident number.
+Observability is read off the filter's own information: the data's information
+is the posterior's minus the prior's, so the filter can say what the biases would
+be known to had the guessed priors (biases, sensor geometry, level) been four times
+looser. A bias direction whose sigma would then grow by more than a factor of
+two was pinned by a prior, not by the session; such directions are reported by
+name (along the turntable axis, or all directions) with the physical reason.
 """
 
 from __future__ import annotations
@@ -19,8 +20,6 @@ import numpy as np
 from drivers.specs import DPH, G0
 from estimator.filter import BiasEstimator
 
-#: posterior/prior variance ratio above which a direction counts as unobservable
-UNOBSERVABLE_RATIO = 0.25
 KINDS = ("accel", "gyro")
 UNITS = {"accel": (1e-3 * G0, "mg"), "gyro": (DPH, "deg/h")}
 
@@ -140,35 +139,80 @@ def _axis_in_sensor(est: BiasEstimator, role: str) -> np.ndarray:
     return imu.mount_matrix.T @ np.array([0.0, 0.0, 1.0])
 
 
+#: a bias direction whose sigma would grow by more than PRIOR_LIMITED_GROWTH if the
+#: priors of the biases, geometry and level were PRIOR_LOOSENING times looser is
+#: limited by those priors (a data-determined direction barely moves)
+PRIOR_LOOSENING = 4.0
+PRIOR_LIMITED_GROWTH = 1.5
+#: ... and it counts only if the session shrank that direction's sigma by less than
+#: this factor from the bias's own prior (a direction known to microunits, whose last
+#: few percent a better level would sharpen, is resolved, not unobservable)
+RESOLVED_SHRINK = 20.0
+#: states that carry knowledge of the bench rather than a guess: their priors stay
+KNOWLEDGE = {"g", "lever", "w", "e"}
+
+
+def _loosened(est: BiasEstimator, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """(posterior P, P had the bias and geometry priors been 10x looser), normalised."""
+    model = est.accel if kind == "accel" else est.gyro
+    P0 = est.prior[kind][1]
+    P = est.kf[kind].P
+    d = np.sqrt(np.diag(P0))
+    d[d == 0] = 1.0
+    Pn = P / np.outer(d, d)
+    P0n = P0 / np.outer(d, d)
+    info_data = np.linalg.inv(Pn) - np.linalg.inv(P0n)
+    loose = np.ones(len(d))
+    for name, blk in model.L.blocks.items():
+        if name not in KNOWLEDGE:
+            loose[blk.sl] = PRIOR_LOOSENING
+    P0l = P0n * np.outer(loose, loose)
+    Pl = np.linalg.inv(info_data + np.linalg.inv(P0l))
+    return Pn * np.outer(d, d), Pl * np.outer(d, d)
+
+
 def unobservable_directions(est: BiasEstimator) -> list[str]:
-    """Name each bias direction the session left (almost) where the prior put it."""
+    """Name each bias direction the session could not pin down beyond its priors.
+
+    The test: with the priors of the biases and of the sensor geometry ten times
+    looser, would the bias's sigma in that direction grow by more than
+    PRIOR_LIMITED_GROWTH, and had the session shrunk it by less than RESOLVED_SHRINK?
+    Then the data did not determine it; the prior did.
+    """
     out: list[str] = []
     gravity_along_axis = abs(est.accel.f0_dir[2]) > 0.9
-    for role in est.roles():
-        axis = _axis_in_sensor(est, role)
-        for kind in KINDS:
-            _, P = est.bias(role, kind)
-            P0 = est.prior_cov(role, kind)
-            # generalised eigenproblem P v = l P0 v: l = posterior/prior variance ratio
-            Lc = np.linalg.cholesky(P0)
+    for kind in KINDS:
+        model = est.accel if kind == "accel" else est.gyro
+        P, Pl = _loosened(est, kind)
+        for role in est.roles():
+            axis = _axis_in_sensor(est, role)
+            sl = model.L[("d_" if kind == "accel" else "b_") + role[0]]
+            Pb, Plb = P[sl, sl], Pl[sl, sl]
+            P0b = est.prior[kind][1][sl, sl]
+            Lc = np.linalg.cholesky(Pb)
             Li = np.linalg.inv(Lc)
-            lam, U = np.linalg.eigh(Li @ P @ Li.T)
-            dirs = [(lam[i], Lc @ U[:, i]) for i in range(3) if lam[i] > UNOBSERVABLE_RATIO]
+            lam, U = np.linalg.eigh(Li @ Plb @ Li.T)
+            dirs = []
+            for i in range(3):
+                v = Lc @ U[:, i]
+                shrink = math.sqrt(float(v @ P0b @ v) / float(v @ Pb @ v))
+                if lam[i] > PRIOR_LIMITED_GROWTH**2 and shrink < RESOLVED_SHRINK:
+                    dirs.append((lam[i], v))
             if not dirs:
                 continue
             scale, unit = UNITS[kind]
             what = "accelerometer" if kind == "accel" else "gyro"
             if len(dirs) == 3:
-                sig = math.sqrt(np.max(np.diag(P))) / scale
+                sig = math.sqrt(np.max(np.diag(Pb))) / scale
                 reason = _reason(est, role, kind, gravity_along_axis, all_dirs=True)
                 out.append(
                     f"{role} {what} bias, all directions (sigma up to {sig:.3g} {unit}, "
                     f"prior-limited): {reason}"
                 )
                 continue
-            for lam_i, v in dirs:
+            for _lam_i, v in dirs:
                 v = v / np.linalg.norm(v)
-                sig = math.sqrt(float(v @ P @ v)) / scale
+                sig = math.sqrt(float(v @ Pb @ v)) / scale
                 along = abs(float(v @ axis)) > 0.9
                 where = (
                     "along the turntable axis"
@@ -177,8 +221,7 @@ def unobservable_directions(est: BiasEstimator) -> list[str]:
                 )
                 reason = _reason(est, role, kind, gravity_along_axis, all_dirs=False, along=along)
                 out.append(
-                    f"{role} {what} bias {where} (sigma {sig:.3g} {unit}, "
-                    f"{100 * math.sqrt(lam_i):.0f}% of prior): {reason}"
+                    f"{role} {what} bias {where} (sigma {sig:.3g} {unit}, prior-limited): {reason}"
                 )
     return out
 

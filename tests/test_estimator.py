@@ -1,0 +1,182 @@
+"""The estimator, tested as statistics: seeded simulations against known truth."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from bench.config import load_config
+from bench.profiles import resolve_profile
+from drivers.mock.streams import simulate_blocks
+from drivers.specs import DPH
+from estimator.filter import BiasEstimator
+from estimator.kalman import ExtendedKalmanFilter, seed_closed_form
+from estimator.report import result_from
+from recordings.blocks import TruthSamples
+
+CHI2_99 = {  # two-sided 99 % bounds of chi-square(k) / k for the sums used below
+}
+
+
+def bench_cfg(seed=1, axis="up", error_model="realistic", **base):
+    cfg = load_config()
+    return replace(
+        cfg,
+        simulation=replace(cfg.simulation, seed=seed, error_model=error_model),
+        base=replace(cfg.base, axis=axis, **base),
+    )
+
+
+def estimate(cfg, profile="carousel", duration=120.0, model="two-sensor", base="still"):
+    est = BiasEstimator(cfg, model=model, base=base)
+    last: dict[str, TruthSamples] = {}
+    for b in simulate_blocks(cfg, resolve_profile(profile), duration):
+        if isinstance(b, TruthSamples):
+            last[b.name] = b
+        else:
+            est(b)
+    est.finish()
+    truth = {
+        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
+        for n, t in last.items()
+    }
+    return est, result_from(est, truth)
+
+
+def test_seed_closed_form_is_what_the_filter_finds_for_one_flip():
+    # eq. (1)-(4): a still 1-D world, sensor b flipped by 180 degrees between epochs
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        x0, x1, da, db = rng.normal(size=4)
+        z = np.array([x0 + da, x0 + db, x1 + da, -x1 + db])
+        H = np.array([[1, 0, 1, 0], [1, 0, 0, 1], [0, 1, 1, 0], [0, -1, 0, 1]], dtype=float)
+        kf = ExtendedKalmanFilter(np.zeros(4), np.eye(4) * 1e12)  # no prior to speak of
+        kf.update(z, H @ kf.x, H, np.eye(4) * 1e-12)
+        np.testing.assert_allclose(kf.x, seed_closed_form(*z), atol=1e-6)
+        np.testing.assert_allclose(seed_closed_form(*z), [x0, x1, da, db], atol=1e-12)
+
+
+def test_one_flip_leaves_nothing_unobservable_and_no_flip_leaves_one_direction():
+    H_flip = np.array([[1, 0, 1, 0], [1, 0, 0, 1], [0, 1, 1, 0], [0, -1, 0, 1]], dtype=float)
+    H_still = H_flip.copy()
+    H_still[3, 1] = 1.0  # sensor b not flipped: the seed's rank deficiency
+    assert np.linalg.matrix_rank(H_flip) == 4
+    assert np.linalg.matrix_rank(H_still) == 3
+
+
+@pytest.fixture(scope="module")
+def default_session():
+    cfg = bench_cfg(seed=11)
+    return cfg, *estimate(cfg, duration=600.0)
+
+
+def test_default_bench_gyro_biases_resolved_within_their_sigma(default_session):
+    cfg, est, res = default_session
+    for role in ("rotor", "stator"):
+        s = res.sensors[role]
+        sig = s.sigma("gyro")
+        err = s.gyro_bias - res.truth[role]["gyro_bias"]
+        assert np.all(np.abs(err) < 3.5 * sig), (role, err / DPH, sig / DPH)
+    # the rotor gyro reaches the bench's accuracy target
+    assert np.all(res.sensors["rotor"].sigma("gyro") < 2.0 * DPH)
+
+
+def test_default_bench_accel_is_honestly_prior_limited(default_session):
+    """Gravity along a vertical axis is not modulated: the filter must say so."""
+    cfg, est, res = default_session
+    rotor = res.sensors["rotor"]
+    err = rotor.accel_bias - res.truth["rotor"]["accel_bias"]
+    assert np.all(np.abs(err) < 3.5 * rotor.sigma("accel"))
+    assert any(
+        u.startswith("rotor accelerometer bias, all directions") and "gravity lies along" in u
+        for u in res.unobservable
+    )
+    assert not any(u.startswith("rotor gyro") for u in res.unobservable)
+
+
+def test_horizontal_axis_resolves_the_rotor_accelerometer_across_the_axis():
+    cfg = bench_cfg(seed=3, axis="north")
+    est, res = estimate(cfg, duration=600.0)
+    rotor = res.sensors["rotor"]
+    axis = cfg.rotor.mount_matrix.T @ [0, 0, 1.0]
+    w, V = np.linalg.eigh(rotor.accel_cov)
+    # one weak direction, along the (apparent) axis: only |f| = g and the level know it
+    assert abs(V[:, 2] @ axis) > 0.99
+    assert math.sqrt(w[2]) > 1e-3 * 9.80665
+    # across the axis gravity is modulated: resolved to tens of ug (the unknown
+    # along-axis specific force times the sensor's geometry errors is what remains),
+    # and the errors are within the stated sigma
+    err = rotor.accel_bias - res.truth["rotor"]["accel_bias"]
+    for k in (0, 1):
+        assert math.sqrt(w[k]) < 60e-6 * 9.80665
+        assert abs(err @ V[:, k]) < 3.5 * math.sqrt(w[k])
+    assert any("rotor accelerometer bias along the turntable axis" in u for u in res.unobservable)
+
+
+def test_one_direction_profile_leaves_gyro_bias_tied_to_scale_factor():
+    cfg = bench_cfg(seed=4)
+    cfg = replace(cfg, turntable=replace(cfg.turntable, slip_ring=True))
+    est, res = estimate(cfg, profile="constant:rate_rpm=6", duration=120.0)
+    assert not est.reversed_direction
+    assert any(
+        u.startswith("rotor gyro bias along the turntable axis") and "one way only" in u
+        for u in res.unobservable
+    )
+
+
+def test_moving_base_leaves_along_axis_biases_unobservable():
+    cfg = bench_cfg(seed=6)
+    est, res = estimate(cfg, duration=120.0, base="moving")
+    assert any(
+        "rotor gyro bias along the turntable axis" in u and "moving base" in u
+        for u in res.unobservable
+    )
+
+
+def test_single_sensor_model_runs_on_the_rotor_alone():
+    cfg = bench_cfg(seed=8)
+    est, res = estimate(cfg, duration=120.0, model="single-sensor")
+    assert list(res.sensors) == ["rotor"]
+    s = res.sensors["rotor"]
+    assert np.all(np.abs(s.gyro_bias - res.truth["rotor"]["gyro_bias"]) < 3.5 * s.sigma("gyro"))
+
+
+def test_nees_is_consistent_over_seeds():
+    """Normalised estimation error squared over seeds, against chi-square bounds."""
+    nees = {"gyro": [], "accel": []}
+    runs = 10
+    for seed in range(100, 100 + runs):
+        _, res = estimate(bench_cfg(seed=seed), duration=90.0)
+        for kind in nees:
+            for role in ("rotor", "stator"):
+                s = res.sensors[role]
+                e = s.bias(kind) - res.truth[role][f"{kind}_bias"]
+                cov = s.accel_cov if kind == "accel" else s.gyro_cov
+                nees[kind].append(float(e @ np.linalg.solve(cov, e)))
+    from math import sqrt
+
+    for kind, vals in nees.items():
+        k = 3 * len(vals)  # degrees of freedom of the sum
+        total = sum(vals)
+        # chi-square(k) two-sided 99 %: Wilson-Hilferty approximation
+        z = 2.576
+        lo = k * (1 - 2 / (9 * k) - z * sqrt(2 / (9 * k))) ** 3
+        hi = k * (1 - 2 / (9 * k) + z * sqrt(2 / (9 * k))) ** 3
+        assert lo < total < hi, (kind, total, lo, hi, vals)
+
+
+def test_window_grid_does_not_depend_on_block_sizes():
+    cfg = bench_cfg(seed=2)
+    out = []
+    for drain in (0.02, 0.1):
+        est = BiasEstimator(cfg)
+        for b in simulate_blocks(cfg, resolve_profile("carousel"), 30.0, drain_s=drain):
+            if not isinstance(b, TruthSamples):
+                est(b)
+        est.finish()
+        out.append(est.bias("rotor", "gyro")[0])
+    np.testing.assert_allclose(out[0], out[1], rtol=0, atol=1e-12)
+    _ = math
