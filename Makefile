@@ -5,6 +5,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: demo test lint format bench clean
+DEMO_OUT := sessions/demo-$(shell date +%Y%m%d-%H%M%S).mcap
+NODE_TOOLS := tools/mcap-check/node_modules/.installed
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -12,10 +14,19 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-demo: $(STAMP)
-	$(BIN)/python -m bench.demo
+# the independent MCAP checker (TypeScript implementation, from npm); the tests
+# that use it skip when npm is not on the machine
+$(NODE_TOOLS): tools/mcap-check/package-lock.json
+	@if command -v npm >/dev/null 2>&1; then \
+		npm ci --prefix tools/mcap-check --no-audit --no-fund --loglevel=error && touch $@; \
+	else echo "npm not found: the independent MCAP check will be skipped"; fi
 
-test: $(STAMP)
+demo: $(STAMP)
+	@mkdir -p sessions
+	$(BIN)/bench run --sim --duration 10m --out $(DEMO_OUT) --calibration $(DEMO_OUT:.mcap=.toml)
+	$(BIN)/bench info $(DEMO_OUT)
+
+test: $(STAMP) $(NODE_TOOLS)
 	$(BIN)/pytest -q
 
 lint: $(STAMP)
@@ -30,4 +41,4 @@ bench: $(STAMP)
 	$(BIN)/python -m bench.perf
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache
+	rm -rf $(VENV) build *.egg-info .pytest_cache tools/mcap-check/node_modules

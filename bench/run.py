@@ -180,7 +180,16 @@ def run_session(
             subs.append(estimator)
         subs += extra_subscribers or []
         settings = SessionSettings(duration_s=plan.duration_s, profile=plan.profile)
-        session = Session(devices, settings, subs, on_status=on_status, on_event=event)
+
+        def command(t_ns: int, c: Any) -> None:
+            fields = {"rate_rad_s": c.rate, "accel_rad_s2": c.accel}
+            if c.kind == "position":
+                fields["angle_rad"] = c.angle
+            recorder.command(t_ns, c.kind, **fields)
+
+        session = Session(
+            devices, settings, subs, on_status=on_status, on_event=event, on_command=command
+        )
         result = session.run()
         est_result = None
         if estimator is not None and result.ok:

@@ -114,12 +114,14 @@ class Session:
         subscribers: list[Subscriber] | None = None,
         on_status: Callable[[Status], None] | None = None,
         on_event: Callable[[int, str, str, dict], None] | None = None,
+        on_command: Callable[[int, Command], None] | None = None,
     ) -> None:
         self.dev = devices
         self.s = settings
         self.subscribers = list(subscribers or [])
         self.on_status = on_status
         self.on_event = on_event
+        self.on_command = on_command
         self.clock = devices.clock
         self.stats = {name: ImuStats() for name in devices.imus}
         self._clocks = {name: SampleClock(imu.nominal_odr_hz) for name, imu in devices.imus.items()}
@@ -224,6 +226,8 @@ class Session:
                     seg = s.profile.segments[segment]
                     self._event("segment", seg.describe(), {"index": segment, "kind": seg.kind})
                 self.dev.command(c)
+                if self.on_command:
+                    self.on_command(self.clock.now_ns(), c)
                 self._commands += 1
                 ci += 1
             if now >= next_tt:
