@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bench.config import BenchConfig
-from estimator.kalman import ExtendedKalmanFilter
+from estimator.kalman import ExtendedKalmanFilter, numerical_jacobian
 from estimator.models import ENCODER_SIGMA, AccelModel, GyroModel
 from estimator.windows import Window, WindowBuilder
 
@@ -48,6 +48,7 @@ class BiasEstimator:
         base: str = "still",
         window_s: float = DEFAULT_WINDOW_S,
         on_estimate: Callable[[str, int, list[str], np.ndarray, np.ndarray], None] | None = None,
+        linearize_at: dict[str, np.ndarray] | None = None,
     ) -> None:
         if model not in ("two-sensor", "single-sensor"):
             raise ValueError(f"model {model!r}: allowed: two-sensor, single-sensor")
@@ -71,13 +72,18 @@ class BiasEstimator:
         self.last_t_ns: int | None = None
         self.rates_seen: list[float] = []  # mean plate rate per window (profile content)
         self.nis: dict[str, list[float]] = {"accel": [], "gyro": []}
-        self._cols = {
-            k: np.arange(m.L.size) for k, m in (("accel", self.accel), ("gyro", self.gyro))
-        }
         self._temps: dict[str, float] = {}
-        #: linearisation point of each filter (pass 1: the prior mean)
+        #: linearisation point of each filter (pass 1: the prior mean). A given point
+        #: (``linearize_at``, e.g. the simulator's truth for a Cramer-Rao bound) is
+        #: used for a single pass.
         self._lin = {k: self.prior[k][0].copy() for k in self.prior}
+        self._fixed_lin = linearize_at is not None
+        if linearize_at is not None:
+            self._lin.update(
+                {k: np.asarray(v, dtype=float).copy() for k, v in linearize_at.items()}
+            )
         self._history: list[Window] = []
+        self._bases: dict[tuple[str, str, int], tuple[np.ndarray, np.ndarray]] = {}
         self.passes = 1
         self.finished = False
 
@@ -100,8 +106,9 @@ class BiasEstimator:
             return
         for w in self.builder.finish():
             self._step(w)
-        if relinearize and self._history:
+        if relinearize and self._history and not self._fixed_lin:
             self._lin = {k: self.kf[k].x.copy() for k in self.kf}
+            self._bases = {}
             self.kf = {
                 k: ExtendedKalmanFilter(*(a.copy() for a in self.prior[k])) for k in self.prior
             }
@@ -127,19 +134,16 @@ class BiasEstimator:
         # accelerometers
         kf = self.kf["accel"]
         kf.predict(self.accel.process_noise(dt))
-        m = self.accel.measurement(kf.x, win, {})
-        if m is not None:
-            z, h, R = m
-            x_lin = self._lin["accel"]
-            H = self._jacobian_at(x_lin, kf, h, self._cols["accel"])
-            zhat = h(x_lin) + H @ (kf.x - x_lin)
+        rows = self.accel.rows(win)
+        if rows:
+            z, zhat_lin, H, R = self._linearized("accel", rows, kf.x.size)
+            zhat = zhat_lin + H @ (kf.x - self._lin["accel"])
             self.nis["accel"].append(kf.update(z, zhat, H, R))
         # gyros: the encoder error at the window's far boundary joins the state
         kf = self.kf["gyro"]
         kf.predict(self.gyro.process_noise(dt))
-        m = self.gyro.measurement(kf.x, win, {})
-        if m is not None:
-            z, h, R = m
+        rows = self.gyro.rows(win)
+        if rows:
             if rw is None or not win.contiguous.get(rotor, False):
                 # a gap: the boundary error of the previous window is not this one's
                 ie = self.gyro.L["e"]
@@ -147,7 +151,7 @@ class BiasEstimator:
                 kf.P[ie, :] = 0.0
                 kf.P[:, ie] = 0.0
                 kf.P[ie, ie] = ENCODER_SIGMA**2
-            self._update_with_new_boundary(kf, h, z, R)
+            self._update_with_new_boundary(kf, rows)
         self.windows += 1
         self.last_t_ns = win.t1_ns
         if self.on_estimate and live:
@@ -157,23 +161,58 @@ class BiasEstimator:
                     kind, win.t1_ns, self.state_names(kind), f.x.copy(), np.sqrt(np.diag(f.P))
                 )
 
-    @staticmethod
-    def _jacobian_at(x_lin: np.ndarray, kf: ExtendedKalmanFilter, h, cols) -> np.ndarray:
-        """dh/dx at the linearisation point (steps scaled by the filter's sigmas).
+    def _basis(self, kind: str, r: str, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Value and Jacobian terms of one sensor's model at the linearisation point.
 
-        The models are bilinear (geometry times specific force). Jacobians taken at
-        the running estimate let noise-driven estimates of the geometry lend false
-        information to directions the data cannot see (the classic EKF
-        inconsistency); a fixed linearisation point does not.
+        The model is linear in its per-window regressors (``regressors``), so at a
+        fixed point its value and Jacobian are ``rho @ A`` and ``rho . J``: computed
+        once from a few synthetic windows, not per window.
         """
-        saved = kf.x
-        kf.x = x_lin
-        try:
-            return kf.jacobian(h, cols)
-        finally:
-            kf.x = saved
+        key = (kind, r, n)
+        if key in self._bases:
+            return self._bases[key]
+        model = self.accel if kind == "accel" else self.gyro
+        x_lin = self._lin[kind]
+        sd = np.sqrt(np.diag(self.prior[kind][1]))
+        if kind == "gyro":  # augmented with the far boundary's encoder error
+            ie = model.L["e"].start
+            x_lin = np.concatenate([x_lin, [0.0]])
+            x_lin[ie] = 0.0  # the boundary errors are linear: linearise them at zero
+            sd = np.concatenate([sd, [ENCODER_SIGMA]])
 
-    def _update_with_new_boundary(self, kf: ExtendedKalmanFilter, h, z, R) -> None:
+            def p(x, w):
+                return model.predict_sensor(x[:-1], r, w, x[-1])
+        else:
+
+            def p(x, w):
+                return model.predict_sensor(x, r, w)
+
+        windows = model.unit_windows(r)
+        rho = np.array([model.regressors(r, w) for w in windows])
+        vals = np.array([p(x_lin, w) for w in windows])
+        jacs = np.array(
+            [numerical_jacobian(lambda x, w=w: p(x, w), x_lin, 1e-3 * sd) for w in windows]
+        )
+        inv = np.linalg.inv(rho)
+        A = inv @ vals
+        J = np.einsum("ij,jkl->ikl", inv, jacs)
+        self._bases[key] = (A, J)
+        return A, J
+
+    def _linearized(self, kind: str, rows, n: int):
+        """(z, h at the linearisation point, H, R) stacked over the window's sensors."""
+        model = self.accel if kind == "accel" else self.gyro
+        zs, hs, Hs, vs = [], [], [], []
+        for r, w, var in rows:
+            A, J = self._basis(kind, r, n)
+            rho = model.regressors(r, w)
+            zs.append(model.observation(w))
+            hs.append(rho @ A)
+            Hs.append(np.tensordot(rho, J, axes=1))
+            vs.append(var)
+        return (np.concatenate(zs), np.concatenate(hs), np.vstack(Hs), np.diag(np.repeat(vs, 3)))
+
+    def _update_with_new_boundary(self, kf: ExtendedKalmanFilter, rows) -> None:
         n = kf.x.size
         ie = self.gyro.L["e"].start
         # augment: x' = [x, e_new]
@@ -182,14 +221,10 @@ class BiasEstimator:
         Pa[:n, :n] = kf.P
         Pa[n, n] = ENCODER_SIGMA**2
         aug = ExtendedKalmanFilter(xa, Pa)
-
-        def ha(xx: np.ndarray) -> np.ndarray:
-            return h(xx[:n], xx[n])
-
+        z, zhat_lin, H, R = self._linearized("gyro", rows, n + 1)
         x_lin = np.concatenate([self._lin["gyro"], [0.0]])
-        x_lin[ie] = 0.0  # the boundary errors are linear: linearise them at zero
-        H = self._jacobian_at(x_lin, aug, ha, np.arange(n + 1))
-        zhat = ha(x_lin) + H @ (aug.x - x_lin)
+        x_lin[ie] = 0.0
+        zhat = zhat_lin + H @ (aug.x - x_lin)
         self.nis["gyro"].append(aug.update(z, zhat, H, R))
         # the far boundary becomes the near one of the next window; forget the old one
         keep = [i for i in range(n + 1) if i != ie]

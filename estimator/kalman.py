@@ -58,6 +58,20 @@ class ExtendedKalmanFilter:
         return float(y @ np.linalg.solve(S, y))
 
 
+def numerical_jacobian(
+    h: Callable[[np.ndarray], np.ndarray], x: np.ndarray, steps: np.ndarray
+) -> np.ndarray:
+    """Central-difference dh/dx at x with per-state steps."""
+    z0 = h(x)
+    J = np.zeros((z0.size, x.size))
+    for i in range(x.size):
+        xp, xm = x.copy(), x.copy()
+        xp[i] += steps[i]
+        xm[i] -= steps[i]
+        J[:, i] = (h(xp) - h(xm)) / (2 * steps[i])
+    return J
+
+
 def seed_closed_form(za0: float, zb0: float, za1: float, zb1: float) -> tuple[float, ...]:
     """Hammond (2021) eq. (5)-(8): one 180-degree flip of sensor b between two epochs.
 

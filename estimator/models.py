@@ -115,6 +115,30 @@ def geometry_prior(spec_scale_pct: float, spec_cross_pct: float) -> np.ndarray:
     return C
 
 
+def _window(
+    c: float = 0.0,
+    s: float = 0.0,
+    r2: float = 0.0,
+    acc: float = 0.0,
+    span: float = 1.0,
+    dtheta: float = 0.0,
+) -> SensorWindow:
+    """A synthetic window with the given regressors (for basis terms)."""
+    return SensorWindow(
+        n=1,
+        t_mid_ns=0,
+        span_s=span,
+        accel_mean=np.zeros(3),
+        gyro_integral=np.zeros(3),
+        temperature=25.0,
+        cos_mean=c,
+        sin_mean=s,
+        rate2_mean=r2,
+        accel_mean_plate=acc,
+        dtheta=dtheta,
+    )
+
+
 def _rbar_t(w: SensorWindow) -> np.ndarray:
     """mean Rz(theta)^T over the window's samples."""
     c, s = w.cos_mean, w.sin_mean
@@ -237,8 +261,20 @@ class AccelModel(_Model):
             v = self.M_r.T @ (_rbar_t(w) @ f + lever)
         return v + E @ v + x[L[f"d_{r}"]]
 
-    def measurement(self, x: np.ndarray, win: Window, names: dict[str, str]):
-        """(z, h(x) function, R) for the sensors present in this window."""
+    # the model is linear in these per-window regressors (for fixed states), so its
+    # value and Jacobian at a fixed point are combinations of a few basis terms
+    def regressors(self, r: str, w: SensorWindow) -> np.ndarray:
+        if r == "s":
+            return np.array([1.0])
+        return np.array([1.0, w.cos_mean, w.sin_mean, w.rate2_mean, w.accel_mean_plate])
+
+    def unit_windows(self, r: str) -> list[SensorWindow]:
+        if r == "s":
+            return [_window()]
+        return [_window(), _window(c=1.0), _window(s=1.0), _window(r2=1.0), _window(acc=1.0)]
+
+    def rows(self, win: Window) -> list[tuple[str, SensorWindow, float]]:
+        """(role letter, the sensor's window, measurement variance per axis)."""
         rows = []
         for r, imu in self.sensors():
             w = win.sensors.get(imu.name)
@@ -247,15 +283,10 @@ class AccelModel(_Model):
             si = CHIP_SPECS[imu.chip].si()
             sigma = si["accel_noise_density"] * math.sqrt(imu.odr_hz / 2)
             rows.append((r, w, sigma**2 / w.n))
-        if not rows:
-            return None
-        z = np.concatenate([w.accel_mean for _, w, _ in rows])
-        R = np.diag(np.repeat([v for *_, v in rows], 3))
+        return rows
 
-        def h(xx: np.ndarray) -> np.ndarray:
-            return np.concatenate([self.predict_sensor(xx, r, w) for r, w, _ in rows])
-
-        return z, h, R
+    def observation(self, w: SensorWindow) -> np.ndarray:
+        return w.accel_mean
 
 
 class GyroModel(_Model):
@@ -318,8 +349,24 @@ class GyroModel(_Model):
             v = self.M_r.T @ (_rbar_t(w) @ om * dt + np.array([0.0, 0.0, dth]))
         return v + E @ v + x[L[f"b_{r}"]] * dt
 
-    def measurement(self, x: np.ndarray, win: Window, names: dict[str, str]):
-        """(z, h(x, e_new) function, R) for the sensors present in this window."""
+    def regressors(self, r: str, w: SensorWindow) -> np.ndarray:
+        dt = w.span_s
+        if r == "s":
+            return np.array([1.0, dt])
+        return np.array([1.0, dt, dt * w.cos_mean, dt * w.sin_mean, w.dtheta])
+
+    def unit_windows(self, r: str) -> list[SensorWindow]:
+        if r == "s":
+            return [_window(span=0.0), _window(span=1.0)]
+        return [
+            _window(span=0.0),
+            _window(span=1.0),
+            _window(span=1.0, c=1.0),
+            _window(span=1.0, s=1.0),
+            _window(span=0.0, dtheta=1.0),
+        ]
+
+    def rows(self, win: Window) -> list[tuple[str, SensorWindow, float]]:
         rows = []
         for r, imu in self.sensors():
             w = win.sensors.get(imu.name)
@@ -329,12 +376,7 @@ class GyroModel(_Model):
             sigma = si["gyro_noise_density"] * math.sqrt(imu.odr_hz / 2)
             period = w.span_s / w.n
             rows.append((r, w, (sigma * period) ** 2 * w.n))
-        if not rows:
-            return None
-        z = np.concatenate([w.gyro_integral for _, w, _ in rows])
-        R = np.diag(np.repeat([v for *_, v in rows], 3))
+        return rows
 
-        def h(xx: np.ndarray, e_new: float) -> np.ndarray:
-            return np.concatenate([self.predict_sensor(xx, r, w, e_new) for r, w, _ in rows])
-
-        return z, h, R
+    def observation(self, w: SensorWindow) -> np.ndarray:
+        return w.gyro_integral

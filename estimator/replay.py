@@ -7,8 +7,7 @@ from pathlib import Path
 from bench.config import BenchConfig, load_config, parse_config
 from estimator.filter import BiasEstimator
 from estimator.report import EstimateResult, result_from
-from recordings.blocks import TruthSamples
-from recordings.reader import Recording, iter_blocks
+from recordings.reader import Recording, iter_blocks, last_truth
 
 
 def config_of(rec_meta: dict[str, dict[str, str]], path: Path) -> BenchConfig:
@@ -25,7 +24,7 @@ def replay(path: str | Path, model: str = "two-sensor", base: str = "still") -> 
     p = Path(path)
     state = Recording(p)
     # metadata precedes the data in a modbench file: peek at it first
-    blocks = iter_blocks(p, state)
+    blocks = iter_blocks(p, state, truth=False)
     first = []
     for b in blocks:
         first.append(b)
@@ -33,22 +32,15 @@ def replay(path: str | Path, model: str = "two-sensor", base: str = "still") -> 
             break
     cfg = config_of(state.metadata, p)
     est = BiasEstimator(cfg, model=model, base=base)
-    last_truth: dict[str, TruthSamples] = {}
-
-    def feed(b: object) -> None:
-        if isinstance(b, TruthSamples):
-            last_truth[b.name] = b
-        else:
-            est(b)
-
     for b in first:
-        feed(b)
+        est(b)
     for b in blocks:
-        feed(b)
+        est(b)
     est.finish()
+    final_truth = last_truth(state)
     truth = {}
     for imu in cfg.imus:
-        t = last_truth.get(imu.name)
+        t = final_truth.get(imu.name)
         if t is not None and t.n:
             truth[imu.role] = {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
     res = result_from(est, truth, session=str(p))

@@ -163,8 +163,8 @@ class WindowBuilder:
                 concat_imu(self._pending[s]) if len(self._pending[s]) > 1 else self._pending[s][0]
             )
             cut = int(np.searchsorted(allb.t_ns, t_end))
-            data[s] = _slice(allb, 0, cut)
-            rest = _slice(allb, cut, allb.n)
+            data[s] = allb.take(0, cut)
+            rest = allb.take(cut, allb.n)
             self._pending[s] = [rest] if rest.n else []
         out = self._windows(data, self.next_index, n_ready)
         self.next_index = n_ready
@@ -249,17 +249,3 @@ class WindowBuilder:
                 )
             )
         return out
-
-
-def _slice(b: ImuSamples, i: int, j: int) -> ImuSamples:
-    return ImuSamples(
-        name=b.name,
-        t_ns=b.t_ns[i:j],
-        raw_accel=b.raw_accel[i:j],
-        raw_gyro=b.raw_gyro[i:j],
-        accel_lsb=b.accel_lsb,
-        gyro_lsb=b.gyro_lsb,
-        temperature=b.temperature[i:j],
-        drain_t_ns=b.drain_t_ns,
-        overflow=b.overflow,
-    )

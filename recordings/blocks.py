@@ -31,6 +31,20 @@ class ImuSamples:
     def n(self) -> int:
         return int(self.t_ns.shape[0])
 
+    def take(self, i: int, j: int) -> ImuSamples:
+        """Samples i..j-1 as a block of their own."""
+        return ImuSamples(
+            name=self.name,
+            t_ns=self.t_ns[i:j],
+            raw_accel=self.raw_accel[i:j],
+            raw_gyro=self.raw_gyro[i:j],
+            accel_lsb=self.accel_lsb,
+            gyro_lsb=self.gyro_lsb,
+            temperature=self.temperature[i:j],
+            drain_t_ns=self.drain_t_ns,
+            overflow=self.overflow,
+        )
+
     @property
     def accel(self) -> np.ndarray:
         """(n, 3) specific force, m/s^2."""

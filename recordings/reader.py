@@ -59,6 +59,8 @@ class Recording:
     estimates: dict[str, EstimateTrack] = field(default_factory=dict)  # by filter kind
     message_counts: dict[str, int] = field(default_factory=dict)
     file_size: int = 0
+    #: topics read without decoding: the last raw message of each (see iter_records)
+    last_raw: dict[str, tuple[Schema | None, Channel, bytes]] = field(default_factory=dict)
 
     def meta_json(self, record: str, key: str, default: Any = None) -> Any:
         """A metadata value stored as JSON by the recorder."""
@@ -101,11 +103,15 @@ def _turntable_block(d: dict[str, Any]) -> TurntableSamples:
     return TurntableSamples(**d)
 
 
-def iter_records(path: str | Path, state: Recording) -> Iterator[tuple[str, Any]]:
+def iter_records(
+    path: str | Path, state: Recording, skip_prefixes: tuple[str, ...] = ()
+) -> Iterator[tuple[str, Any]]:
     """Yield (topic, decoded payload) in file order; fills ``state``'s bookkeeping.
 
     Stops quietly at the first damaged or missing record, noting why in
-    ``state.error``; ``state.complete`` is set when the footer is reached.
+    ``state.error``; ``state.complete`` is set when the footer is reached. Topics
+    starting with one of ``skip_prefixes`` are counted but neither decoded nor
+    yielded; the last raw message of each is kept in ``state.last_raw``.
     """
     p = Path(path)
     try:
@@ -143,6 +149,9 @@ def iter_records(path: str | Path, state: Recording) -> Iterator[tuple[str, Any]
                 if ch is None:
                     continue
                 state.message_counts[ch.topic] = state.message_counts.get(ch.topic, 0) + 1
+                if skip_prefixes and ch.topic.startswith(skip_prefixes):
+                    state.last_raw[ch.topic] = (schemas.get(ch.schema_id), ch, rec.data)
+                    continue
                 yield ch.topic, _decode(ch, schemas.get(ch.schema_id), rec.data)
 
 
@@ -156,14 +165,18 @@ def _decode(ch: Channel, schema: Schema | None, data: bytes) -> Any:
     return data  # an unknown channel: raw bytes
 
 
-def iter_blocks(path: str | Path, state: Recording | None = None) -> Iterator[Any]:
+def iter_blocks(
+    path: str | Path, state: Recording | None = None, *, truth: bool = True
+) -> Iterator[Any]:
     """The session's blocks in file order, rebuilt as the scheduler streamed them.
 
     Yields ImuSamples, TurntableSamples, TruthSamples and event dicts; this is what
-    replay feeds the same consumers (estimator, display) that ran live.
+    replay feeds the same consumers (estimator, display) that ran live. With
+    ``truth=False`` the truth channels are skipped (see :func:`last_truth`).
     """
     state = state if state is not None else Recording(Path(path))
-    for topic, d in iter_records(path, state):
+    skip = () if truth else ("/truth/",)
+    for topic, d in iter_records(path, state, skip):
         if topic.startswith("/imu/"):
             yield _imu_block(topic[5:], d)
         elif topic == TOPIC_TURNTABLE:
@@ -172,6 +185,15 @@ def iter_blocks(path: str | Path, state: Recording | None = None) -> Iterator[An
             yield _truth_block(topic[7:], d)
         elif topic == TOPIC_EVENTS:
             yield d
+
+
+def last_truth(state: Recording) -> dict[str, TruthSamples]:
+    """The last truth block of each sensor, from a read that skipped the truth."""
+    out = {}
+    for topic, (schema, ch, data) in state.last_raw.items():
+        if topic.startswith("/truth/"):
+            out[topic[7:]] = _truth_block(topic[7:], _decode(ch, schema, data))
+    return out
 
 
 def read_recording(path: str | Path, *, truth: bool = True) -> Recording:

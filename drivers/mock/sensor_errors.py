@@ -156,23 +156,31 @@ class BiasProcess:
         self.rng = rng
         self.t0 = t0_s
         # start in the stationary distribution of the GM part, random walk at zero
-        gm0 = gm * rng.standard_normal(6)
-        self._gm = [gm0]
-        self._rw = [np.zeros(6)]
-        self._first = 0  # index of knot 0 in absolute knot numbering
+        self._gm_last = gm * rng.standard_normal(6)
+        self._rw_last = np.zeros(6)
+        self._knots = np.zeros((256, 6))  # GM + RW at knots _first .. _first + _n - 1
+        self._knots[0] = self._gm_last
+        self._n = 1
+        self._first = 0  # absolute knot number of row 0
 
     def _extend_to(self, k_last: int) -> None:
-        have = self._first + len(self._gm) - 1
+        have = self._first + self._n - 1
         if k_last <= have:
             return
         n = k_last - have
+        if self._n + n > self._knots.shape[0]:
+            grown = np.zeros((max(2 * self._knots.shape[0], self._n + n), 6))
+            grown[: self._n] = self._knots[: self._n]
+            self._knots = grown
         w = self.rng.standard_normal((n, 2, 6))
-        gm, rw = self._gm[-1], self._rw[-1]
+        gm, rw = self._gm_last, self._rw_last
+        out = self._knots[self._n : self._n + n]
         for i in range(n):  # one step per knot: cheap (2 knots per simulated second)
             gm = self.phi * gm + self.gm_step * w[i, 0]
             rw = rw + self.rw_step * w[i, 1]
-            self._gm.append(gm)
-            self._rw.append(rw)
+            out[i] = gm + rw
+        self._gm_last, self._rw_last = gm, rw
+        self._n += n
 
     def at(self, t_s: np.ndarray) -> np.ndarray:
         """(n, 6) bias wander (GM + random walk) at times t_s."""
@@ -180,17 +188,19 @@ class BiasProcess:
         if t.size == 0:
             return np.zeros((0, 6))
         u = (t - self.t0) / self.dt
-        k_lo = int(math.floor(u.min()))
+        fl = np.floor(u)
+        k_lo = int(fl[0]) if t.size == 1 else int(fl.min())
         if k_lo < self._first:
             raise ValueError("bias asked for a time already forgotten")
-        self._extend_to(int(math.floor(u.max())) + 1)
-        knots = np.asarray(self._gm) + np.asarray(self._rw)
-        idx = np.floor(u).astype(int) - self._first
-        frac = (u - np.floor(u))[:, None]
-        out = knots[idx] * (1 - frac) + knots[idx + 1] * frac
+        self._extend_to(int(fl.max()) + 1)
+        idx = fl.astype(np.intp) - self._first
+        frac = (u - fl)[:, None]
+        k = self._knots
+        out = k[idx] * (1 - frac) + k[idx + 1] * frac
         # forget knots well behind (readers never go back more than a block)
-        drop = idx.min() - 4
-        if drop > 64:
-            del self._gm[:drop], self._rw[:drop]
+        drop = k_lo - self._first - 4
+        if drop > 1024:
+            self._knots[: self._n - drop] = self._knots[drop : self._n]
+            self._n -= drop
             self._first += drop
         return out

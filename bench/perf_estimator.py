@@ -1,0 +1,231 @@
+"""`make bench`, estimator: accuracy against the targets and the Cramer-Rao bound, speed.
+
+Printed, never asserted (the tests assert correctness; this reports figures):
+
+* the default 10-minute simulated session: each rotor bias, its sigma, the truth and
+  the error in sigmas, against the bench targets (accel <= 20 ug, gyro <= 2 deg/h);
+* the ratio of each sigma to the Cramer-Rao bound of the same session (the same
+  filter linearised at the simulator's true parameters, which for this Gaussian
+  model is the bound);
+* replay speed of a one-hour session of two IMUs at 1 kHz, against a straightforward
+  per-sample filterpy KalmanFilter on the same model and data, run in this process.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.config import load_config
+from bench.profiles import resolve_profile
+from drivers.mock.streams import simulate_blocks
+from drivers.mock.world import World
+from drivers.specs import DPH, G0
+from estimator.filter import BiasEstimator
+from estimator.replay import replay
+from estimator.report import result_from
+from estimator.windows import SensorWindow
+from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
+from recordings.writer import SessionRecorder
+
+UG = 1e-6 * G0
+
+
+def truth_linearization(est: BiasEstimator, world: World) -> dict[str, np.ndarray]:
+    """Both filters' linearisation points at the simulator's true parameters."""
+    out = {}
+    for kind, model in (("accel", est.accel), ("gyro", est.gyro)):
+        x = est.prior[kind][0].copy()
+        L = model.L
+        for r, imu_cfg in model.sensors():
+            p = world.imus[imu_cfg.name].params
+            scale = p.accel_scale if kind == "accel" else p.gyro_scale
+            x[L[f"E_{r}"]] = (scale @ p.misalignment.T - np.eye(3)).ravel()
+        if kind == "accel":
+            if "tilt" in L:
+                x[L["tilt"]] = 0.0
+                x[L["g"]] = world.gravity
+            x[L["lever"]] = est.cfg.rotor.lever_arm_m[:2]
+        else:
+            x[L["w"]] = world.base.w0
+        out[kind] = x
+    return out
+
+
+def accuracy(duration: float = 600.0) -> None:
+    cfg = load_config()
+    blocks = list(simulate_blocks(cfg, resolve_profile("carousel"), duration))
+    world = World(cfg)  # same seed: the same drawn errors as the session's world
+    est = BiasEstimator(cfg)
+    crb = BiasEstimator(cfg, linearize_at=truth_linearization(est, world))
+    last: dict[str, TruthSamples] = {}
+    for b in blocks:
+        if isinstance(b, TruthSamples):
+            last[b.name] = b
+        else:
+            est(b)
+            crb(b)
+    est.finish()
+    crb.finish()
+    truth = {
+        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
+        for n, t in last.items()
+    }
+    res = result_from(est, truth)
+    print(
+        f"  default bench, {duration / 60:.0f}-minute carousel session (seed "
+        f"{cfg.simulation.seed}, realistic errors), rotor sensor:"
+    )
+    print(
+        f"    {'':6s} {'axis':4s} {'error':>9s} {'sigma':>9s} {'err/sig':>8s} {'target':>8s}"
+        f" {'sigma/CRB':>9s}"
+    )
+    for kind, unit, scale, target in (("accel", "ug", UG, 20.0), ("gyro", "deg/h", DPH, 2.0)):
+        b, P = est.bias("rotor", kind)
+        _, Pc = crb.bias("rotor", kind)
+        t = truth["rotor"][f"{kind}_bias"]
+        sig, sig_c = np.sqrt(np.diag(P)), np.sqrt(np.diag(Pc))
+        for i, ax in enumerate("xyz"):
+            met = "met" if sig[i] / scale <= target else "MISSED"
+            print(
+                f"    {kind:6s} {ax:4s} {(b[i] - t[i]) / scale:9.2f} {sig[i] / scale:9.2f}"
+                f" {(b[i] - t[i]) / sig[i]:8.2f} {target:5.0f} {met:6s}"
+                f" {sig[i] / sig_c[i]:6.2f}  ({unit})"
+            )
+    for u in res.unobservable:
+        print(f"    unobservable: {u[:150]}{'...' if len(u) > 150 else ''}")
+
+
+def _write_hour(path: Path, seconds: float) -> float:
+    cfg = load_config()
+    t0 = time.perf_counter()
+    rec = SessionRecorder(path)
+    rec.metadata("session", {"config": cfg.raw})
+    for b in simulate_blocks(cfg, resolve_profile("carousel"), seconds, drain_s=0.05):
+        if isinstance(b, ImuSamples):
+            rec.imu(b)
+        elif isinstance(b, TurntableSamples):
+            rec.turntable(b)
+        elif isinstance(b, TruthSamples):
+            rec.truth(b)
+    rec.close("completed", int(seconds * 1e9))
+    return time.perf_counter() - t0
+
+
+def filterpy_baseline(seconds: float = 10.0) -> float:
+    """Seconds per IMU-sample pair of a per-sample filterpy KF on the accel model."""
+    from filterpy.kalman import KalmanFilter
+
+    cfg = load_config()
+    est = BiasEstimator(cfg)
+    model = est.accel
+    x0, P0 = est.prior["accel"]
+    n = model.L.size
+
+    # the model is linear in the plate regressors: H(theta) = H0 + cos Hc + sin Hs
+    def jac(c: float, s: float) -> np.ndarray:
+        w = SensorWindow(
+            n=1,
+            t_mid_ns=0,
+            span_s=1e-3,
+            accel_mean=np.zeros(3),
+            gyro_integral=np.zeros(3),
+            temperature=25.0,
+            cos_mean=c,
+            sin_mean=s,
+            rate2_mean=0.0,
+            accel_mean_plate=0.0,
+            dtheta=0.0,
+        )
+        rows = []
+        for r in ("r", "s"):
+
+            def h(x, r=r, w=w):
+                return model.predict_sensor(x, r, w)
+
+            J = np.zeros((3, n))
+            for i in range(n):
+                e = np.zeros(n)
+                e[i] = 1e-6 * max(1.0, abs(x0[i]))
+                J[:, i] = (h(x0 + e) - h(x0 - e)) / (2 * e[i])
+            rows.append(J)
+        return np.vstack(rows)
+
+    H1, Hc1, Hs1 = jac(0, 0), jac(1, 0), jac(0, 1)
+    Hc, Hs = Hc1 - H1, Hs1 - H1
+    H0 = H1
+    kf = KalmanFilter(dim_x=n, dim_z=6)
+    kf.x, kf.P = x0.copy(), P0.copy()
+    kf.F = np.eye(n)
+    kf.Q = np.diag(model.process_noise(1e-3))
+    sig = 70e-6 * G0 * math.sqrt(500)
+    kf.R = np.eye(6) * sig**2
+    blocks = [
+        b
+        for b in simulate_blocks(cfg, resolve_profile("carousel"), seconds)
+        if isinstance(b, ImuSamples | TurntableSamples)
+    ]
+    imu = {}
+    for b in blocks:
+        if isinstance(b, ImuSamples):
+            imu.setdefault(b.name, []).append(b)
+    rot = np.concatenate([b.accel for b in imu["rotor"]])
+    sta = np.concatenate([b.accel for b in imu["stator"]])
+    tt = [b for b in blocks if isinstance(b, TurntableSamples)]
+    t_enc = np.concatenate([b.t_ns for b in tt])
+    ang = np.concatenate([b.angle for b in tt])
+    t_rot = np.concatenate([b.t_ns for b in imu["rotor"]])
+    th = np.interp(t_rot, t_enc, ang)
+    m = min(rot.shape[0], sta.shape[0])
+    t0 = time.perf_counter()
+    for k in range(m):
+        H = H0 + math.cos(th[k]) * Hc + math.sin(th[k]) * Hs
+        kf.predict()
+        kf.update(np.concatenate([rot[k], sta[k]]), H=H)
+    return (time.perf_counter() - t0) / m
+
+
+def speed(hour_s: float = 3600.0) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "hour.mcap"
+        gen = _write_hour(p, hour_s)
+        print(
+            f"  one-hour session (2 IMUs at 1 kHz, 100 Hz encoder) simulated and written in "
+            f"{gen:.1f} s ({p.stat().st_size / 1e6:.0f} MB)"
+        )
+        t0 = time.perf_counter()
+        res = replay(p)
+        wall = time.perf_counter() - t0
+        print(
+            f"  replay (read + estimate, both passes): {wall:.1f} s, "
+            f"{hour_s / wall:.0f}x real time (target: < 18 s, >= 200x); {res.windows} windows"
+        )
+    try:
+        per_pair = filterpy_baseline()
+    except ImportError:
+        print("  filterpy baseline: filterpy not installed (make bench installs it)")
+        return
+    # accel and gyro filters of the same size: twice the accel filter's cost
+    base_hour = per_pair * 2 * hour_s * 1000
+    print(
+        f"  per-sample filterpy KalmanFilter on the same model: {per_pair * 1e6:.0f} us per "
+        f"sample pair (accel), so ~{base_hour:,.0f} s for the hour (accel + gyro), "
+        f"timed on 10 s of data"
+    )
+    print(
+        f"  ratio: the window filter replays {base_hour / wall:,.0f}x faster than the "
+        "per-sample baseline"
+    )
+
+
+def main() -> None:
+    accuracy()
+    speed()
+
+
+if __name__ == "__main__":
+    main()

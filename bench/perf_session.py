@@ -1,0 +1,139 @@
+"""`make bench`, sessions: full-stack speed, real-time CPU, timestamp jitter, file size.
+
+Printed, never asserted. Every figure comes from a run made here, now.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.config import load_config
+from bench.run import plan_session, run_session
+from recordings.reader import read_recording
+
+
+def _session(out: Path, duration: float, estimate: bool) -> float:
+    plan = plan_session(
+        load_config(),
+        profile=None,
+        duration_s=duration,
+        out=out,
+        seed=None,
+        sim=True,
+        realtime=False,
+        force=True,
+    )
+    t0 = time.perf_counter()
+    result, _ = run_session(plan, estimate=estimate)
+    wall = time.perf_counter() - t0
+    assert result.ok, result.stop_reason
+    return wall
+
+
+def jitter(path: Path) -> dict[str, tuple[float, float, float]]:
+    """Reconstructed sample times minus the simulator's true instants (us)."""
+    rec = read_recording(path)
+    out = {}
+    for name, b in rec.imu.items():
+        tr = rec.truth[name]
+        keep = (tr.t_ns >= b.t_ns[0]) & (tr.t_ns <= b.t_ns[-1])
+        t = tr.t_ns[keep]
+        j = np.clip(np.searchsorted(b.t_ns, t), 1, b.n - 1)
+        j = np.where(np.abs(b.t_ns[j] - t) <= np.abs(b.t_ns[j - 1] - t), j, j - 1)
+        e = (b.t_ns[j] - t) * 1e-3
+        late = e[t > t[0] + 10e9]
+        out[name] = (float(np.mean(late)), float(np.std(late)), float(np.abs(e).max()))
+    return out
+
+
+def realtime_cpu(seconds: float) -> tuple[float, float]:
+    """(CPU % of one core, wall s) of a --realtime simulated session in a child process."""
+    with tempfile.TemporaryDirectory() as d:
+        env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+        t0 = time.perf_counter()
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "bench",
+                "run",
+                "--sim",
+                "--realtime",
+                "--duration",
+                str(seconds),
+                "--out",
+                str(Path(d) / "rt.mcap"),
+                "-q",
+            ],
+            check=True,
+            env=env,
+            stdout=subprocess.DEVNULL,
+        )
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        wall = time.perf_counter() - t0
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return 100.0 * cpu / wall, wall
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "ten.mcap"
+        wall = _session(out, 600.0, estimate=False)
+        print(
+            f"  10-minute default session, full driver stack + recording: {wall:.1f} s wall"
+            f" ({600 / wall:.0f}x real time; target < 20 s)"
+        )
+        wall_e = _session(Path(d) / "ten-est.mcap", 600.0, estimate=True)
+        print(f"  ... with the live estimator as well: {wall_e:.1f} s wall")
+        rec = read_recording(out)
+        n_imu = sum(b.n for b in rec.imu.values())
+        size = out.stat().st_size
+        print(
+            f"  file: {size / 1e6:.1f} MB for {n_imu} IMU samples "
+            f"({size / n_imu:.1f} bytes per IMU sample, all channels incl. truth)"
+        )
+        # bytes per sample of the IMU channels alone: a file without truth or estimate
+        from recordings.writer import SessionRecorder
+
+        solo = Path(d) / "imu-only.mcap"
+        w = SessionRecorder(solo)
+        for b in rec.imu.values():
+            for i in range(0, b.n, 20):  # 20 ms drains at 1 kHz
+                w.imu(b.take(i, i + 20))
+        w.close("completed", 0)
+        imu_bytes = solo.stat().st_size
+        print(
+            f"  IMU channels alone (20-sample blocks, zstd): {imu_bytes / n_imu:.1f} bytes per"
+            " sample (raw: 14 bytes of counts + 8 of time + 4 of temperature)"
+        )
+        t0 = time.perf_counter()
+        rec2 = read_recording(out)
+        rt = time.perf_counter() - t0
+        n2 = sum(b.n for b in rec2.imu.values())
+        print(
+            f"  reader: {n2 / rt:,.0f} IMU samples/s into numpy ({rt:.2f} s for the whole file,"
+            f" {sum(rec2.message_counts.values()) / rt:,.0f} messages/s)"
+        )
+        for name, (mean, std, worst) in jitter(out).items():
+            print(
+                f"  sample times vs truth, {name}: mean {mean:+.1f} us, std {std:.1f} us "
+                f"(after 10 s), worst {worst:.0f} us"
+            )
+    cpu, wall = realtime_cpu(20.0)
+    print(
+        f"  --realtime simulated session, 20 s: {cpu:.1f} % of one core (target < 15 %; the "
+        "simulation of the world runs in the same process)"
+    )
+
+
+if __name__ == "__main__":
+    main()
