@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from drivers.specs import CHIP_SPECS
+from drivers.turntable.control_table import BAUD_CODES, CONTROL_TABLES
 
 DEFAULT_BENCH_TOML = """\
 # modbench: the built-in simulated bench (print it with `bench config default`).
@@ -89,8 +90,9 @@ ROLES = ("stator", "rotor")
 AXES = ("up", "down", "north", "south", "east", "west")
 BASE_MOTIONS = ("still", "vibrating", "tilting")
 ERROR_MODELS = ("realistic", "noise-only", "ideal")
-TURNTABLE_MODELS = ("XM430-W350", "XL430-W250", "XM540-W270", "XH430-W350")
-BAUDS = (9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000)
+# what the turntable driver has control tables and baud codes for
+TURNTABLE_MODELS = tuple(CONTROL_TABLES)
+BAUDS = tuple(sorted(BAUD_CODES))
 MOUNT_NAMES = ("identity", "diagonal-111", "upside-down")
 ACCEL_RANGES_G = (2, 4, 8, 16)
 GYRO_RANGES_DPS = (15.625, 31.25, 62.5, 125, 250, 500, 1000, 2000)

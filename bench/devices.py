@@ -131,7 +131,7 @@ class BenchDevices:
         return stopped, said, problems
 
 
-def _imu_settings(cfg: BenchConfig) -> dict[str, Any]:
+def imu_settings(cfg: BenchConfig) -> dict[str, Any]:
     """Each IMU's driver settings, checked now (before anything moves)."""
     out = {}
     for i, imu in enumerate(cfg.imus):
@@ -150,7 +150,7 @@ def _imu_settings(cfg: BenchConfig) -> dict[str, Any]:
 
 def open_bench(cfg: BenchConfig, *, sim: bool, realtime: bool = False) -> BenchDevices:
     """Build the devices of ``cfg`` (simulated when ``sim`` or the port is "sim")."""
-    settings = _imu_settings(cfg)
+    settings = imu_settings(cfg)
     tt = cfg.turntable
     if sim or tt.simulated:
         from drivers.mock.fake_i2c import FakeSMBus

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.config import BenchConfig
-from bench.devices import BenchDevices, open_bench
+from bench.devices import BenchDevices, imu_settings, open_bench
 from bench.profiles import Profile, check_limits, resolve_profile
 from bench.session import Session, SessionResult, SessionSettings, Status
 from drivers.specs import CHIP_SPECS
@@ -68,6 +68,7 @@ def plan_session(
     dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
     where = prof.source if prof.source != "<built-in>" else cfg.source
     check_limits(prof, dur, cfg.turntable, where)
+    imu_settings(cfg)  # the chips' settings, checked against what their drivers allow
     if out is None:
         stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
         folder = Path(cfg.session.output_dir)

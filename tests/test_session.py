@@ -217,3 +217,15 @@ def test_a_device_lost_mid_session_stops_safely_and_is_recorded(tmp_path):
     devices.clock.sleep(2.0)
     assert abs(devices.world.plate.state(devices.clock.now_ns() * 1e-9).rate[0]) < 1e-9
     assert port.emulator.register("Bus Watchdog") == -1  # tripped
+
+
+def test_a_chip_setting_its_driver_refuses_stops_the_run_before_it_starts(tmp_path):
+    from bench.config import DEFAULT_BENCH_TOML
+
+    cfg = tmp_path / "fast.toml"
+    cfg.write_text(DEFAULT_BENCH_TOML.replace("odr_hz = 1000", "odr_hz = 4000", 1))
+    r = bench("run", str(cfg), "--duration", "5", "--out", "x.mcap", cwd=tmp_path)
+    assert r.returncode == 2
+    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(err) == 1 and str(cfg) in err[0] and "imu[0]" in err[0] and "odr_hz" in err[0]
+    assert not (tmp_path / "x.mcap").exists()
