@@ -125,7 +125,7 @@ class _Live:
         line = (
             f"[{'#' * bar_n}{'.' * (20 - bar_n)}] {st.elapsed_s:7.1f}/{st.duration_s:.0f} s"
             f"  samples: {samples}  drops {st.drops}  plate {st.angle_deg:9.1f} deg"
-            f" {st.rate_rpm:+6.2f} rpm"
+            f" {st.rate_rpm:+6.2f} rpm" + (f"  {st.note}" if st.note else "")
         )
         if self.tty:
             if now - self.last_wall >= 0.2:
@@ -171,8 +171,20 @@ def profiles_cmd() -> None:
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--no-estimate", is_flag=True, help="record only, no live estimator")
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
+@click.option("--dry-run", is_flag=True, help="check and print the plan; move nothing")
 def run_cmd(
-    config, sim, profile, duration, out, seed, realtime, force, calibration, no_estimate, quiet
+    config,
+    sim,
+    profile,
+    duration,
+    out,
+    seed,
+    realtime,
+    force,
+    calibration,
+    no_estimate,
+    quiet,
+    dry_run,
 ) -> None:
     """Run a calibration session: turn the plate through a profile, record to MCAP.
 
@@ -196,6 +208,23 @@ def run_cmd(
         force=force,
     )
     where = "simulated bench" if plan.sim else f"{cfg.turntable.port}"
+    if dry_run:
+        d = plan.dry_run
+        rpm = 60 / (2 * 3.141592653589793)
+        click.echo(f"dry run: {plan.profile.name} for {plan.duration_s:g} s on the {where}")
+        click.echo(f"  segments: {plan.profile.describe()}")
+        click.echo(
+            f"  {d.commands} commands; peak rate {d.max_rate * rpm:.2f} rpm "
+            f"(limit {cfg.turntable.max_rate_rpm:g}), peak acceleration "
+            f"{d.max_accel * rpm:.1f} rpm/s (limit {cfg.turntable.max_accel_rpm_s:g}),"
+        )
+        click.echo(
+            f"  turns from the start {d.min_turns:+.2f} to {d.max_turns:+.2f} (cable wrap "
+            + ("slip ring" if cfg.turntable.slip_ring else f"+/-{cfg.turntable.cable_wrap_turns:g}")
+            + "): within limits"
+        )
+        click.echo(f"  would record to {plan.out}; nothing moved")
+        return
     click.echo(
         f"session: {plan.profile.name} for {plan.duration_s:g} s on the {where} -> {plan.out}"
     )

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import getpass
 import json
+import math
 import platform
 import socket
 import time
@@ -22,9 +23,9 @@ from typing import Any
 
 from bench.config import BenchConfig
 from bench.devices import BenchDevices, imu_settings, open_bench
-from bench.profiles import Profile, check_limits, resolve_profile
+from bench.profiles import DryRun, Profile, check_limits, resolve_profile
 from bench.session import Session, SessionResult, SessionSettings, Status
-from drivers.specs import CHIP_SPECS
+from drivers.specs import CHIP_SPECS, DPH
 from estimator.filter import BiasEstimator
 from estimator.report import EstimateResult, result_from
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
@@ -48,6 +49,7 @@ class RunPlan:
     sim: bool
     realtime: bool
     force: bool
+    dry_run: DryRun
 
 
 def plan_session(
@@ -67,7 +69,7 @@ def plan_session(
     prof = resolve_profile(profile or cfg.session.profile)
     dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
     where = prof.source if prof.source != "<built-in>" else cfg.source
-    check_limits(prof, dur, cfg.turntable, where)
+    dry = check_limits(prof, dur, cfg.turntable, where)
     imu_settings(cfg)  # the chips' settings, checked against what their drivers allow
     if out is None:
         stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
@@ -75,7 +77,7 @@ def plan_session(
         folder.mkdir(parents=True, exist_ok=True)
         out = folder / f"{stamp}-{prof.name.split(':')[0]}.mcap"
     path = check_output_path(out, force)
-    return RunPlan(cfg, prof, dur, path, sim or cfg.turntable.simulated, realtime, force)
+    return RunPlan(cfg, prof, dur, path, sim or cfg.turntable.simulated, realtime, force, dry)
 
 
 def _metadata(plan: RunPlan, clock_kind: str, world: Any) -> dict[str, dict[str, Any]]:
@@ -181,6 +183,13 @@ def run_session(
             subs.append(estimator)
         subs += extra_subscribers or []
         settings = SessionSettings(duration_s=plan.duration_s, profile=plan.profile)
+        status_cb = on_status
+        if estimator is not None and on_status is not None:
+
+            def status_cb(st: Status) -> None:
+                _, P = estimator.bias("rotor", "gyro")
+                st.note = f"rotor gyro bias sigma {math.sqrt(P.trace() / 3) / DPH:.1f} deg/h"
+                on_status(st)
 
         def command(t_ns: int, c: Any) -> None:
             fields = {"rate_rad_s": c.rate, "accel_rad_s2": c.accel}
@@ -189,7 +198,7 @@ def run_session(
             recorder.command(t_ns, c.kind, **fields)
 
         session = Session(
-            devices, settings, subs, on_status=on_status, on_event=event, on_command=command
+            devices, settings, subs, on_status=status_cb, on_event=event, on_command=command
         )
         result = session.run()
         est_result = None

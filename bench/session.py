@@ -102,6 +102,7 @@ class Status:
     drops: int
     angle_deg: float
     rate_rpm: float
+    note: str = ""  # what a subscriber adds (the live estimator's convergence)
 
 
 class Session:
