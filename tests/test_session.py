@@ -229,3 +229,32 @@ def test_a_chip_setting_its_driver_refuses_stops_the_run_before_it_starts(tmp_pa
     err = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(err) == 1 and str(cfg) in err[0] and "imu[0]" in err[0] and "odr_hz" in err[0]
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_dry_run_checks_the_plan_and_moves_nothing(tmp_path):
+    r = bench(
+        "run",
+        "--sim",
+        "--dry-run",
+        "--profile",
+        "flips:angles_deg=0/180",
+        "--duration",
+        "1m",
+        "--out",
+        "x.mcap",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "peak rate 10.00 rpm" in r.stdout and "nothing moved" in r.stdout
+    assert not (tmp_path / "x.mcap").exists()
+    r = bench(
+        "run",
+        "--sim",
+        "--dry-run",
+        "--profile",
+        "constant:rate_rpm=10",
+        "--duration",
+        "1m",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 2 and "cable_wrap_turns" in r.stderr
