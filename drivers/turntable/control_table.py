@@ -14,9 +14,11 @@ adding a table here.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+import struct
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum, IntEnum
+from types import MappingProxyType
 
 # -- units: SI value of one raw count -----------------------------------------------
 #: Present/Goal Position: 4096 pulses per revolution
@@ -100,6 +102,8 @@ HARDWARE_ERROR_BITS: dict[int, str] = {
 
 def decode_hardware_errors(bits: int) -> tuple[str, ...]:
     """Names of the bits set in a Hardware Error Status value."""
+    if not bits:
+        return ()
     return tuple(name for bit, name in HARDWARE_ERROR_BITS.items() if bits & (1 << bit))
 
 
@@ -169,7 +173,12 @@ class ControlItem:
 
 @dataclass(frozen=True)
 class ControlTable:
-    """All items of one model, by name and by address."""
+    """All items of one model, by name and by address.
+
+    The lookups (by name, the items of an address range, the decoding of a block) are
+    derived from ``items`` once and cached: a session decodes the same block a
+    hundred times a second.
+    """
 
     model: str
     model_number: int
@@ -178,39 +187,124 @@ class ControlTable:
     operating_modes: frozenset[int] = field(init=False)
 
     def __post_init__(self) -> None:
+        # derived lookups (not dataclass fields: they take no part in ==, hash, repr)
+        by_name = {item.name: item for item in self.items}  # a repeated name: the last
+        first: dict[str, ControlItem] = {}
+        for item in self.items:
+            first.setdefault(item.name, item)
+        object.__setattr__(self, "_by_name", MappingProxyType(by_name))
+        object.__setattr__(self, "_first_by_name", first)
+        object.__setattr__(self, "_ranges", {})
+        object.__setattr__(self, "_plans", {})
         object.__setattr__(self, "size", max(item.end for item in self.items))
         mode = self.by_name.get("Operating Mode")
         modes = mode.choices if mode is not None and mode.choices else frozenset()
         object.__setattr__(self, "operating_modes", modes)
 
+    # copies and pickles carry the fields only; the lookups are derived again
+    def __getstate__(self) -> dict[str, object]:
+        return {"model": self.model, "model_number": self.model_number, "items": self.items}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        for name, value in state.items():
+            object.__setattr__(self, name, value)
+        self.__post_init__()
+
     @property
-    def by_name(self) -> dict[str, ControlItem]:
-        return {item.name: item for item in self.items}
+    def by_name(self) -> Mapping[str, ControlItem]:
+        """Items by name (read-only)."""
+        return self._by_name  # type: ignore[attr-defined]
 
     def __getitem__(self, name: str) -> ControlItem:
-        for item in self.items:
-            if item.name == name:
-                return item
-        raise KeyError(f"{self.model} has no control item {name!r}")
+        try:
+            return self._first_by_name[name]  # type: ignore[attr-defined]
+        except (KeyError, TypeError):
+            raise KeyError(f"{self.model} has no control item {name!r}") from None
 
     def __contains__(self, name: object) -> bool:
-        return any(item.name == name for item in self.items)
+        try:
+            return name in self._first_by_name  # type: ignore[attr-defined]
+        except TypeError:  # unhashable: no item has that name
+            return False
+
+    def _items_in(self, start: int, end: int) -> tuple[ControlItem, ...]:
+        key = (start, end)
+        found = self._ranges.get(key)  # type: ignore[attr-defined]
+        if found is None:
+            found = tuple(
+                sorted(
+                    (i for i in self.items if i.address < end and i.end > start),
+                    key=lambda i: i.address,
+                )
+            )
+            self._ranges[key] = found  # type: ignore[attr-defined]
+        return found
 
     def items_in(self, start: int, end: int) -> list[ControlItem]:
         """Items overlapping the address range [start, end), in address order."""
-        return sorted(
-            (i for i in self.items if i.address < end and i.end > start),
-            key=lambda i: i.address,
-        )
+        return list(self._items_in(start, end))
+
+    def _plan(self, start: int, length: int) -> _BlockPlan:
+        key = (start, length)
+        plan = self._plans.get(key)  # type: ignore[attr-defined]
+        if plan is None:
+            end = start + length
+            inside = [i for i in self._items_in(start, end) if i.address >= start and i.end <= end]
+            plan = _BlockPlan(start, length, inside)
+            self._plans[key] = plan  # type: ignore[attr-defined]
+        return plan
 
     def decode_block(self, start: int, data: Sequence[int]) -> dict[str, int]:
         """Raw values of every item wholly inside a block read from ``start``."""
-        end = start + len(data)
+        return self._plan(start, len(data)).decode(data)
+
+
+_STRUCT_CODES = {(1, False): "B", (1, True): "b", (2, False): "H", (2, True): "h"}
+_STRUCT_CODES.update({(4, False): "I", (4, True): "i"})
+
+
+def block_struct(
+    start: int, items: Sequence[ControlItem], length: int | None = None
+) -> struct.Struct | None:
+    """A little-endian struct for ``items`` (in address order) in a block from ``start``.
+
+    Gaps between the items, and up to ``length`` bytes at the end, are pad bytes.
+    None when the items overlap, start before ``start`` or have a size struct does
+    not know (1, 2 and 4 bytes it does).
+    """
+    fmt, pos = "<", 0
+    for item in items:
+        code = _STRUCT_CODES.get((item.size, item.signed))
+        if code is None or item.address - start < pos:
+            return None
+        fmt += "x" * (item.address - start - pos) + code
+        pos = item.end - start
+    if length is not None:
+        if length < pos:
+            return None
+        fmt += "x" * (length - pos)
+    return struct.Struct(fmt)
+
+
+class _BlockPlan:
+    """How to decode one block: the items wholly inside it, by offset, in address order.
+
+    With :func:`block_struct` they are decoded by one ``struct.unpack``; otherwise item
+    by item, as :meth:`ControlItem.decode` does.
+    """
+
+    def __init__(self, start: int, length: int, items: list[ControlItem]) -> None:
+        self.names = tuple(i.name for i in items)
+        self.fields = tuple((i.address - start, i.size, i.signed) for i in items)
+        self.unpacker = block_struct(start, items, length)
+
+    def decode(self, data: Sequence[int]) -> dict[str, int]:
+        raw = data if isinstance(data, bytes | bytearray) else bytes(data)
+        if self.unpacker is not None:
+            return dict(zip(self.names, self.unpacker.unpack(raw), strict=True))
         out: dict[str, int] = {}
-        for item in self.items_in(start, end):
-            if item.address >= start and item.end <= end:
-                off = item.address - start
-                out[item.name] = item.decode(data[off : off + item.size])
+        for name, (off, size, signed) in zip(self.names, self.fields, strict=True):
+            out[name] = int.from_bytes(raw[off : off + size], "little", signed=signed)
         return out
 
 
