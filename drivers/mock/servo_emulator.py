@@ -42,6 +42,7 @@ A Profile value of 0 means "unlimited" on a real servo; here it is
 from __future__ import annotations
 
 import math
+import struct
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -66,6 +67,7 @@ from drivers.turntable.control_table import (
     ControlItem,
     ControlTable,
     OperatingMode,
+    block_struct,
     control_table,
 )
 
@@ -79,7 +81,24 @@ NO_LOAD_SPEED_RAD_S = 46 * 2 * math.pi / 60
 
 _GOAL_ITEMS = ("Goal PWM", "Goal Current", "Goal Velocity", "Goal Position")
 _DYNAMIC_START, _DYNAMIC_END = 120, 148  # Realtime Tick .. Backup Ready
+#: the present values _refresh writes, in address order ("load": Present Current on
+#: XM models, Present Load on XL models)
+_PRESENT_ITEMS = (
+    "Realtime Tick",
+    "Moving",
+    "Moving Status",
+    "Present PWM",
+    "load",
+    "Present Velocity",
+    "Present Position",
+    "Velocity Trajectory",
+    "Position Trajectory",
+    "Present Input Voltage",
+    "Present Temperature",
+)
 _REPLY_FAULTS = ("drop", "corrupt", "late")
+#: Indirect Data 1..28 and 29..56 (first and last address of each run)
+_INDIRECT_DATA = ((224, 251), (634, 661))
 
 
 @dataclass
@@ -119,6 +138,19 @@ class ServoEmulator:
         self.ambient_c = ambient_c
         self._items = self.table.by_name
         self._mem = bytearray(self.table.size)
+        # derived from the table: each item's address and struct (None: no struct
+        # code for its size), and one struct for all the present values of _refresh
+        self._codecs = {
+            item.name: (item.address, block_struct(item.address, [item]))
+            for item in self._items.values()
+        }
+        self._has_current = "Present Current" in self._items
+        load = "Present Current" if self._has_current else "Present Load"
+        self._present_names = tuple(load if n == "load" else n for n in _PRESENT_ITEMS)
+        present = [self._items[n] for n in self._present_names]
+        self._present_at = present[0].address
+        self._present = block_struct(self._present_at, present)
+        assert self._present is not None, "present values overlap in the control table"
         self._reader = sp.PacketReader()
         self._faults: deque[str] = deque()
         self._held: list[Reply] = []
@@ -160,10 +192,20 @@ class ServoEmulator:
 
     # -- raw register access (the test's backdoor, not the wire) ----------------------
     def _get(self, name: str) -> int:
-        item = self._items[name]
-        return item.decode(self._mem[item.address : item.end])
+        address, codec = self._codecs[name]
+        if codec is None:
+            item = self._items[name]
+            return item.decode(self._mem[item.address : item.end])
+        return codec.unpack_from(self._mem, address)[0]
 
     def _set(self, name: str, raw: int) -> None:
+        address, codec = self._codecs[name]
+        if codec is not None:
+            try:  # (pack, not pack_into: a failed pack_into leaves zeros behind)
+                self._mem[address : address + codec.size] = codec.pack(raw)
+                return
+            except struct.error:
+                pass  # not an int, or out of range: ControlItem.encode says which
         item = self._items[name]
         self._mem[item.address : item.end] = item.encode(raw)
 
@@ -339,17 +381,19 @@ class ServoEmulator:
             return None
         self._refresh(now)
         data = bytearray(self._mem[addr:end])
-        for i in range(addr, end):
-            target = self._indirect_target(i)
-            if target is not None:
-                data[i - addr] = self._mem[target]
+        for lo, hi in _INDIRECT_DATA:  # only there can _indirect_target find one
+            for i in range(max(addr, lo), min(end, hi + 1)):
+                target = self._indirect_target(i)
+                if target is not None:
+                    data[i - addr] = self._mem[target]
         return bytes(data)
 
     def _indirect_target(self, address: int) -> int | None:
-        if 224 <= address <= 251:
-            n = address - 224 + 1
-        elif 634 <= address <= 661:
-            n = address - 634 + 29
+        (lo1, hi1), (lo2, hi2) = _INDIRECT_DATA
+        if lo1 <= address <= hi1:
+            n = address - lo1 + 1
+        elif lo2 <= address <= hi2:
+            n = address - lo2 + 29
         else:
             return None
         target = self._get(f"Indirect Address {n}")
@@ -645,22 +689,32 @@ class ServoEmulator:
         amps = (0.03 * math.copysign(1.0, rate) if abs(rate) > 1e-6 else 0.0) + 0.05 * rate
         amps = amps + 0.02 * accel if torque else 0.0
         tick = ((now - self._boot_ns) // 1_000_000) % TICK_MODULUS
-        self._set("Realtime Tick", tick)
-        self._set("Moving", int(moving))
-        self._set("Moving Status", status)
-        self._set("Present PWM", round(885 * rate / NO_LOAD_SPEED_RAD_S) if torque else 0)
-        if "Present Current" in self._items:
-            self._set("Present Current", round(amps / CURRENT_A))
+        if self._has_current:
+            load = round(amps / CURRENT_A)
         else:
-            self._set("Present Load", round(amps / 1.4 * 100 / LOAD_PERCENT))
-        self._set("Present Velocity", velocity)
-        self._set("Present Position", _wrap32(position))
-        self._set("Velocity Trajectory", round(nominal_rate / VELOCITY_RAD_S))
-        self._set("Position Trajectory", _wrap32(round(nominal_angle / POSITION_RAD) + offset))
+            load = round(amps / 1.4 * 100 / LOAD_PERCENT)
         volts = self.supply_voltage if self._voltage_override is None else self._voltage_override
-        self._set("Present Input Voltage", max(0, round(volts * 10)))
         temp = self.ambient_c if self._temperature_override is None else self._temperature_override
-        self._set("Present Temperature", max(0, min(255, round(temp))))
+        values = (  # in the order of _PRESENT_ITEMS
+            tick,
+            int(moving),
+            status,
+            round(885 * rate / NO_LOAD_SPEED_RAD_S) if torque else 0,
+            load,
+            velocity,
+            _wrap32(position),
+            round(nominal_rate / VELOCITY_RAD_S),
+            _wrap32(round(nominal_angle / POSITION_RAD) + offset),
+            max(0, round(volts * 10)),
+            max(0, min(255, round(temp))),
+        )
+        try:
+            packed = self._present.pack(*values)
+        except struct.error:  # a value that does not fit: item by item, as _set has it
+            for name, value in zip(self._present_names, values, strict=True):
+                self._set(name, value)
+        else:
+            self._mem[self._present_at : self._present_at + len(packed)] = packed
         self._set("Hardware Error Status", self.hardware_error_bits)
 
 

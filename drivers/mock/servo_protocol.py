@@ -19,6 +19,8 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 HEADER = b"\xff\xff\xfd\x00"
+#: what byte stuffing looks for
+_STUFFED = b"\xff\xff\xfd"
 BROADCAST_ID = 0xFE
 MAX_ID = 0xFC
 
@@ -81,6 +83,9 @@ def stuff(body: bytes) -> bytes:
     ``body`` is what follows the length field (instruction and parameters). The two
     bytes before it (the length) are not part of the inspected range.
     """
+    body = bytes(body)
+    if _STUFFED not in body:
+        return body  # nothing to stuff (nearly every packet)
     out = bytearray()
     for b in body:
         out.append(b)
@@ -91,6 +96,9 @@ def stuff(body: bytes) -> bytes:
 
 def unstuff(body: bytes) -> bytes:
     """Undo :func:`stuff`: ``FF FF FD FD`` -> ``FF FF FD``."""
+    body = bytes(body)
+    if _STUFFED not in body:
+        return body
     out = bytearray()
     i = 0
     while i < len(body):
