@@ -106,12 +106,7 @@ def _write_hour(path: Path, seconds: float) -> float:
     rec = SessionRecorder(path)
     rec.metadata("session", {"config": cfg.raw})
     for b in simulate_blocks(cfg, resolve_profile("carousel"), seconds, drain_s=0.05):
-        if isinstance(b, ImuSamples):
-            rec.imu(b)
-        elif isinstance(b, TurntableSamples):
-            rec.turntable(b)
-        elif isinstance(b, TruthSamples):
-            rec.truth(b)
+        rec(b)
     rec.close("completed", int(seconds * 1e9))
     return time.perf_counter() - t0
 

@@ -28,7 +28,7 @@ from bench.session import Session, SessionResult, SessionSettings, Status
 from drivers.specs import CHIP_SPECS, DPH
 from estimator.filter import BiasEstimator
 from estimator.report import EstimateResult, result_from
-from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
+from recordings.blocks import TruthSamples
 from recordings.schemas import FORMAT_VERSION
 from recordings.writer import SessionRecorder, check_output_path
 
@@ -164,13 +164,8 @@ def run_session(
         estimator = BiasEstimator(plan.cfg, on_estimate=on_estimate) if estimate else None
         truth_last: dict[str, TruthSamples] = {}
 
-        def record(block: Any) -> None:
-            if isinstance(block, ImuSamples):
-                recorder.imu(block)
-            elif isinstance(block, TurntableSamples):
-                recorder.turntable(block)
-            elif isinstance(block, TruthSamples):
-                recorder.truth(block)
+        def keep_last_truth(block: Any) -> None:
+            if isinstance(block, TruthSamples):
                 truth_last[block.name] = block
 
         def event(t_ns: int, kind: str, message: str, data: dict) -> None:
@@ -178,7 +173,7 @@ def run_session(
             if on_event:
                 on_event(t_ns, kind, message, data)
 
-        subs: list[Callable[[Any], None]] = [record]
+        subs: list[Callable[[Any], None]] = [recorder, keep_last_truth]
         if estimator is not None:
             subs.append(estimator)
         subs += extra_subscribers or []

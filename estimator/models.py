@@ -177,6 +177,18 @@ class _Model:
             out.append(("s", self.stator))
         return out
 
+    def variance(self, imu: ImuConfig, w: SensorWindow) -> float:
+        raise NotImplementedError
+
+    def rows(self, win: Window) -> list[tuple[str, SensorWindow, float]]:
+        """(role letter, the sensor's window, measurement variance per axis)."""
+        rows = []
+        for r, imu in self.sensors():
+            w = win.sensors.get(imu.name)
+            if w is not None:
+                rows.append((r, w, self.variance(imu, w)))
+        return rows
+
     def bias_block(self, role: str) -> str:
         return ("d_" if self.kind == "accel" else "b_") + role[0]
 
@@ -273,17 +285,11 @@ class AccelModel(_Model):
             return [_window()]
         return [_window(), _window(c=1.0), _window(s=1.0), _window(r2=1.0), _window(acc=1.0)]
 
-    def rows(self, win: Window) -> list[tuple[str, SensorWindow, float]]:
-        """(role letter, the sensor's window, measurement variance per axis)."""
-        rows = []
-        for r, imu in self.sensors():
-            w = win.sensors.get(imu.name)
-            if w is None:
-                continue
-            si = CHIP_SPECS[imu.chip].si()
-            sigma = si["accel_noise_density"] * math.sqrt(imu.odr_hz / 2)
-            rows.append((r, w, sigma**2 / w.n))
-        return rows
+    def variance(self, imu: ImuConfig, w: SensorWindow) -> float:
+        """Per-axis variance of the window's mean accelerometer sample."""
+        si = CHIP_SPECS[imu.chip].si()
+        sigma = si["accel_noise_density"] * math.sqrt(imu.odr_hz / 2)
+        return sigma**2 / w.n
 
     def observation(self, w: SensorWindow) -> np.ndarray:
         return w.accel_mean
@@ -366,17 +372,12 @@ class GyroModel(_Model):
             _window(span=0.0, dtheta=1.0),
         ]
 
-    def rows(self, win: Window) -> list[tuple[str, SensorWindow, float]]:
-        rows = []
-        for r, imu in self.sensors():
-            w = win.sensors.get(imu.name)
-            if w is None:
-                continue
-            si = CHIP_SPECS[imu.chip].si()
-            sigma = si["gyro_noise_density"] * math.sqrt(imu.odr_hz / 2)
-            period = w.span_s / w.n
-            rows.append((r, w, (sigma * period) ** 2 * w.n))
-        return rows
+    def variance(self, imu: ImuConfig, w: SensorWindow) -> float:
+        """Per-axis variance of the window's gyro integral."""
+        si = CHIP_SPECS[imu.chip].si()
+        sigma = si["gyro_noise_density"] * math.sqrt(imu.odr_hz / 2)
+        period = w.span_s / w.n
+        return (sigma * period) ** 2 * w.n
 
     def observation(self, w: SensorWindow) -> np.ndarray:
         return w.gyro_integral

@@ -180,6 +180,15 @@ class SessionRecorder:
         data = TRUTH_BLOCK.encode({f: getattr(b, f) for f in _TRUTH_FIELDS})
         self._put(ch, int(b.t_ns[-1]), int(b.t_ns[0]), data)
 
+    def __call__(self, block: object) -> None:
+        """A subscriber: record whatever block the scheduler streams."""
+        if isinstance(block, ImuSamples):
+            self.imu(block)
+        elif isinstance(block, TurntableSamples):
+            self.turntable(block)
+        elif isinstance(block, TruthSamples):
+            self.truth(block)
+
     def estimate(self, kind: str, t_ns, state_names: list[str], x, sigma) -> None:
         """The live estimator's state (``kind``: accel or gyro filter) at times t_ns."""
         ch = self._cdr_channel(f"{TOPIC_ESTIMATE}/{kind}", ESTIMATE_BLOCK)
