@@ -268,21 +268,26 @@ def info_cmd(file: Path, as_json: bool) -> None:
 
 
 @main.command("replay")
-@click.argument("file", type=click.Path(path_type=Path))
+@click.argument("files", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output (SI units)")
 @click.option("--model", type=click.Choice(["two-sensor", "single-sensor"]), default="two-sensor")
 @click.option("--base", type=click.Choice(["still", "moving"]), default="still")
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--force", is_flag=True, help="replace an existing calibration file")
-def replay_cmd(file: Path, as_json: bool, model: str, base: str, calibration, force) -> None:
-    """Estimate the biases from a recording (the live estimator, fed from the file)."""
+def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) -> None:
+    """Estimate the biases from a recording (the live estimator, fed from the file).
+
+    Several FILES of the same sensors, each a session with the bench set up
+    differently (e.g. the axis up, then down), are estimated together: that
+    separates what one orientation cannot.
+    """
     import json
 
     from estimator.replay import replay
 
     if calibration is not None and calibration.exists() and not force:
         raise UserError(f"{calibration}: already exists; use --force to replace it")
-    res = replay(file, model=model, base=base)
+    res = replay(list(files), model=model, base=base)
     click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table())
     if calibration is not None:
         calibration.write_text(res.calibration_toml(), encoding="utf-8")

@@ -17,6 +17,27 @@ DEG = math.pi / 180.0
 DPH = DEG / 3600.0  # one degree per hour in rad/s
 
 
+def gm_allan_variance(tau, sigma: float, corr: float):
+    """Allan variance of a first-order Gauss-Markov process (variance sigma^2, time corr)."""
+    import numpy as np
+
+    x = np.asarray(tau, dtype=float) / corr
+    return sigma**2 * (2 / x) * (1 - (3 - 4 * np.exp(-x) + np.exp(-2 * x)) / (2 * x))
+
+
+def _gm_peak() -> float:
+    import numpy as np
+
+    x = np.logspace(-1, 2, 20001)
+    return float(np.sqrt(gm_allan_variance(x, 1.0, 1.0).max()))
+
+
+#: peak Allan deviation of a unit-variance Gauss-Markov process (about 0.617): a
+#: datasheet "bias instability" B is modelled as a Gauss-Markov process of sigma
+#: B / GM_ADEV_PEAK, whose Allan-deviation curve peaks at B
+GM_ADEV_PEAK = _gm_peak()
+
+
 @dataclass(frozen=True)
 class ChipSpec:
     """Error figures of one chip, datasheet units (see field comments)."""

@@ -20,6 +20,12 @@ from estimator.models import ENCODER_SIGMA, AccelModel, GyroModel
 from estimator.windows import Window, WindowBuilder
 
 DEFAULT_WINDOW_S = 1.0
+#: time between two sessions of a multi-session estimate when nothing says (s)
+DEFAULT_GAP_S = 300.0
+#: per filter, the state blocks that belong to one session's bench set-up (its base
+#: attitude and motion, the encoder boundary): a new session starts them afresh;
+#: everything else (biases, sensor geometry, lever arm) belongs to the sensors
+SESSION_BLOCKS = {"accel": ("tilt", "g", "f"), "gyro": ("w", "e")}
 
 
 @dataclass
@@ -56,6 +62,7 @@ class BiasEstimator:
             raise ValueError(f"base {base!r}: allowed: still, moving")
         single = model == "single-sensor" or cfg.stator is None
         self.cfg = cfg
+        self._first_cfg = cfg
         self.model_name = "single-sensor" if single else "two-sensor"
         self.base = base
         self.window_s = window_s
@@ -82,7 +89,9 @@ class BiasEstimator:
             self._lin.update(
                 {k: np.asarray(v, dtype=float).copy() for k, v in linearize_at.items()}
             )
-        self._history: list[Window] = []
+        self._history: list[Window | tuple[BenchConfig, float]] = []
+        self.sessions = 1
+        self._session_lin: list[dict[str, np.ndarray]] = []  # pass 1, end of each session
         self._bases: dict[tuple[str, str, int], tuple[np.ndarray, np.ndarray]] = {}
         self.passes = 1
         self.finished = False
@@ -106,20 +115,108 @@ class BiasEstimator:
             return
         for w in self.builder.finish():
             self._step(w)
+        self._session_lin.append({k: self.kf[k].x.copy() for k in self.kf})
         if relinearize and self._history and not self._fixed_lin:
-            self._lin = {k: self.kf[k].x.copy() for k in self.kf}
-            self._bases = {}
+            final = {k: self.kf[k].x.copy() for k in self.kf}
+            first_cfg = self._first_cfg
+            history, self._history = self._history, []
+            session_lin = self._session_lin
+            self._use_session(first_cfg)
             self.kf = {
                 k: ExtendedKalmanFilter(*(a.copy() for a in self.prior[k])) for k in self.prior
             }
             self.nis = {"accel": [], "gyro": []}
-            history, self._history = self._history, []
             self.windows = 0
             self.rates_seen = []
-            for w in history:
-                self._step(w, live=False)
+            session = 0
+            self._lin = self._relinearization_point(final, session_lin[0])
+            self._bases = {}
+            for item in history:
+                if isinstance(item, Window):
+                    self._step(item, live=False)
+                else:
+                    session += 1
+                    self._switch_session(*item)
+                    self._lin = self._relinearization_point(final, session_lin[session])
+                    self._bases = {}
             self.passes = 2
         self.finished = True
+
+    # -- several sessions of the same sensors ------------------------------------------------
+    def next_session(self, cfg: BenchConfig, gap_s: float = DEFAULT_GAP_S) -> None:
+        """Go on with another session of the same sensors, set up differently.
+
+        The bench may be turned over, tilted or re-levelled between sessions (its
+        ``[base]`` differs); the sensors, their mounts on the base and plate, and
+        their biases carry over, the biases drifting for ``gap_s`` in between. Two
+        sessions with gravity along and against the axis (``axis = "up"`` then
+        ``"down"``) separate an accelerometer's bias from its own scale and
+        cross-axis errors, which one vertical-axis session cannot.
+        """
+        if self.finished:
+            raise RuntimeError("the estimator has finished; start a new one")
+        for w in self.builder.finish():
+            self._step(w)
+        self._session_lin.append({k: self.kf[k].x.copy() for k in self.kf})
+        self._history.append((cfg, gap_s))
+        self.sessions += 1
+        self._switch_session(cfg, gap_s)
+        for k in self._lin:  # pass 1 linearises each session at its own prior
+            x0 = self._models[k].prior()[0]
+            for name in SESSION_BLOCKS[k]:
+                if name in self._models[k].L:
+                    self._lin[k][self._models[k].L[name]] = x0[self._models[k].L[name]]
+        self._bases = {}
+
+    @property
+    def _models(self):
+        return {"accel": self.accel, "gyro": self.gyro}
+
+    def _use_session(self, cfg: BenchConfig) -> None:
+        names = {imu.name for _, imu in self.accel.sensors()} if hasattr(self, "accel") else None
+        single = self.model_name == "single-sensor"
+        accel, gyro = AccelModel(cfg, self.base, single), GyroModel(cfg, self.base, single)
+        if names is not None:
+            mine = [(i.name, i.role, i.chip) for i in self.cfg.imus]
+            theirs = [(i.name, i.role, i.chip) for i in cfg.imus]
+            if sorted(mine) != sorted(theirs):
+                raise ValueError(
+                    f"{cfg.source}: not the same sensors as {self.cfg.source} "
+                    f"({theirs} vs {mine}): a multi-session estimate needs the same IMUs"
+                )
+        self.cfg, self.accel, self.gyro = cfg, accel, gyro
+        self.builder = WindowBuilder(
+            self.window_s, {cfg.rotor.name}, {imu.name for _, imu in accel.sensors()}
+        )
+
+    def _switch_session(self, cfg: BenchConfig, gap_s: float) -> None:
+        for k, kf in self.kf.items():  # the biases drift while the bench is re-set
+            kf.predict(self._models[k].process_noise(gap_s), self._models[k].transition(gap_s))
+        self._use_session(cfg)
+        for k, kf in self.kf.items():
+            x0, P0 = self._models[k].prior()
+            for name in SESSION_BLOCKS[k]:
+                if name not in self._models[k].L:
+                    continue
+                sl = self._models[k].L[name]
+                kf.x[sl] = x0[sl]
+                kf.P[sl, :] = 0.0
+                kf.P[:, sl] = 0.0
+                kf.P[sl, sl] = P0[sl, sl]
+
+    def _relinearization_point(
+        self, final: dict[str, np.ndarray], at_session_end: dict[str, np.ndarray]
+    ) -> dict[str, np.ndarray]:
+        """Pass 2's point: the sensors' states at the very end, a session's own base."""
+        out = {}
+        for k in final:
+            x = final[k].copy()
+            for name in SESSION_BLOCKS[k]:
+                if name in self._models[k].L:
+                    sl = self._models[k].L[name]
+                    x[sl] = at_session_end[k][sl]
+            out[k] = x
+        return out
 
     # -- one window ------------------------------------------------------------------------
     def _step(self, win: Window, live: bool = True) -> None:
@@ -133,7 +230,7 @@ class BiasEstimator:
             self._temps[name] = w.temperature
         # accelerometers
         kf = self.kf["accel"]
-        kf.predict(self.accel.process_noise(dt))
+        kf.predict(self.accel.process_noise(dt), self.accel.transition(dt))
         rows = self.accel.rows(win)
         if rows:
             z, zhat_lin, H, R = self._linearized("accel", rows, kf.x.size)
@@ -141,7 +238,7 @@ class BiasEstimator:
             self.nis["accel"].append(kf.update(z, zhat, H, R))
         # gyros: the encoder error at the window's far boundary joins the state
         kf = self.kf["gyro"]
-        kf.predict(self.gyro.process_noise(dt))
+        kf.predict(self.gyro.process_noise(dt), self.gyro.transition(dt))
         rows = self.gyro.rows(win)
         if rows:
             if rw is None or not win.contiguous.get(rotor, False):
@@ -237,21 +334,21 @@ class BiasEstimator:
         m = self.accel if kind == "accel" else self.gyro
         return m.L.names()
 
+    def bias_selector(self, role: str, kind: str) -> np.ndarray:
+        """G: the sensor's current bias is G @ x of the ``kind`` filter."""
+        if role not in self.roles():
+            raise KeyError(f"no {role} in the {self.model_name} model")
+        return self._models[kind].bias_selector(role)
+
     def bias(self, role: str, kind: str) -> tuple[np.ndarray, np.ndarray]:
         """(bias, covariance) of one sensor ('rotor'/'stator'), SI, sensor axes."""
-        m = self.accel if kind == "accel" else self.gyro
-        key = ("d_" if kind == "accel" else "b_") + role[0]
-        if key not in m.L:
-            raise KeyError(f"no {role} in the {self.model_name} model")
-        sl = m.L[key]
+        G = self.bias_selector(role, kind)
         kf = self.kf[kind]
-        return kf.x[sl].copy(), kf.P[sl, sl].copy()
+        return G @ kf.x, G @ kf.P @ G.T
 
     def prior_cov(self, role: str, kind: str) -> np.ndarray:
-        m = self.accel if kind == "accel" else self.gyro
-        key = ("d_" if kind == "accel" else "b_") + role[0]
-        sl = m.L[key]
-        return self.prior[kind][1][sl, sl]
+        G = self.bias_selector(role, kind)
+        return G @ self.prior[kind][1] @ G.T
 
     def roles(self) -> list[str]:
         return ["rotor"] + (["stator"] if self.model_name == "two-sensor" else [])

@@ -20,8 +20,11 @@ class ExtendedKalmanFilter:
         self.updates = 0
 
     def predict(self, Q: np.ndarray, F: np.ndarray | None = None) -> None:
-        """x <- F x, P <- F P F' + Q (Q a vector means a diagonal)."""
-        if F is not None:
+        """x <- F x, P <- F P F' + Q (a vector F or Q means a diagonal)."""
+        if F is not None and F.ndim == 1:
+            self.x = F * self.x
+            self.P = F[:, None] * self.P * F[None, :]
+        elif F is not None:
             self.x = F @ self.x
             self.P = F @ self.P @ F.T
         if Q.ndim == 1:

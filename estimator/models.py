@@ -40,7 +40,7 @@ import numpy as np
 
 from bench.config import BenchConfig, ImuConfig
 from drivers.mock.site import base_attitude, earth_rate_enu, normal_gravity
-from drivers.specs import CHIP_SPECS, DPH
+from drivers.specs import CHIP_SPECS, DPH, GM_ADEV_PEAK
 from estimator.windows import SensorWindow, Window
 
 #: one-sigma prior of the base's level (tilt) on a bench set up with a spirit level
@@ -189,8 +189,57 @@ class _Model:
                 rows.append((r, w, self.variance(imu, w)))
         return rows
 
-    def bias_block(self, role: str) -> str:
-        return ("d_" if self.kind == "accel" else "b_") + role[0]
+    # -- biases: a constant (turn-on, random walk) plus a Gauss-Markov wander ----------
+    @property
+    def _p(self) -> str:
+        return "d" if self.kind == "accel" else "b"
+
+    def _add_bias_blocks(self) -> None:
+        for r, _imu in self.sensors():
+            self.L.add(f"{self._p}_{r}", 3)  # turn-on offset, slowly random-walking
+        for r, _imu in self.sensors():
+            self.L.add(f"{self._p}w_{r}", 3)  # bias-instability wander (Gauss-Markov)
+
+    def _bias_figures(self, imu: ImuConfig) -> tuple[float, float, float, float]:
+        """(turn-on sigma, GM sigma, GM correlation time, random-walk intensity), SI."""
+        si = CHIP_SPECS[imu.chip].si()
+        k = self.kind
+        return (
+            _uniform_sigma(si[f"{k}_turn_on"]),
+            si[f"{k}_bias_instability"] / GM_ADEV_PEAK,
+            si["bias_correlation"],
+            si[f"{k}_random_walk"],
+        )
+
+    def _bias_prior(self, P: np.ndarray) -> None:
+        for r, imu in self.sensors():
+            on, gm, _tau, _k = self._bias_figures(imu)
+            P[self.L[f"{self._p}_{r}"], self.L[f"{self._p}_{r}"]] = np.eye(3) * on**2
+            P[self.L[f"{self._p}w_{r}"], self.L[f"{self._p}w_{r}"]] = np.eye(3) * gm**2
+
+    def _bias_noise(self, q: np.ndarray, dt: float) -> None:
+        for r, imu in self.sensors():
+            _on, gm, tau, k = self._bias_figures(imu)
+            q[self.L[f"{self._p}_{r}"]] = k**2 * dt
+            q[self.L[f"{self._p}w_{r}"]] = gm**2 * (1 - math.exp(-2 * dt / tau))
+
+    def transition(self, dt: float) -> np.ndarray:
+        """The diagonal of the state transition over dt (the Gauss-Markov decay)."""
+        F = np.ones(self.L.size)
+        for r, imu in self.sensors():
+            tau = self._bias_figures(imu)[2]
+            F[self.L[f"{self._p}w_{r}"]] = math.exp(-dt / tau)
+        return F
+
+    def bias_selector(self, role: str) -> np.ndarray:
+        """G (3 x n): one sensor's current bias is G @ x (constant plus wander)."""
+        G = np.zeros((3, self.L.size))
+        for name in (f"{self._p}_{role[0]}", f"{self._p}w_{role[0]}"):
+            G[:, self.L[name]] = np.eye(3)
+        return G
+
+    def bias_value(self, x: np.ndarray, r: str) -> np.ndarray:
+        return x[self.L[f"{self._p}_{r}"]] + x[self.L[f"{self._p}w_{r}"]]
 
 
 class AccelModel(_Model):
@@ -204,8 +253,7 @@ class AccelModel(_Model):
             L.add("g", 1)  # gravity magnitude
         else:
             L.add("f", 3)
-        for r, _imu in self.sensors():
-            L.add(f"d_{r}", 3)
+        self._add_bias_blocks()
         for r, _imu in self.sensors():
             L.add(f"E_{r}", 9)
         L.add("lever", 2)
@@ -235,10 +283,9 @@ class AccelModel(_Model):
             P[L["tilt"], L["tilt"]] = np.eye(2) * LEVEL_SIGMA**2
             x[L["g"]] = self.gravity
             P[L["g"], L["g"]] = self.gravity_sigma**2
+        self._bias_prior(P)
         for r, imu in self.sensors():
             spec = CHIP_SPECS[imu.chip]
-            si = spec.si()
-            P[L[f"d_{r}"], L[f"d_{r}"]] = np.eye(3) * _uniform_sigma(si["accel_turn_on"]) ** 2
             P[L[f"E_{r}"], L[f"E_{r}"]] = geometry_prior(spec.scale_error_pct, spec.cross_axis_pct)
         x[L["lever"]] = self.rotor.lever_arm_m[:2]
         P[L["lever"], L["lever"]] = np.eye(2) * LEVER_SIGMA**2
@@ -247,12 +294,7 @@ class AccelModel(_Model):
     def process_noise(self, dt: float) -> np.ndarray:
         L = self.L
         q = np.zeros(L.size)
-        for r, imu in self.sensors():
-            si = CHIP_SPECS[imu.chip].si()
-            gm = si["accel_bias_instability"] / 0.6174  # GM sigma from the ADEV peak
-            q[L[f"d_{r}"]] = (
-                2 * gm**2 / si["bias_correlation"] + si["accel_random_walk"] ** 2
-            ) * dt
+        self._bias_noise(q, dt)
         if "f" in L:
             q[L["f"]] = MOVING_F_Q * dt
         else:
@@ -271,7 +313,7 @@ class AccelModel(_Model):
                 [rx, ry, 0.0]
             )
             v = self.M_r.T @ (_rbar_t(w) @ f + lever)
-        return v + E @ v + x[L[f"d_{r}"]]
+        return v + E @ v + self.bias_value(x, r)
 
     # the model is linear in these per-window regressors (for fixed states), so its
     # value and Jacobian at a fixed point are combinations of a few basis terms
@@ -302,8 +344,7 @@ class GyroModel(_Model):
         super().__init__(cfg, base, single_sensor)
         L = self.L
         L.add("w", 3)
-        for r, _imu in self.sensors():
-            L.add(f"b_{r}", 3)
+        self._add_bias_blocks()
         for r, _imu in self.sensors():
             L.add(f"E_{r}", 9)
         L.add("e", 1)
@@ -322,10 +363,9 @@ class GyroModel(_Model):
             P[L["w"], L["w"]] = self.C_NB.T @ cov_n @ self.C_NB
         else:
             P[L["w"], L["w"]] = np.eye(3) * math.radians(1.0) ** 2
+        self._bias_prior(P)
         for r, imu in self.sensors():
             spec = CHIP_SPECS[imu.chip]
-            si = spec.si()
-            P[L[f"b_{r}"], L[f"b_{r}"]] = np.eye(3) * _uniform_sigma(si["gyro_turn_on"]) ** 2
             P[L[f"E_{r}"], L[f"E_{r}"]] = geometry_prior(spec.scale_error_pct, spec.cross_axis_pct)
         P[L["e"], L["e"]] = ENCODER_SIGMA**2
         return x, P
@@ -333,10 +373,7 @@ class GyroModel(_Model):
     def process_noise(self, dt: float) -> np.ndarray:
         L = self.L
         q = np.zeros(L.size)
-        for r, imu in self.sensors():
-            si = CHIP_SPECS[imu.chip].si()
-            gm = si["gyro_bias_instability"] / 0.6174
-            q[L[f"b_{r}"]] = (2 * gm**2 / si["bias_correlation"] + si["gyro_random_walk"] ** 2) * dt
+        self._bias_noise(q, dt)
         if self.base != "still":
             q[L["w"]] = MOVING_W_Q * dt
         else:
@@ -353,7 +390,7 @@ class GyroModel(_Model):
         else:
             dth = w.dtheta - e_new + x[L["e"]][0]
             v = self.M_r.T @ (_rbar_t(w) @ om * dt + np.array([0.0, 0.0, dth]))
-        return v + E @ v + x[L[f"b_{r}"]] * dt
+        return v + E @ v + self.bias_value(x, r) * dt
 
     def regressors(self, r: str, w: SensorWindow) -> np.ndarray:
         dt = w.span_s

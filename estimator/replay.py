@@ -1,41 +1,83 @@
-"""The estimator on a recording: the same filter, fed the same blocks from the file."""
+"""The estimator on recordings: the same filter, fed the same blocks from the files.
+
+One file gives the same numbers as the live estimator of that session. Several
+files of the same sensors, each a session with the bench set up differently (say
+the axis up, then down), are estimated together: the sensors' biases and geometry
+carry from one session to the next (see ``BiasEstimator.next_session``).
+"""
 
 from __future__ import annotations
 
+import json
+from collections.abc import Iterator
 from pathlib import Path
 
-from bench.config import BenchConfig, load_config, parse_config
-from estimator.filter import BiasEstimator
+from bench.config import BenchConfig, ConfigError, parse_config
+from estimator.filter import DEFAULT_GAP_S, BiasEstimator
 from estimator.report import EstimateResult, result_from
-from recordings.reader import Recording, iter_blocks, last_truth
+from recordings.reader import NotARecordingError, Recording, iter_blocks, last_truth
 
 
 def config_of(rec_meta: dict[str, dict[str, str]], path: Path) -> BenchConfig:
     """The bench config the session ran with (stored in its metadata)."""
-    import json
-
     raw = rec_meta.get("session", {}).get("config")
     if raw is None:
-        return load_config()
+        raise NotARecordingError(f"{path}: no bench config recorded in the file's metadata")
     return parse_config(json.loads(raw), f"{path} (recorded config)")
 
 
-def replay(path: str | Path, model: str = "two-sensor", base: str = "still") -> EstimateResult:
-    p = Path(path)
+def _open(p: Path) -> tuple[Recording, BenchConfig, Iterator[object], list[object]]:
     state = Recording(p)
-    # metadata precedes the data in a modbench file: peek at it first
+    # metadata precedes the data in a modbench file: read up to it first
     blocks = iter_blocks(p, state, truth=False)
-    first = []
+    first: list[object] = []
     for b in blocks:
         first.append(b)
         if "session" in state.metadata:
             break
-    cfg = config_of(state.metadata, p)
-    est = BiasEstimator(cfg, model=model, base=base)
-    for b in first:
-        est(b)
-    for b in blocks:
-        est(b)
+    return state, config_of(state.metadata, p), blocks, first
+
+
+def _gap_s(prev: Recording, nxt: Recording) -> tuple[float, str]:
+    """Time between two sessions from their wall-clock starts, or the default."""
+    try:
+        a = int(prev.metadata["session"]["wall_time_ns"])
+        b = int(nxt.metadata["session"]["wall_time_ns"])
+        dur = float(json.loads(prev.metadata["session"]["duration_s"]))
+        simulated = json.loads(prev.metadata["session"].get("simulated", "false"))
+    except (KeyError, ValueError):
+        return DEFAULT_GAP_S, "not recorded"
+    gap = (b - a) * 1e-9 - dur
+    if simulated or gap < 0:  # virtual time has no wall-clock gap to speak of
+        return DEFAULT_GAP_S, "assumed"
+    return gap, "from the wall-clock starts"
+
+
+def replay(
+    paths: str | Path | list[str | Path], model: str = "two-sensor", base: str = "still"
+) -> EstimateResult:
+    """Estimate from one recording, or several of the same sensors in order."""
+    files = [Path(p) for p in (paths if isinstance(paths, list) else [paths])]
+    if not files:
+        raise ValueError("no recording given")
+    est: BiasEstimator | None = None
+    prev: Recording | None = None
+    state = None
+    cfg = None
+    for p in files:
+        state, cfg, blocks, first = _open(p)
+        if est is None:
+            est = BiasEstimator(cfg, model=model, base=base)
+        else:
+            try:
+                est.next_session(cfg, _gap_s(prev, state)[0])
+            except ValueError as e:
+                raise ConfigError(str(e)) from None
+        for b in first:
+            est(b)
+        for b in blocks:
+            est(b)
+        prev = state
     est.finish()
     final_truth = last_truth(state)
     truth = {}
@@ -43,5 +85,4 @@ def replay(path: str | Path, model: str = "two-sensor", base: str = "still") -> 
         t = final_truth.get(imu.name)
         if t is not None and t.n:
             truth[imu.role] = {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
-    res = result_from(est, truth, session=str(p))
-    return res
+    return result_from(est, truth, session=", ".join(str(p) for p in files))

@@ -49,12 +49,14 @@ class EstimateResult:
     unobservable: list[str]
     truth: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     session: str = ""
+    sessions: int = 1
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
             "model": self.model,
             "base": self.base,
             "windows": self.windows,
+            "sessions": self.sessions,
             "session": self.session,
             "sensors": {},
         }
@@ -99,7 +101,8 @@ class EstimateResult:
                     lines.append(row)
         if self.unobservable:
             lines.append("")
-            lines.append("not observable in this session (sigmas above are the prior's):")
+            which = "this session" if self.sessions == 1 else f"these {self.sessions} sessions"
+            lines.append(f"not observable in {which} (sigmas above are the prior's):")
             lines += [f"  - {u}" for u in self.unobservable]
         return "\n".join(lines)
 
@@ -148,8 +151,10 @@ PRIOR_LIMITED_GROWTH = 1.5
 #: this factor from the bias's own prior (a direction known to microunits, whose last
 #: few percent a better level would sharpen, is resolved, not unobservable)
 RESOLVED_SHRINK = 20.0
-#: states that carry knowledge of the bench rather than a guess: their priors stay
-KNOWLEDGE = {"g", "lever", "w", "e"}
+#: states that carry knowledge of the bench rather than a guess (gravity, Earth rate,
+#: the measured lever arm, the encoder's resolution, the chips' bias-instability
+#: process): their priors stay
+KNOWLEDGE = {"g", "lever", "w", "e", "dw_r", "dw_s", "bw_r", "bw_s"}
 
 
 def _loosened(est: BiasEstimator, kind: str) -> tuple[np.ndarray, np.ndarray]:
@@ -186,9 +191,9 @@ def unobservable_directions(est: BiasEstimator) -> list[str]:
         P, Pl = _loosened(est, kind)
         for role in est.roles():
             axis = _axis_in_sensor(est, role)
-            sl = model.L[("d_" if kind == "accel" else "b_") + role[0]]
-            Pb, Plb = P[sl, sl], Pl[sl, sl]
-            P0b = est.prior[kind][1][sl, sl]
+            G = model.bias_selector(role)
+            Pb, Plb = G @ P @ G.T, G @ Pl @ G.T
+            P0b = G @ est.prior[kind][1] @ G.T
             Lc = np.linalg.cholesky(Pb)
             Li = np.linalg.inv(Lc)
             lam, U = np.linalg.eigh(Li @ Plb @ Li.T)
@@ -240,8 +245,8 @@ def _reason(
             return (
                 "gravity lies along the turntable axis, so turning the plate does not "
                 "modulate it and the bias cannot be told from the sensor's own scale, "
-                "cross-axis and mount errors times g; tilt the axis (horizontal is best) "
-                "or add a second mounting"
+                "cross-axis and mount errors times g; add a session with the axis the "
+                "other way up (bench replay UP.mcap DOWN.mcap), or tilt the axis"
             )
         if along:
             return (
@@ -278,6 +283,7 @@ def result_from(
         model=est.model_name,
         base=est.base,
         windows=est.windows,
+        sessions=est.sessions,
         sensors=sensors,
         unobservable=unobservable_directions(est),
         truth=truth or {},

@@ -180,3 +180,40 @@ def test_window_grid_does_not_depend_on_block_sizes():
         out.append(est.bias("rotor", "gyro")[0])
     np.testing.assert_allclose(out[0], out[1], rtol=0, atol=1e-12)
     _ = math
+
+
+def test_axis_up_then_down_resolves_every_accelerometer_axis():
+    """Two sessions, gravity along then against the axis: bias and scale separate."""
+    cfgs = [bench_cfg(seed=21, axis="up"), bench_cfg(seed=21, axis="down")]
+    est = BiasEstimator(cfgs[0])
+    last: dict[str, TruthSamples] = {}
+    for i, cfg in enumerate(cfgs):
+        if i:
+            est.next_session(cfg)
+        for b in simulate_blocks(cfg, resolve_profile("carousel"), 120.0):
+            if isinstance(b, TruthSamples):
+                last[b.name] = b
+            else:
+                est(b)
+    est.finish()
+    truth = {
+        cfgs[1].imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
+        for n, t in last.items()
+    }
+    res = result_from(est, truth)
+    assert res.sessions == 2
+    for role in ("rotor", "stator"):
+        s = res.sensors[role]
+        sig = s.sigma("accel")
+        assert np.all(sig < 50e-6 * 9.80665), sig  # from mg (one session) to tens of ug
+        err = s.accel_bias - truth[role]["accel_bias"]
+        assert float(err @ np.linalg.solve(s.accel_cov, err)) < 16.3  # chi-square(3) 99.9 %
+    assert not any("accelerometer" in u for u in res.unobservable)
+
+
+def test_sessions_of_different_sensors_are_refused():
+    cfg = bench_cfg()
+    other = replace(cfg, imus=(cfg.imus[0], replace(cfg.imus[1], chip="MPU-6050")))
+    est = BiasEstimator(cfg)
+    with pytest.raises(ValueError, match="not the same sensors"):
+        est.next_session(other)

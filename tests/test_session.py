@@ -258,3 +258,45 @@ def test_dry_run_checks_the_plan_and_moves_nothing(tmp_path):
         cwd=tmp_path,
     )
     assert r.returncode == 2 and "cable_wrap_turns" in r.stderr
+
+
+def test_replay_of_two_sessions_up_and_down(tmp_path):
+    from bench.config import DEFAULT_BENCH_TOML
+
+    down = tmp_path / "down.toml"
+    down.write_text(DEFAULT_BENCH_TOML.replace('axis = "up"', 'axis = "down"'))
+    assert (
+        bench(
+            "run",
+            "--sim",
+            "--duration",
+            "40",
+            "--out",
+            "up.mcap",
+            "-q",
+            "--no-estimate",
+            cwd=tmp_path,
+        ).returncode
+        == 0
+    )
+    assert (
+        bench(
+            "run",
+            str(down),
+            "--duration",
+            "40",
+            "--out",
+            "down.mcap",
+            "-q",
+            "--no-estimate",
+            cwd=tmp_path,
+        ).returncode
+        == 0
+    )
+    r = bench("replay", "up.mcap", "down.mcap", "--json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["sessions"] == 2
+    for role in ("rotor", "stator"):
+        assert max(out["sensors"][role]["accel_bias_sigma"]) < 2e-3  # well below one session's
+    assert not any("accelerometer" in u for u in out["unobservable"])

@@ -34,22 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.mock.site import small_rotation
-from drivers.specs import DEG, DPH, G0, ChipSpec
-
-
-def gm_allan_variance(tau: np.ndarray, sigma: float, corr: float) -> np.ndarray:
-    """Allan variance of a first-order Gauss-Markov process (variance sigma^2, time corr)."""
-    x = np.asarray(tau, dtype=float) / corr
-    return sigma**2 * (2 / x) * (1 - (3 - 4 * np.exp(-x) + np.exp(-2 * x)) / (2 * x))
-
-
-def _gm_peak() -> float:
-    x = np.logspace(-1, 2, 20001)
-    return float(np.sqrt(gm_allan_variance(x, 1.0, 1.0).max()))
-
-
-#: peak Allan deviation of a unit-variance Gauss-Markov process (about 0.62)
-GM_ADEV_PEAK = _gm_peak()
+from drivers.specs import DEG, DPH, G0, GM_ADEV_PEAK, ChipSpec
 
 #: spacing of the knots on which the slow bias processes are generated and then
 #: linearly interpolated to sample times; their spectra have no power at this scale
