@@ -74,26 +74,32 @@ class MessageDef:
 
     def encode(self, values: dict[str, Any]) -> bytes:
         """Encode a dict of field values (numpy arrays for sequences) as CDR."""
-        out = bytearray(CDR_LE_HEADER)
+        parts = [CDR_LE_HEADER]
+        pos = 0  # bytes after the encapsulation header (alignment counts from there)
         for f in self.fields:
             v = values[f.name]
             if f.type == "string":
                 b = str(v).encode("utf-8") + b"\x00"
-                _pad(out, 4)
-                out += struct.pack("<I", len(b)) + b
+                pad = -pos % 4
+                parts += (b"\x00" * pad, struct.pack("<I", len(b)), b)
+                pos += pad + 4 + len(b)
             elif f.sequence:
                 dt = PRIMITIVES[f.type]
                 arr = np.ascontiguousarray(v, dtype=dt).reshape(-1)
-                _pad(out, 4)
-                out += struct.pack("<I", arr.size)
+                pad = -pos % 4
+                parts += (b"\x00" * pad, struct.pack("<I", arr.size))
+                pos += pad + 4
                 if arr.size:
-                    _pad(out, dt.itemsize)
-                    out += arr.tobytes()
+                    pad = -pos % dt.itemsize
+                    data = arr.tobytes()
+                    parts += (b"\x00" * pad, data)
+                    pos += pad + len(data)
             else:
                 dt = PRIMITIVES[f.type]
-                _pad(out, dt.itemsize)
-                out += np.asarray(v, dtype=dt).tobytes()
-        return bytes(out)
+                pad = -pos % dt.itemsize
+                parts += (b"\x00" * pad, np.asarray(v, dtype=dt).tobytes())
+                pos += pad + dt.itemsize
+        return b"".join(parts)
 
     def decode(self, data: bytes | memoryview) -> dict[str, Any]:
         """Decode CDR bytes into a dict (sequences as read-only numpy views)."""
@@ -133,5 +139,3 @@ def _align(pos: int, size: int) -> int:
     return pos + (-rel) % size
 
 
-def _pad(out: bytearray, size: int) -> None:
-    out += b"\x00" * ((-(len(out) - 4)) % size)
