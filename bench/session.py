@@ -20,6 +20,7 @@ closed with a stop record saying why.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import signal
 import time
@@ -35,6 +36,20 @@ from bench.timebase import SampleClock
 from recordings.blocks import ImuSamples, TruthSamples
 
 Subscriber = Callable[[Any], None]
+
+
+def _hold_signals() -> dict[int, Any]:
+    """Ignore SIGINT and SIGTERM (main thread only); returns what to restore."""
+    held: dict[int, Any] = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError):  # not the main thread: nothing to hold
+            held[sig] = signal.signal(sig, signal.SIG_IGN)
+    return held
+
+
+def _restore_signals(held: dict[int, Any]) -> None:
+    for sig, handler in held.items():
+        signal.signal(sig, handler)
 
 
 class SessionInterruptedError(Exception):
@@ -132,7 +147,6 @@ class Session:
         self._commands = 0
         self._last_angle = 0.0
         self._last_rate = 0.0
-        self._stop_requested: str | None = None
 
     # -- plumbing --------------------------------------------------------------------
     def _publish(self, block: Any) -> None:
@@ -166,7 +180,13 @@ class Session:
             reason, ok, fault = f"fault: {e}", False, f"{type(e).__name__}: {e}"
             self._event("fault", str(e), {"type": type(e).__name__})
         finally:
-            stopped, stop_said, stop_problems = self._shutdown()
+            # a second Ctrl-C (or SIGTERM) must not cut the stop short: hold them off
+            # while the plate is brought to rest and the devices are released
+            held = _hold_signals()
+            try:
+                stopped, stop_said, stop_problems = self._shutdown()
+            finally:
+                _restore_signals(held)
             if old_term is not None:
                 signal.signal(signal.SIGTERM, old_term)
         if stop_problems:
@@ -200,7 +220,7 @@ class Session:
         # the FIFOs were started by connect(): drop what they gathered meanwhile
         for imu in self.dev.imus.values():
             imu.read_block()
-        return self.clock.now_ns() if t0 is None else t0
+        return t0
 
     def _loop(self, t_start: int) -> None:
         s = self.s

@@ -300,3 +300,14 @@ def test_replay_of_two_sessions_up_and_down(tmp_path):
     for role in ("rotor", "stator"):
         assert max(out["sensors"][role]["accel_bias_sigma"]) < 2e-3  # well below one session's
     assert not any("accelerometer" in u for u in out["unobservable"])
+
+
+def test_a_second_ctrl_c_does_not_cut_the_stop_short(tmp_path):
+    p, out = _start_realtime(tmp_path)
+    p.send_signal(signal.SIGINT)
+    time.sleep(0.05)
+    p.send_signal(signal.SIGINT)  # an impatient technician
+    stdout, stderr = p.communicate(timeout=30)
+    assert p.returncode == 130, stdout + stderr
+    assert "plate stopped, torque off" in stdout
+    assert read_recording(out).complete
