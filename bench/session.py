@@ -163,11 +163,12 @@ class Session:
     # -- the loop ----------------------------------------------------------------------
     def run(self) -> SessionResult:
         wall0 = time.perf_counter()
-        old_term = None
-        try:
-            old_term = signal.signal(signal.SIGTERM, self._on_signal)
-        except ValueError:  # not the main thread: the caller handles signals
-            old_term = None
+        # SIGTERM (a service manager) and SIGHUP (the technician's terminal closed)
+        # end the session like Ctrl-C does: through the stop below
+        old_handlers: dict[int, Any] = {}
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            with contextlib.suppress(ValueError):  # not the main thread: caller's job
+                old_handlers[sig] = signal.signal(sig, self._on_signal)
         reason, fault, ok = "completed", None, True
         t_start = self.clock.now_ns()
         try:
@@ -187,8 +188,7 @@ class Session:
                 stopped, stop_said, stop_problems = self._shutdown()
             finally:
                 _restore_signals(held)
-            if old_term is not None:
-                signal.signal(signal.SIGTERM, old_term)
+            _restore_signals(old_handlers)
         if stop_problems:
             self._event("warning", "stop: " + "; ".join(stop_problems))
         elapsed = (self.clock.now_ns() - t_start) * 1e-9

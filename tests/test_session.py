@@ -159,13 +159,14 @@ def test_ctrl_c_stops_the_plate_and_finishes_the_file(tmp_path):
     assert json.loads(rec.metadata["session_end"]["plate_stopped"]) is True
 
 
-def test_sigterm_stops_the_plate_too(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_and_sighup_stop_the_plate_too(tmp_path, sig):
     p, out = _start_realtime(tmp_path)
-    p.send_signal(signal.SIGTERM)
+    p.send_signal(sig)
     stdout, stderr = p.communicate(timeout=30)
     assert p.returncode == 130, stdout + stderr
     rec = read_recording(out)
-    assert rec.complete and rec.stop_event["message"] == "interrupted (SIGTERM)"
+    assert rec.complete and rec.stop_event["message"] == f"interrupted ({sig.name})"
 
 
 def test_sigkill_loses_at_most_the_last_second(tmp_path):
