@@ -25,7 +25,13 @@ import numpy as np
 
 def quantise(values: np.ndarray, lsb: float, lo: int = -32768, hi: int = 32767) -> np.ndarray:
     """Round to the nearest count of size ``lsb`` and clip to [lo, hi] (int16)."""
-    return np.clip(np.rint(np.asarray(values, dtype=float) / lsb), lo, hi).astype(np.int16)
+    counts = np.rint(np.asarray(values, dtype=float) / lsb)
+    if counts.ndim == 0:
+        return np.clip(counts, lo, hi).astype(np.int16)
+    # what np.clip does, without its per-call overhead (NaN stays NaN as with np.clip)
+    np.maximum(counts, lo, out=counts)
+    np.minimum(counts, hi, out=counts)
+    return counts.astype(np.int16)
 
 
 class SampleTimer:

@@ -35,6 +35,8 @@ read rules, and low-power accel mode timing (treated as low noise).
 
 from __future__ import annotations
 
+import functools
+import struct
 from typing import Any
 
 import numpy as np
@@ -79,6 +81,9 @@ RESET_VALUES: dict[int, dict[int, int]] = {
     4: {},
 }  # fmt: skip
 READ_ONLY_BANK0 = frozenset(range(0x1D, 0x31)) | {0x6C, 0x6D, WHO_AM_I}
+#: registers read as a stream (successive bytes pop the FIFO): bank 0 / other banks
+STREAM_BANK0: frozenset[int] = frozenset({FIFO_DATA})
+STREAM_NONE: frozenset[int] = frozenset()
 
 #: ODR codes (low-noise mode) -> Hz
 ODR_HZ = {
@@ -98,7 +103,13 @@ SOFT_RESET_BUSY_S = 0.001
 GYRO_STARTUP_S = 0.030
 ACCEL_STARTUP_S = 0.010
 
+#: TEMP_DATA1/0, ACCEL_DATA_X1..Z0, GYRO_DATA_X1..Z0: seven 16-bit registers in a row,
+#: little- or big-endian (SENSOR_DATA_ENDIAN)
+_DATA_REGISTERS = {big: struct.Struct(">7h" if big else "<7h") for big in (False, True)}
+assert ACCEL_DATA_X1 == TEMP_DATA1 + 2 and GYRO_DATA_X1 == ACCEL_DATA_X1 + 6
 
+
+@functools.cache
 def _packet_dtype(big: bool) -> np.dtype:
     e = ">" if big else "<"
     return np.dtype(
@@ -110,6 +121,16 @@ def _packet_dtype(big: bool) -> np.dtype:
             ("tmst", e + "u2"),
         ]
     )
+
+
+@functools.cache
+def _lsb_row(accel_fs_sel: int, gyro_fs_sel: int) -> np.ndarray:
+    """SI value of one count for (ax, ay, az, gx, gy, gz) at these full-scale codes."""
+    a_lsb = G0 / ACCEL_LSB_PER_G[accel_fs_sel]
+    g_lsb = (np.pi / 180.0) / GYRO_LSB_PER_DPS[gyro_fs_sel]
+    row = np.array([a_lsb] * 3 + [g_lsb] * 3)
+    row.flags.writeable = False  # shared by every call
+    return row
 
 
 class FakeIcm42688p(RegisterChip):
@@ -154,7 +175,7 @@ class FakeIcm42688p(RegisterChip):
 
     # -- bus-facing behaviour ----------------------------------------------------------------
     def stream_registers(self) -> frozenset[int]:
-        return frozenset({FIFO_DATA}) if self._bank == 0 else frozenset()
+        return STREAM_BANK0 if self._bank == 0 else STREAM_NONE
 
     def read_register(self, register: int) -> int:
         if register == REG_BANK_SEL:
@@ -269,19 +290,28 @@ class FakeIcm42688p(RegisterChip):
         self._status |= 0x08  # DATA_RDY_INT
 
     def _codes(self, t_ns: np.ndarray, accel: np.ndarray, gyro: np.ndarray):
-        a_lsb = G0 / ACCEL_LSB_PER_G[self._b0(ACCEL_CONFIG0) >> 5]
-        g_lsb = (np.pi / 180.0) / GYRO_LSB_PER_DPS[self._b0(GYRO_CONFIG0) >> 5]
-        a = quantise(accel, a_lsb, lo=-32767)
-        g = quantise(gyro, g_lsb, lo=-32767)
-        a[self._not_ready(t_ns, self._accel_on_ns, ACCEL_STARTUP_S)] = INVALID
-        g[self._not_ready(t_ns, self._gyro_on_ns, GYRO_STARTUP_S)] = INVALID
+        # accel and gyro quantised side by side: one (n, 6) array, one LSB per column
+        lsb = _lsb_row(self._b0(ACCEL_CONFIG0) >> 5, self._b0(GYRO_CONFIG0) >> 5)
+        codes = quantise(np.concatenate((accel, gyro), axis=1), lsb, lo=-32767)
+        a, g = codes[:, :3], codes[:, 3:]
+        for codes, on_ns, startup_s in (
+            (a, self._accel_on_ns, ACCEL_STARTUP_S),
+            (g, self._gyro_on_ns, GYRO_STARTUP_S),
+        ):
+            not_ready = self._not_ready(t_ns, on_ns, startup_s)
+            if not_ready is not None:
+                codes[not_ready] = INVALID
         return a, g
 
     @staticmethod
-    def _not_ready(t_ns: np.ndarray, on_ns: int | None, startup_s: float) -> np.ndarray:
+    def _not_ready(t_ns: np.ndarray, on_ns: int | None, startup_s: float) -> np.ndarray | None:
+        """Where the sensor is not started yet at ``t_ns`` (ascending); None: nowhere."""
         if on_ns is None:
             return np.ones(t_ns.shape, dtype=bool)
-        return t_ns < on_ns + startup_s * 1e9
+        ready_ns = on_ns + startup_s * 1e9
+        if t_ns.size == 0 or t_ns[0] >= ready_ns:
+            return None  # started before the first of these samples
+        return t_ns < ready_ns
 
     def _push_packets(self, t_ns, accel, gyro, temperature) -> None:
         n = t_ns.size
@@ -289,11 +319,17 @@ class FakeIcm42688p(RegisterChip):
         packets["header"] = PACKET3_HEADER
         packets["accel"] = accel[:n]
         packets["gyro"] = gyro[:n]
-        packets["temp"] = np.clip(np.rint((temperature[:n] - 25.0) * 2.07), -128, 127)
+        temp = np.rint((temperature[:n] - 25.0) * 2.07)
+        np.maximum(temp, -128, out=temp)  # np.clip(temp, -128, 127), without its overhead
+        np.minimum(temp, 127, out=temp)
+        packets["temp"] = temp
         # the timestamp counts the chip's own microseconds: its oscillator runs
         # (1 + odr_error) fast, exactly as its ODR does
-        chip_us = (t_ns - self._reset_ns) * 1e-3 * (1.0 + self.source.odr_error)
-        packets["tmst"] = (np.floor(chip_us).astype(np.int64) & 0xFFFF).astype(np.uint16)
+        chip_us = t_ns - self._reset_ns
+        chip_us *= 1e-3
+        chip_us *= 1.0 + self.source.odr_error
+        np.floor(chip_us, out=chip_us)
+        packets["tmst"] = chip_us.astype(np.int64) & 0xFFFF
         self._fifo += packets.tobytes()
         if len(self._fifo) > FIFO_SIZE:  # stream mode: the oldest packets go
             del self._fifo[: len(self._fifo) - FIFO_SIZE]
@@ -309,10 +345,8 @@ class FakeIcm42688p(RegisterChip):
             self._status |= 0x04  # FIFO_THS_INT
 
     def _latch_data_registers(self, accel: np.ndarray, gyro: np.ndarray, temp_c: float) -> None:
-        order = "big" if self._big_endian_data() else "little"
-        regs = self._banks[0]
-        temp = int(np.clip(np.rint((temp_c - 25.0) * 132.48), -32768, 32767))
-        regs[TEMP_DATA1 : TEMP_DATA1 + 2] = temp.to_bytes(2, order, signed=True)
-        for base, values in ((ACCEL_DATA_X1, accel), (GYRO_DATA_X1, gyro)):
-            for i, v in enumerate(values):
-                regs[base + 2 * i : base + 2 * i + 2] = int(v).to_bytes(2, order, signed=True)
+        # clipped, then rounded half to even: as int(np.clip(np.rint(...))) has it
+        temp = round(min(max((temp_c - 25.0) * 132.48, -32768.0), 32767.0))
+        _DATA_REGISTERS[self._big_endian_data()].pack_into(
+            self._banks[0], TEMP_DATA1, temp, *accel.tolist(), *gyro.tolist()
+        )
