@@ -58,6 +58,8 @@ WHO_AM_I = 0x75
 
 RESET_VALUES = {PWR_MGMT_1: 0x40, WHO_AM_I: 0x68}
 READ_ONLY = frozenset(range(0x3A, 0x61)) | {FIFO_COUNTH, FIFO_COUNTL, WHO_AM_I}
+#: registers read as a stream (successive bytes pop the FIFO)
+STREAM_REGISTERS: frozenset[int] = frozenset({FIFO_R_W})
 
 ACCEL_LSB_PER_G = {0: 16384.0, 1: 8192.0, 2: 4096.0, 3: 2048.0}
 GYRO_LSB_PER_DPS = {0: 131.0, 1: 65.5, 2: 32.8, 3: 16.4}
@@ -106,7 +108,7 @@ class FakeMpu6050(RegisterChip):
 
     # -- bus-facing behaviour ----------------------------------------------------------------
     def stream_registers(self) -> frozenset[int]:
-        return frozenset({FIFO_R_W})
+        return STREAM_REGISTERS
 
     def read_register(self, register: int) -> int:
         if register == INT_STATUS:

@@ -176,6 +176,7 @@ class Turntable:
         self._turn_offset = 0
         self._rebase_pending = False
         self._jump_seen: tuple[int, int] | None = None
+        self._validated: tuple[list[int], dict[str, int]] | None = None
 
     # -- context manager ----------------------------------------------------------------
     def __enter__(self) -> Turntable:
@@ -435,6 +436,7 @@ class Turntable:
     # -- state -------------------------------------------------------------------------
     def _validate_state(self, data: list[int], t_before: int, t_after: int) -> str | None:
         block = self.table.decode_block(STATE_START, data)
+        self._validated = (data, block)  # read_state uses the block if data is accepted
         stale = self._freshness.check(block["Realtime Tick"], t_before, t_after)
         if stale:
             return stale
@@ -474,7 +476,11 @@ class Turntable:
         )
         if error & 0x7F:
             raise status_error(error & 0x7F, "read state", self._where())
-        block = self.table.decode_block(STATE_START, data)
+        validated, self._validated = self._validated, None
+        if validated is not None and validated[0] is data:
+            block = validated[1]
+        else:
+            block = self.table.decode_block(STATE_START, data)
         self._freshness.accept(block["Realtime Tick"], t_before, t_after)
         hw_bits = self.read_item("Hardware Error Status") if error & ALERT else 0
         raw = block["Present Position"]
