@@ -50,6 +50,8 @@ assert PACKET3.itemsize == regs.PACKET_BYTES
 
 #: wait after turning the sensors on, before flushing the start-up packets
 STARTUP_WAIT_S = 0.050
+#: the drain's overflow flag
+FIFO_FULL_INT = MAP["INT_STATUS"].field("FIFO_FULL_INT")
 
 
 @dataclass(frozen=True)
@@ -247,7 +249,7 @@ class Icm42688p(FifoImu):
         t_after = self._now_ns()
         t_ns = None if t_before is None else (t_before + t_after) // 2
         status, count = head[0], (head[1] << 8) | head[2]
-        full = bool(MAP["INT_STATUS"].decode(status, "FIFO_FULL_INT")) or count >= self.FIFO_BYTES
+        full = bool(FIFO_FULL_INT.decode(status)) or count >= self.FIFO_BYTES
         nbytes = min(count, self.FIFO_BYTES)
         nbytes -= nbytes % self.BYTES_PER_SAMPLE
         packets = np.frombuffer(self._read_fifo(nbytes), dtype=PACKET3)
