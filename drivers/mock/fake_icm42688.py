@@ -294,13 +294,13 @@ class FakeIcm42688p(RegisterChip):
         lsb = _lsb_row(self._b0(ACCEL_CONFIG0) >> 5, self._b0(GYRO_CONFIG0) >> 5)
         codes = quantise(np.concatenate((accel, gyro), axis=1), lsb, lo=-32767)
         a, g = codes[:, :3], codes[:, 3:]
-        for codes, on_ns, startup_s in (
+        for part, on_ns, startup_s in (
             (a, self._accel_on_ns, ACCEL_STARTUP_S),
             (g, self._gyro_on_ns, GYRO_STARTUP_S),
         ):
             not_ready = self._not_ready(t_ns, on_ns, startup_s)
             if not_ready is not None:
-                codes[not_ready] = INVALID
+                part[not_ready] = INVALID
         return a, g
 
     @staticmethod
