@@ -7,6 +7,7 @@ code 1 after the plate is stopped. No tracebacks for either.
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -61,8 +62,7 @@ def config_default(out: Path | None) -> None:
     if out is None:
         click.echo(DEFAULT_BENCH_TOML, nl=False)
         return
-    if out.exists():
-        raise UserError(f"{out}: already exists; choose another name or delete it first")
+    check_writable_file(out, False, "--out", not_one_of=[])
     out.write_text(DEFAULT_BENCH_TOML, encoding="utf-8")
     click.echo(f"wrote {out}")
 
@@ -90,17 +90,45 @@ def config_check(config: Path | None) -> None:
         )
 
 
+MAX_DURATION_S = 7 * 86400.0
+
+
 def parse_duration(text: str) -> float:
-    """'90', '90s', '10m', '1h', '1h30m' -> seconds."""
+    """'90', '90.5', '90s', '10m', '1h', '1h30m' -> seconds (0.1 s to 7 days)."""
     import re
 
     t = text.strip().lower()
+    bad = UserError(f"--duration {text!r}: expected seconds or a value like 90s, 10m, 1h30m")
+    if not t.isascii():
+        raise bad
     if re.fullmatch(r"\d+(\.\d+)?", t):
-        return float(t)
-    parts = re.findall(r"(\d+(?:\.\d+)?)(h|m|s)", t)
-    if not parts or "".join(a + b for a, b in parts) != t:
-        raise UserError(f"--duration {text!r}: expected seconds or a value like 90s, 10m, 1h30m")
-    return sum(float(a) * {"h": 3600, "m": 60, "s": 1}[b] for a, b in parts)
+        value = float(t)
+    else:
+        parts = re.findall(r"(\d+(?:\.\d+)?)(h|m|s)", t)
+        if not parts or "".join(a + b for a, b in parts) != t:
+            raise bad
+        value = sum(float(a) * {"h": 3600, "m": 60, "s": 1}[b] for a, b in parts)
+    if not 0.1 <= value <= MAX_DURATION_S:
+        raise UserError(f"--duration {text!r}: out of range; allowed: 0.1 s to 7 days")
+    return value
+
+
+def check_writable_file(path: Path, force: bool, what: str, *, not_one_of: list[Path]) -> None:
+    """Refuse, before anything runs, a file that cannot or should not be written."""
+    p = path.resolve()
+    for other in not_one_of:
+        if p == other.resolve():
+            raise UserError(f"{what} {path}: is also {other}; give it a name of its own")
+    if p.exists() and p.is_dir():
+        raise UserError(f"{what} {path}: is a folder; give a file name")
+    if p.exists() and not force:
+        raise UserError(f"{what} {path}: already exists; use --force to replace it")
+    if p.exists() and not p.is_file():
+        raise UserError(f"{what} {path}: is not a regular file; refusing to replace it")
+    if not p.parent.is_dir():
+        raise UserError(f"{what} {path}: folder {p.parent} does not exist")
+    if not os.access(p.parent, os.W_OK):
+        raise UserError(f"{what} {path}: folder {p.parent} is not writable")
 
 
 class _Live:
@@ -195,18 +223,22 @@ def run_cmd(
     if config is None and not sim:
         raise UserError("give a bench CONFIG file, or --sim for the built-in simulated bench")
     cfg = load_config(config)
-    if calibration is not None and calibration.exists() and not force:
-        raise UserError(f"{calibration}: already exists; use --force to replace it")
     plan = plan_session(
         cfg,
         profile=profile,
-        duration_s=parse_duration(duration) if duration else None,
+        duration_s=parse_duration(duration) if duration is not None else None,
         out=out,
         seed=seed,
         sim=sim,
         realtime=realtime,
         force=force,
+        estimate=not no_estimate,
+        create_folder=not dry_run,
     )
+    if calibration is not None:
+        if no_estimate:
+            raise UserError("--calibration needs the estimator; drop --no-estimate")
+        check_writable_file(calibration, force, "--calibration", not_one_of=[plan.out])
     where = "simulated bench" if plan.sim else f"{cfg.turntable.port}"
     if dry_run:
         d = plan.dry_run
@@ -249,6 +281,12 @@ def run_cmd(
         if calibration is not None:
             calibration.write_text(est.calibration_toml(), encoding="utf-8")
             click.echo(f"calibration: {calibration}")
+    if result.estimate_error:
+        click.echo(
+            f"Error: the recording is complete, but the estimate failed: {result.estimate_error}",
+            err=True,
+        )
+        raise click.exceptions.Exit(EXIT_FAULT)
     if not result.ok:
         interrupted = result.stop_reason.startswith("interrupted")
         raise click.exceptions.Exit(EXIT_INTERRUPTED if interrupted else EXIT_FAULT)
@@ -271,7 +309,12 @@ def info_cmd(file: Path, as_json: bool) -> None:
 @click.argument("files", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output (SI units)")
 @click.option("--model", type=click.Choice(["two-sensor", "single-sensor"]), default="two-sensor")
-@click.option("--base", type=click.Choice(["still", "moving"]), default="still")
+@click.option(
+    "--base",
+    type=click.Choice(["still", "moving"]),
+    default=None,
+    help="still-bench knowledge or none (default: what the bench file says)",
+)
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--force", is_flag=True, help="replace an existing calibration file")
 def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) -> None:
@@ -285,8 +328,8 @@ def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) 
 
     from estimator.replay import replay
 
-    if calibration is not None and calibration.exists() and not force:
-        raise UserError(f"{calibration}: already exists; use --force to replace it")
+    if calibration is not None:
+        check_writable_file(calibration, force, "--calibration", not_one_of=list(files))
     res = replay(list(files), model=model, base=base)
     click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table())
     if calibration is not None:

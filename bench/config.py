@@ -98,27 +98,27 @@ ACCEL_RANGES_G = (2, 4, 8, 16)
 GYRO_RANGES_DPS = (15.625, 31.25, 62.5, 125, 250, 500, 1000, 2000)
 ODRS_HZ = (12.5, 25, 50, 100, 200, 500, 1000, 2000, 4000, 8000)
 
-#: simulation error-model overrides accepted per IMU, with their units
-ERROR_OVERRIDES = {
-    "accel_noise_density_ug": "ug/sqrt(Hz)",
-    "gyro_noise_density_mdps": "mdps/sqrt(Hz)",
-    "accel_turn_on_mg": "mg",
-    "gyro_turn_on_dps": "dps",
-    "accel_bias_instability_ug": "ug",
-    "gyro_bias_instability_dph": "deg/h",
-    "accel_random_walk_ug_rts": "ug/sqrt(s)",
-    "gyro_random_walk_dph_rts": "(deg/h)/sqrt(s)",
-    "bias_correlation_s": "s",
-    "accel_tempco_mg_per_c": "mg/degC",
-    "gyro_tempco_dps_per_c": "dps/degC",
-    "scale_error_pct": "%",
-    "cross_axis_pct": "%",
-    "odr_error_pct": "%",
-    "misalignment_deg": "deg (1-sigma per axis)",
-    "warmup_delta_c": "degC",
-    "warmup_tau_s": "s",
-    "powered_before_s": "s",
-    "ambient_c": "degC",
+#: simulation error-model overrides accepted per IMU: units and allowed range
+ERROR_OVERRIDES: dict[str, tuple[str, float, float]] = {
+    "accel_noise_density_ug": ("ug/sqrt(Hz)", 0.0, 10_000.0),
+    "gyro_noise_density_mdps": ("mdps/sqrt(Hz)", 0.0, 1_000.0),
+    "accel_turn_on_mg": ("mg", 0.0, 1_000.0),
+    "gyro_turn_on_dps": ("dps", 0.0, 100.0),
+    "accel_bias_instability_ug": ("ug", 0.0, 100_000.0),
+    "gyro_bias_instability_dph": ("deg/h", 0.0, 10_000.0),
+    "accel_random_walk_ug_rts": ("ug/sqrt(s)", 0.0, 10_000.0),
+    "gyro_random_walk_dph_rts": ("(deg/h)/sqrt(s)", 0.0, 1_000.0),
+    "bias_correlation_s": ("s", 1.0, 1e6),
+    "accel_tempco_mg_per_c": ("mg/degC", 0.0, 10.0),
+    "gyro_tempco_dps_per_c": ("dps/degC", 0.0, 10.0),
+    "scale_error_pct": ("%", 0.0, 20.0),
+    "cross_axis_pct": ("%", 0.0, 20.0),
+    "odr_error_pct": ("%", 0.0, 5.0),
+    "misalignment_deg": ("deg (1-sigma per axis)", 0.0, 10.0),
+    "warmup_delta_c": ("degC", 0.0, 50.0),
+    "warmup_tau_s": ("s", 1.0, 1e5),
+    "powered_before_s": ("s", 0.0, 1e7),
+    "ambient_c": ("degC", -40.0, 85.0),
 }
 
 
@@ -489,7 +489,9 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         extra = sorted(set(t) - set(ERROR_OVERRIDES))
         if extra:
             raise oc.fail(extra[0], f"unknown key; allowed here: {', '.join(ERROR_OVERRIDES)}")
-        overrides[name] = {k: oc.number(k, None, lo=0, hi=1e6) for k in t}
+        overrides[name] = {
+            k: oc.number(k, None, lo=ERROR_OVERRIDES[k][1], hi=ERROR_OVERRIDES[k][2]) for k in t
+        }
     simulation = SimulationConfig(seed=seed, error_model=error_model, overrides=overrides)
 
     return BenchConfig(
@@ -513,6 +515,8 @@ def load_config(path: str | Path | None = None) -> BenchConfig:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such config file") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{p}: not a text file (byte {e.start} is not UTF-8)") from None
     except OSError as e:
         raise ConfigError(f"{p}: cannot read config file ({e.strerror})") from None
     try:

@@ -219,10 +219,14 @@ def builtin_profile(spec: str) -> Profile:
     """A built-in profile: ``NAME`` or ``NAME:key=value,key=value``."""
     name, _, args = spec.partition(":")
     raw: dict[str, Any] = {"kind": name}
-    for item in filter(None, args.split(",")):
+    if spec.endswith(":"):
+        raise ConfigError(f"profile {spec!r}: nothing after the colon; give key=value,...")
+    for item in args.split(",") if args else []:
         key, eq, val = item.partition("=")
-        if not eq:
+        if not eq or not key.strip() or not val.strip():
             raise ConfigError(f"profile {spec!r}: {item!r} is not key=value")
+        if key.strip() in raw:
+            raise ConfigError(f"profile {spec!r}: {key.strip()} is given twice")
         try:
             raw[key.strip()] = (
                 [float(x) for x in val.split("/")]
@@ -240,6 +244,10 @@ def load_profile(path: str | Path) -> Profile:
         doc = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"{p}: no such profile file") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{p}: not a text file (byte {e.start} is not UTF-8)") from None
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read profile file ({e.strerror})") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
     extra = sorted(set(doc) - {"name", "segment"})

@@ -8,9 +8,11 @@ way out stops the plate, and the file is closed with a stop record.
 
 from __future__ import annotations
 
+import copy
 import getpass
 import json
 import math
+import os
 import platform
 import socket
 import time
@@ -21,12 +23,19 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
-from bench.config import BenchConfig
+from bench.config import BenchConfig, ConfigError
 from bench.devices import BenchDevices, imu_settings, open_bench
 from bench.profiles import DryRun, Profile, check_limits, resolve_profile
-from bench.session import Session, SessionResult, SessionSettings, Status
+from bench.session import (
+    Session,
+    SessionResult,
+    SessionSettings,
+    Status,
+    hold_signals,
+    restore_signals,
+)
 from drivers.specs import CHIP_SPECS, DPH
-from estimator.filter import BiasEstimator
+from estimator.filter import BiasEstimator, base_model_for
 from estimator.report import EstimateResult, result_from
 from recordings.blocks import TruthSamples
 from recordings.schemas import FORMAT_VERSION
@@ -62,22 +71,57 @@ def plan_session(
     sim: bool,
     realtime: bool,
     force: bool,
+    estimate: bool = True,
+    create_folder: bool = True,
 ) -> RunPlan:
-    """Resolve and check everything; raises ConfigError/RecordingError, moves nothing."""
+    """Resolve and check everything; raises ConfigError/RecordingError, moves nothing.
+
+    ``create_folder=False`` (a dry run) checks the output folder could be made
+    without making it.
+    """
     if seed is not None:
-        cfg = replace(cfg, simulation=replace(cfg.simulation, seed=seed))
+        # the recorded config must be the one that ran: the seed goes into it too
+        raw = copy.deepcopy(dict(cfg.raw))
+        raw.setdefault("simulation", {})["seed"] = seed
+        cfg = replace(cfg, simulation=replace(cfg.simulation, seed=seed), raw=raw)
     prof = resolve_profile(profile or cfg.session.profile)
     dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
     where = prof.source if prof.source != "<built-in>" else cfg.source
     dry = check_limits(prof, dur, cfg.turntable, where)
     imu_settings(cfg)  # the chips' settings, checked against what their drivers allow
+    if estimate and cfg.rotor is None:
+        raise ConfigError(
+            f'{cfg.source}: imu: the estimator needs an [[imu]] with role = "rotor"; '
+            "add one, or record only with --no-estimate"
+        )
     if out is None:
         stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
         folder = Path(cfg.session.output_dir)
-        folder.mkdir(parents=True, exist_ok=True)
         out = folder / f"{stamp}-{prof.name.split(':')[0]}.mcap"
+        _output_folder(folder, cfg.source, create_folder)
+        if not create_folder and not folder.exists():
+            return RunPlan(
+                cfg, prof, dur, Path(out), sim or cfg.turntable.simulated, realtime, force, dry
+            )
     path = check_output_path(out, force)
     return RunPlan(cfg, prof, dur, path, sim or cfg.turntable.simulated, realtime, force, dry)
+
+
+def _output_folder(folder: Path, source: str, create: bool) -> None:
+    """The session folder exists (or is made), is a folder, and can be written."""
+    where = f"{source}: session.output_dir = {str(folder)!r}"
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(f"{where}: exists and is not a folder")
+    probe = folder
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise ConfigError(f"{where}: cannot be created or written ({probe} is not writable)")
+    if create:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ConfigError(f"{where}: cannot be created ({e.strerror})") from None
 
 
 def _metadata(plan: RunPlan, clock_kind: str, world: Any) -> dict[str, dict[str, Any]]:
@@ -161,7 +205,11 @@ def run_session(
         def on_estimate(kind: str, t_ns: int, names: list[str], x, sigma) -> None:
             recorder.estimate(kind, [t_ns], names, x, sigma)
 
-        estimator = BiasEstimator(plan.cfg, on_estimate=on_estimate) if estimate else None
+        estimator = (
+            BiasEstimator(plan.cfg, base=base_model_for(plan.cfg), on_estimate=on_estimate)
+            if estimate
+            else None
+        )
         truth_last: dict[str, TruthSamples] = {}
 
         def keep_last_truth(block: Any) -> None:
@@ -195,18 +243,29 @@ def run_session(
         session = Session(
             devices, settings, subs, on_status=status_cb, on_event=event, on_command=command
         )
-        result = session.run()
-        est_result = None
-        if estimator is not None and result.ok:
-            estimator.finish()
-            truth = truth_at_end(plan.cfg, truth_last)
-            est_result = result_from(estimator, truth, session=str(plan.out))
-            recorder.metadata("estimate", est_result.to_json())
-        summary = summary_of(result)
+        result = session.run()  # stops the plate on every way out
     except BaseException:
+        # the session never ran (it stops its own plate otherwise): nothing moved
         recorder.close("fault: the session could not start", devices.clock.now_ns())
         raise
-    recorder.close(result.stop_reason, devices.clock.now_ns(), summary)
+    # the plate is at rest: finish the estimate and the file, whatever signal comes
+    held = hold_signals()
+    try:
+        est_result = None
+        if estimator is not None and result.ok:
+            try:
+                estimator.finish()
+                truth = truth_at_end(plan.cfg, truth_last)
+                est_result = result_from(estimator, truth, session=str(plan.out))
+                recorder.metadata("estimate", est_result.to_json())
+            except Exception as e:  # the recording is good; say the estimate is not
+                result.estimate_error = f"{type(e).__name__}: {e}"
+                recorder.event(
+                    devices.clock.now_ns(), "warning", f"estimator failed: {result.estimate_error}"
+                )
+        recorder.close(result.stop_reason, devices.clock.now_ns(), summary_of(result))
+    finally:
+        restore_signals(held)
     return result, est_result
 
 

@@ -38,16 +38,20 @@ from recordings.blocks import ImuSamples, TruthSamples
 Subscriber = Callable[[Any], None]
 
 
-def _hold_signals() -> dict[int, Any]:
-    """Ignore SIGINT and SIGTERM (main thread only); returns what to restore."""
+#: the signals that end a session; while the plate is being stopped they are held off
+ENDING_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+def hold_signals() -> dict[int, Any]:
+    """Ignore the ending signals (main thread only); returns what to restore."""
     held: dict[int, Any] = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in ENDING_SIGNALS:
         with contextlib.suppress(ValueError):  # not the main thread: nothing to hold
             held[sig] = signal.signal(sig, signal.SIG_IGN)
     return held
 
 
-def _restore_signals(held: dict[int, Any]) -> None:
+def restore_signals(held: dict[int, Any]) -> None:
     for sig, handler in held.items():
         signal.signal(sig, handler)
 
@@ -105,6 +109,7 @@ class SessionResult:
     fault: str | None = None
     plate_stopped: bool = False  # the servo confirmed torque off at the end
     stop_report: str = ""
+    estimate_error: str | None = None  # the session ran, its estimate failed
 
 
 @dataclass
@@ -183,12 +188,12 @@ class Session:
         finally:
             # a second Ctrl-C (or SIGTERM) must not cut the stop short: hold them off
             # while the plate is brought to rest and the devices are released
-            held = _hold_signals()
+            held = hold_signals()
             try:
                 stopped, stop_said, stop_problems = self._shutdown()
             finally:
-                _restore_signals(held)
-            _restore_signals(old_handlers)
+                restore_signals(held)
+            restore_signals(old_handlers)
         if stop_problems:
             self._event("warning", "stop: " + "; ".join(stop_problems))
         elapsed = (self.clock.now_ns() - t_start) * 1e-9

@@ -44,6 +44,11 @@ class FilterTrack:
     sigma: list[np.ndarray] = field(default_factory=list)
 
 
+def base_model_for(cfg: BenchConfig) -> str:
+    """The estimator's base model a bench file implies: a tilting base is not still."""
+    return "moving" if cfg.base.motion == "tilting" else "still"
+
+
 class BiasEstimator:
     """Two EKFs over windows; subscribe it to a session or feed it a recording."""
 
@@ -177,12 +182,29 @@ class BiasEstimator:
         single = self.model_name == "single-sensor"
         accel, gyro = AccelModel(cfg, self.base, single), GyroModel(cfg, self.base, single)
         if names is not None:
-            mine = [(i.name, i.role, i.chip) for i in self.cfg.imus]
-            theirs = [(i.name, i.role, i.chip) for i in cfg.imus]
-            if sorted(mine) != sorted(theirs):
+
+            def sensors(c: BenchConfig) -> list[tuple]:
+                # what makes them the same sensors on the same mounts: everything of
+                # the [[imu]] tables, and in simulation the seed that drew the chips
+                return sorted(
+                    (i.name, i.role, i.chip, i.bus, i.address, i.mount, i.lever_arm_m)
+                    for i in c.imus
+                )
+
+            if sensors(self.cfg) != sensors(cfg):
                 raise ValueError(
-                    f"{cfg.source}: not the same sensors as {self.cfg.source} "
-                    f"({theirs} vs {mine}): a multi-session estimate needs the same IMUs"
+                    f"{cfg.source}: its [[imu]] tables differ from {self.cfg.source}'s: a "
+                    "multi-session estimate needs the same sensors on the same mounts"
+                )
+            if (
+                cfg.turntable.simulated
+                and self.cfg.turntable.simulated
+                and cfg.simulation.seed != self.cfg.simulation.seed
+            ):
+                raise ValueError(
+                    f"{cfg.source}: simulated with seed {cfg.simulation.seed}, "
+                    f"{self.cfg.source} with seed {self.cfg.simulation.seed}: those are "
+                    "different simulated sensors"
                 )
         self.cfg, self.accel, self.gyro = cfg, accel, gyro
         self.builder = WindowBuilder(

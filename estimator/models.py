@@ -328,10 +328,15 @@ class AccelModel(_Model):
         return [_window(), _window(c=1.0), _window(s=1.0), _window(r2=1.0), _window(acc=1.0)]
 
     def variance(self, imu: ImuConfig, w: SensorWindow) -> float:
-        """Per-axis variance of the window's mean accelerometer sample."""
+        """Per-axis variance of the window's mean accelerometer sample.
+
+        A vibrating base adds its own acceleration noise (taken as white: its
+        window mean shrinks at least that fast for vibration well above 1 Hz).
+        """
         si = CHIP_SPECS[imu.chip].si()
         sigma = si["accel_noise_density"] * math.sqrt(imu.odr_hz / 2)
-        return sigma**2 / w.n
+        vib = self.cfg.base.vibration_rms_mps2 if self.cfg.base.motion == "vibrating" else 0.0
+        return (sigma**2 + vib**2) / w.n
 
     def observation(self, w: SensorWindow) -> np.ndarray:
         return w.accel_mean
@@ -358,7 +363,8 @@ class GyroModel(_Model):
             x[L["w"]] = self.C_NB.T @ self.w_enu
             # level frame: the vertical part is known (latitude; tilt couples a little
             # of the horizontal part in), the horizontal part depends on the heading
-            horiz = float(np.hypot(*self.w_enu[:2]))
+            # (floored: at a pole the horizontal part vanishes, the prior must not)
+            horiz = max(float(np.hypot(*self.w_enu[:2])), 0.1 * DPH)
             cov_n = np.diag([horiz**2, horiz**2, (LEVEL_SIGMA * horiz) ** 2])
             P[L["w"], L["w"]] = self.C_NB.T @ cov_n @ self.C_NB
         else:

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from bench.config import BenchConfig, ConfigError, parse_config
-from estimator.filter import DEFAULT_GAP_S, BiasEstimator
+from estimator.filter import DEFAULT_GAP_S, BiasEstimator, base_model_for
 from estimator.report import EstimateResult, result_from
 from recordings.reader import NotARecordingError, Recording, iter_blocks, last_truth
 
@@ -43,7 +43,11 @@ def _gap_s(prev: Recording, nxt: Recording) -> tuple[float, str]:
     try:
         a = int(prev.metadata["session"]["wall_time_ns"])
         b = int(nxt.metadata["session"]["wall_time_ns"])
-        dur = float(json.loads(prev.metadata["session"]["duration_s"]))
+        # how long it really ran (an interrupted session ran less than planned)
+        dur = float(
+            json.loads(prev.metadata.get("session_end", {}).get("elapsed_s", "null"))
+            or json.loads(prev.metadata["session"]["duration_s"])
+        )
         simulated = json.loads(prev.metadata["session"].get("simulated", "false"))
     except (KeyError, ValueError):
         return DEFAULT_GAP_S, "not recorded"
@@ -54,12 +58,18 @@ def _gap_s(prev: Recording, nxt: Recording) -> tuple[float, str]:
 
 
 def replay(
-    paths: str | Path | list[str | Path], model: str = "two-sensor", base: str = "still"
+    paths: str | Path | list[str | Path], model: str = "two-sensor", base: str | None = None
 ) -> EstimateResult:
     """Estimate from one recording, or several of the same sensors in order."""
     files = [Path(p) for p in (paths if isinstance(paths, list) else [paths])]
     if not files:
         raise ValueError("no recording given")
+    seen: dict[Path, Path] = {}
+    for p in files:
+        r = p.resolve()
+        if r in seen:
+            raise ConfigError(f"{p}: given twice (as {seen[r]}): a session counts once")
+        seen[r] = p
     est: BiasEstimator | None = None
     prev: Recording | None = None
     state = None
@@ -67,7 +77,7 @@ def replay(
     for p in files:
         state, cfg, blocks, first = _open(p)
         if est is None:
-            est = BiasEstimator(cfg, model=model, base=base)
+            est = BiasEstimator(cfg, model=model, base=base or base_model_for(cfg))
         else:
             try:
                 est.next_session(cfg, _gap_s(prev, state)[0])
@@ -77,6 +87,9 @@ def replay(
             est(b)
         for b in blocks:
             est(b)
+        if not state.message_counts or not any(t.startswith("/imu/") for t in state.message_counts):
+            why = f" ({state.error})" if state.error else ""
+            raise NotARecordingError(f"{p}: no IMU samples to estimate from{why}")
         prev = state
     est.finish()
     final_truth = last_truth(state)

@@ -137,5 +137,3 @@ def _align(pos: int, size: int) -> int:
     # alignment counts from the end of the 4-byte encapsulation header
     rel = pos - 4
     return pos + (-rel) % size
-
-

@@ -9,6 +9,7 @@ stopped. Sample blocks decode straight into numpy buffers (``recordings.cdr``).
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -126,7 +127,8 @@ def iter_records(
         if head != b"\x89MCAP0\r\n":
             raise NotARecordingError(f"{p}: not an MCAP file (no MCAP magic at the start)")
         f.seek(0)
-        reader = StreamReader(f, record_size_limit=1 << 30)
+        # chunk and data-section CRCs are checked: a damaged file stops at the damage
+        reader = StreamReader(f, record_size_limit=1 << 30, validate_crcs=True)
         it = reader.records
         while True:
             try:
@@ -148,11 +150,17 @@ def iter_records(
                 ch = channels.get(rec.channel_id)
                 if ch is None:
                     continue
-                state.message_counts[ch.topic] = state.message_counts.get(ch.topic, 0) + 1
                 if skip_prefixes and ch.topic.startswith(skip_prefixes):
+                    state.message_counts[ch.topic] = state.message_counts.get(ch.topic, 0) + 1
                     state.last_raw[ch.topic] = (schemas.get(ch.schema_id), ch, rec.data)
                     continue
-                yield ch.topic, _decode(ch, schemas.get(ch.schema_id), rec.data)
+                try:
+                    payload = _decode(ch, schemas.get(ch.schema_id), rec.data)
+                except (ValueError, struct.error, UnicodeDecodeError) as e:
+                    state.error = f"undecodable message on {ch.topic}: {e}"
+                    break
+                state.message_counts[ch.topic] = state.message_counts.get(ch.topic, 0) + 1
+                yield ch.topic, payload
 
 
 def _decode(ch: Channel, schema: Schema | None, data: bytes) -> Any:

@@ -3,6 +3,8 @@
 * The file is created exclusively: an existing file is refused unless the caller
   says ``force`` (then it is replaced, on purpose).
 * Chunks are closed, written and fsync'd at least every ``flush_interval_s`` of
+  wall time, and every ``chunk_span_s`` of session time (which makes the chunking
+  of a simulated session, running faster than real time, the same on any machine);
   wall time, so a crash (SIGKILL, power loss) loses at most that much; what was
   written before stays readable by ``recordings.reader`` (stream recovery).
 * ``close(reason)`` writes the stop event and a ``session_end`` metadata record,
@@ -51,6 +53,8 @@ def check_output_path(path: str | Path, force: bool) -> Path:
         raise RecordingError(f"{p}: already exists; use --force to replace it or choose --out")
     if p.exists() and p.is_dir():
         raise RecordingError(f"{p}: is a directory; give a file name")
+    if p.exists() and not p.is_file():
+        raise RecordingError(f"{p}: is not a regular file (a device?); refusing to replace it")
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.exists():
         raise RecordingError(f"{p}: folder {parent} does not exist")
@@ -68,6 +72,7 @@ class SessionRecorder:
         *,
         force: bool = False,
         flush_interval_s: float = 1.0,
+        chunk_span_s: float = 10.0,
         chunk_size: int = 4 * 1024 * 1024,
     ) -> None:
         self.path = check_output_path(path, force)
@@ -77,13 +82,21 @@ class SessionRecorder:
             self._file = open(self.path, "xb")  # noqa: SIM115 - closed in close()
         except OSError as e:
             raise RecordingError(f"{self.path}: cannot create ({e.strerror})") from None
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        # data-section CRC as well as chunk CRCs: it is what protects the metadata
+        self._writer = Writer(
+            self._file,
+            chunk_size=chunk_size,
+            compression=CompressionType.ZSTD,
+            enable_data_crcs=True,
+        )
         self._writer.start(profile=PROFILE, library=f"modbench {FORMAT_VERSION}")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._seq: dict[int, int] = {}
         self.flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
+        self.chunk_span_ns = int(chunk_span_s * 1e9)
+        self._chunk_start_ns: int | None = None
         self.closed = False
         self.message_count = 0
 
@@ -118,7 +131,12 @@ class SessionRecorder:
             ch, log_time=int(log_ns), data=data, publish_time=int(pub_ns), sequence=seq
         )
         self.message_count += 1
-        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+        if self._chunk_start_ns is None:
+            self._chunk_start_ns = int(log_ns)
+        if (
+            time.monotonic() - self._last_flush >= self.flush_interval_s
+            or log_ns - self._chunk_start_ns >= self.chunk_span_ns
+        ):
             self.flush()
 
     def flush(self) -> None:
@@ -128,6 +146,7 @@ class SessionRecorder:
         with contextlib.suppress(OSError):
             os.fsync(self._file.fileno())
         self._last_flush = time.monotonic()
+        self._chunk_start_ns = None
 
     # -- what a session writes ----------------------------------------------------------
     def metadata(self, name: str, data: dict[str, Any]) -> None:

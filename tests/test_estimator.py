@@ -215,5 +215,5 @@ def test_sessions_of_different_sensors_are_refused():
     cfg = bench_cfg()
     other = replace(cfg, imus=(cfg.imus[0], replace(cfg.imus[1], chip="MPU-6050")))
     est = BiasEstimator(cfg)
-    with pytest.raises(ValueError, match="not the same sensors"):
+    with pytest.raises(ValueError, match="tables differ"):
         est.next_session(other)

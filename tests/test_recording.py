@@ -131,3 +131,25 @@ def test_not_an_mcap_file(tmp_path):
     p.write_text("hello")
     with pytest.raises(NotARecordingError, match="not an MCAP file"):
         read_recording(p)
+
+
+def test_a_damaged_chunk_is_detected_not_read_as_data(tmp_path):
+    p = tmp_path / "s.mcap"
+    rec = SessionRecorder(p, flush_interval_s=1e9)
+    for k in range(4):
+        rec.imu(imu_block(k))
+    rec.flush()
+    first_chunk_end = p.stat().st_size
+    for k in range(4, 8):
+        rec.imu(imu_block(k))
+    rec.close("completed", 0)
+    data = bytearray(p.read_bytes())
+    data[first_chunk_end + 200] ^= 0x01  # one bit inside the second chunk's data
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    r = read_recording(bad)
+    assert r.error and not r.complete
+    good = read_recording(p).imu["rotor"]
+    got = r.imu["rotor"]
+    assert got.n == 4 * 50  # the first chunk, intact; nothing of the damaged one
+    np.testing.assert_array_equal(got.raw_accel, good.raw_accel[: got.n])

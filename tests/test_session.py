@@ -167,11 +167,12 @@ def test_sigterm_and_sighup_stop_the_plate_too(tmp_path, sig):
     assert p.returncode == 130, stdout + stderr
     rec = read_recording(out)
     assert rec.complete and rec.stop_event["message"] == f"interrupted ({sig.name})"
+    assert json.loads(rec.metadata["session_end"]["plate_stopped"]) is True
 
 
 def test_sigkill_loses_at_most_the_last_second(tmp_path):
     p, out = _start_realtime(tmp_path)
-    killed_at = time.monotonic()
+    killed_at_ns = time.monotonic_ns()  # a realtime session stamps on this same clock
     p.kill()
     p.communicate(timeout=30)
     r = bench("info", str(out), "--json", cwd=tmp_path)
@@ -183,7 +184,10 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
     assert info["duration_s"] > 2.0
     for role in ("stator", "rotor"):
         assert info["imu"][role]["samples"] >= (info["duration_s"] - 0.1) * 950
-    _ = killed_at
+    # what was recovered reaches to within a second (plus a stall) of the kill
+    rec = read_recording(out)
+    last = max(int(b.t_ns[-1]) for b in rec.imu.values())
+    assert (killed_at_ns - last) * 1e-9 < 1.5
 
 
 def test_a_device_lost_mid_session_stops_safely_and_is_recorded(tmp_path):
@@ -303,12 +307,105 @@ def test_replay_of_two_sessions_up_and_down(tmp_path):
     assert not any("accelerometer" in u for u in out["unobservable"])
 
 
-def test_a_second_ctrl_c_does_not_cut_the_stop_short(tmp_path):
+@pytest.mark.parametrize("second", [signal.SIGINT, signal.SIGHUP, signal.SIGTERM])
+def test_a_second_signal_does_not_cut_the_stop_short(tmp_path, second):
     p, out = _start_realtime(tmp_path)
     p.send_signal(signal.SIGINT)
     time.sleep(0.05)
-    p.send_signal(signal.SIGINT)  # an impatient technician
+    p.send_signal(second)  # an impatient technician, or the terminal closing
     stdout, stderr = p.communicate(timeout=30)
     assert p.returncode == 130, stdout + stderr
     assert "plate stopped, torque off" in stdout
     assert read_recording(out).complete
+
+
+def test_calibration_may_not_overwrite_the_recording(tmp_path):
+    r = bench(
+        "run",
+        "--sim",
+        "--duration",
+        "3",
+        "--out",
+        "same.mcap",
+        "--calibration",
+        "same.mcap",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 2 and "name of its own" in r.stderr
+    assert not (tmp_path / "same.mcap").exists()
+
+
+def test_replay_refuses_a_file_twice_other_sensors_and_empty_files(tmp_path, minute_session):
+    r = bench("replay", str(minute_session), str(minute_session), cwd=tmp_path)
+    assert r.returncode == 2 and "given twice" in r.stderr
+    assert (
+        bench(
+            "run",
+            "--sim",
+            "--duration",
+            "5",
+            "--seed",
+            "7",
+            "--out",
+            "s7.mcap",
+            "-q",
+            "--no-estimate",
+            cwd=tmp_path,
+        ).returncode
+        == 0
+    )
+    r = bench("replay", str(minute_session), "s7.mcap", cwd=tmp_path)
+    assert r.returncode == 2 and "different simulated sensors" in r.stderr
+    (tmp_path / "head.mcap").write_bytes(minute_session.read_bytes()[:5000])
+    r = bench("replay", "head.mcap", "--calibration", "cal.toml", cwd=tmp_path)
+    assert r.returncode == 2 and "no IMU samples" in r.stderr
+    assert not (tmp_path / "cal.toml").exists()
+
+
+@pytest.mark.parametrize(
+    ("edit", "words"),
+    [
+        (lambda t: t.encode() + b"\xff\xfe", "not a text file"),
+        (lambda t: t.replace('output_dir = "sessions"', 'output_dir = "afile"'), "not a folder"),
+        (
+            lambda t: t.replace(
+                "seed = 1", "seed = 1\n[simulation.imu.rotor]\nbias_correlation_s = 0"
+            ),
+            "bias_correlation_s",
+        ),
+    ],
+)
+def test_more_bad_bench_files_are_refused(tmp_path, edit, words):
+    from bench.config import DEFAULT_BENCH_TOML
+
+    (tmp_path / "afile").write_text("x")
+    cfg = tmp_path / "b.toml"
+    new = edit(DEFAULT_BENCH_TOML)
+    cfg.write_bytes(new if isinstance(new, bytes) else new.encode())
+    r = bench("run", str(cfg), "--duration", "2", cwd=tmp_path)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert words in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("dur", ["0", "", "1e9", "8d", "٣"])
+def test_durations_out_of_range_or_malformed(tmp_path, dur):
+    r = bench("run", "--sim", "--duration", dur, "--out", "x.mcap", cwd=tmp_path)
+    assert r.returncode == 2 and "--duration" in r.stderr
+
+
+def test_a_stator_only_bench_needs_no_estimate_and_a_pole_is_fine(tmp_path):
+    from bench.config import DEFAULT_BENCH_TOML
+
+    stator_only = DEFAULT_BENCH_TOML.split('[[imu]]\nname = "rotor"')[0] + (
+        "[session]\n" + DEFAULT_BENCH_TOML.split("[session]\n")[1]
+    )
+    cfg = tmp_path / "s.toml"
+    cfg.write_text(stator_only)
+    r = bench("run", str(cfg), "--duration", "2", "--out", "a.mcap", cwd=tmp_path)
+    assert r.returncode == 2 and "--no-estimate" in r.stderr and not (tmp_path / "a.mcap").exists()
+    r = bench("run", str(cfg), "--duration", "2", "--out", "a.mcap", "--no-estimate", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    pole = tmp_path / "pole.toml"
+    pole.write_text(DEFAULT_BENCH_TOML.replace("latitude_deg = 52.2", "latitude_deg = 90"))
+    r = bench("run", str(pole), "--duration", "20", "--out", "p.mcap", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
