@@ -25,7 +25,7 @@ import math
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -76,6 +76,11 @@ class SessionSettings:
     turntable_block_s: float = 0.1  # turntable reads are batched into blocks this long
     truth_every: int = 10  # simulated truth: every Nth sample (1 kHz -> 100 Hz)
     status_every_s: float = 1.0  # how often the status callback is called (session time)
+    # the plate holds still this long before the profile starts: the IMUs' sample
+    # clocks are fitted meanwhile, so their settling errors (milliseconds at first)
+    # fall where the plate does not turn and cost nothing (capped at a tenth of a
+    # short session)
+    settle_s: float = 2.0
 
 
 @dataclass
@@ -230,7 +235,11 @@ class Session:
     def _loop(self, t_start: int) -> None:
         s = self.s
         end = t_start + int(s.duration_s * 1e9)
-        cmds: list[Command] = s.profile.commands(s.duration_s, self.dev.max_accel)
+        settle = min(s.settle_s, 0.1 * s.duration_s)
+        cmds: list[Command] = [
+            replace(c, t_s=c.t_s + settle)
+            for c in s.profile.commands(s.duration_s - settle, self.dev.max_accel)
+        ]
         ci = 0
         tt_period = int(1e9 / s.turntable_hz)
         drain_period = int(s.drain_s * 1e9)

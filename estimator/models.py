@@ -54,6 +54,10 @@ MOUNT_SIGMA = math.radians(0.3)
 LEVER_SIGMA = 0.002
 #: encoder angle error at a window boundary: quantisation (4096/turn) and timing, rad
 ENCODER_SIGMA = math.hypot(2 * math.pi / 4096 / math.sqrt(12), 2e-4)
+#: prior of the encoder's time offset against the IMUs: the servo samples its angle
+#: when the instruction arrives, before the middle of the transaction that is its
+#: stamp, and USB adapters add their own latency (s)
+ENCODER_DELAY_SIGMA = 2e-3
 #: random-walk intensity of a moving base: specific force (m/s^2)^2/s, rate (rad/s)^2/s
 MOVING_F_Q = 1.0
 MOVING_W_Q = (math.radians(1.0)) ** 2
@@ -353,6 +357,7 @@ class GyroModel(_Model):
         for r, _imu in self.sensors():
             L.add(f"E_{r}", 9)
         L.add("e", 1)
+        L.add("dt_enc", 1)  # how late the encoder's stamps are against the IMUs' (s)
         self.w_enu = earth_rate_enu(cfg.site.latitude_deg)
 
     def prior(self) -> tuple[np.ndarray, np.ndarray]:
@@ -374,6 +379,7 @@ class GyroModel(_Model):
             spec = CHIP_SPECS[imu.chip]
             P[L[f"E_{r}"], L[f"E_{r}"]] = geometry_prior(spec.scale_error_pct, spec.cross_axis_pct)
         P[L["e"], L["e"]] = ENCODER_SIGMA**2
+        P[L["dt_enc"], L["dt_enc"]] = ENCODER_DELAY_SIGMA**2
         return x, P
 
     def process_noise(self, dt: float) -> np.ndarray:
@@ -394,7 +400,10 @@ class GyroModel(_Model):
         if r == "s":
             v = self.M_s.T @ om * dt
         else:
-            dth = w.dtheta - e_new + x[L["e"]][0]
+            # the encoder samples the angle dt_enc before its stamp, so over a window
+            # whose rate changes by (w_hi - w_lo) the true turn is that much more
+            rate_change = w.accel_mean_plate * w.span_s
+            dth = w.dtheta + x[L["dt_enc"]][0] * rate_change - e_new + x[L["e"]][0]
             v = self.M_r.T @ (_rbar_t(w) @ om * dt + np.array([0.0, 0.0, dth]))
         return v + E @ v + self.bias_value(x, r) * dt
 
@@ -402,7 +411,9 @@ class GyroModel(_Model):
         dt = w.span_s
         if r == "s":
             return np.array([1.0, dt])
-        return np.array([1.0, dt, dt * w.cos_mean, dt * w.sin_mean, w.dtheta])
+        return np.array(
+            [1.0, dt, dt * w.cos_mean, dt * w.sin_mean, w.dtheta, w.accel_mean_plate * dt]
+        )
 
     def unit_windows(self, r: str) -> list[SensorWindow]:
         if r == "s":
@@ -413,6 +424,7 @@ class GyroModel(_Model):
             _window(span=1.0, c=1.0),
             _window(span=1.0, s=1.0),
             _window(span=0.0, dtheta=1.0),
+            _window(span=1.0, acc=1.0),
         ]
 
     def variance(self, imu: ImuConfig, w: SensorWindow) -> float:

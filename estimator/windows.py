@@ -144,16 +144,24 @@ class WindowBuilder:
         ready = self._ready_until()
         if ready is None and not final:
             return []
+        cut_at = None
         if final:
-            ready = (
-                max((int(p[-1].t_ns[-1]) for p in self._pending.values() if p), default=self.t0)
-                + self.window_ns
-            )
+            # the last, partial window: only samples the encoder still covers (past
+            # its last read the plate angle is unknown, and holding it would be wrong)
+            last = [int(p[-1].t_ns[-1]) + 1 for p in self._pending.values() if p]
+            if not last:
+                return []
+            cut_at = max(last)
+            if self.plate_sensors and self.plate.last_t is not None:
+                cut_at = min(cut_at, self.plate.last_t - int(0.06e9))
+            ready = cut_at + self.window_ns - 1
         n_ready = (ready - self.t0) // self.window_ns
         out: list[Window] = []
         if n_ready <= self.next_index:
             return out
         t_end = self.t0 + n_ready * self.window_ns
+        if cut_at is not None:
+            t_end = min(t_end, cut_at)
         data = {}
         for s in self.sensors:
             if not self._pending[s]:
@@ -166,13 +174,16 @@ class WindowBuilder:
             data[s] = allb.take(0, cut)
             rest = allb.take(cut, allb.n)
             self._pending[s] = [rest] if rest.n else []
-        out = self._windows(data, self.next_index, n_ready)
+        out = self._windows(data, self.next_index, n_ready, t_end)
         self.next_index = n_ready
         self.plate.forget_before(t_end)
         return out
 
-    def _windows(self, data: dict[str, ImuSamples | None], k0: int, k1: int) -> list[Window]:
+    def _windows(
+        self, data: dict[str, ImuSamples | None], k0: int, k1: int, t_end: int
+    ) -> list[Window]:
         edges = self.t0 + np.arange(k0, k1 + 1, dtype=np.int64) * self.window_ns
+        edges[-1] = min(int(edges[-1]), t_end)
         per_sensor: dict[str, dict[int, SensorWindow]] = {}
         contig: dict[str, dict[int, bool]] = {}
         rate_reads = self.plate.rate_at_reads() if self.plate.t.size else None

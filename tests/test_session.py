@@ -409,3 +409,31 @@ def test_a_stator_only_bench_needs_no_estimate_and_a_pole_is_fine(tmp_path):
     pole.write_text(DEFAULT_BENCH_TOML.replace("latitude_deg = 52.2", "latitude_deg = 90"))
     r = bench("run", str(pole), "--duration", "20", "--out", "p.mcap", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
+
+
+def test_gyro_errors_through_the_whole_stack_are_consistent_with_sigma(tmp_path):
+    """NEES of the rotor gyro bias over seeds, through drivers, timebase and recorder.
+
+    The estimator's own tests feed it ideal blocks; this runs the real drivers on
+    the emulated devices, reconstructed sample times, and the encoder as read.
+    """
+    total, k = 0.0, 0
+    for seed in range(30, 36):
+        plan = plan_session(
+            load_config(),
+            profile=None,
+            duration_s=20.0,
+            out=tmp_path / f"s{seed}.mcap",
+            seed=seed,
+            sim=True,
+            realtime=False,
+            force=False,
+        )
+        result, est = run_session(plan)
+        assert result.ok
+        s = est.sensors["rotor"]
+        e = s.gyro_bias - est.truth["rotor"]["gyro_bias"]
+        total += float(e @ np.linalg.solve(s.gyro_cov, e))
+        k += 3
+    # chi-square(18): two-sided 99 % is 6.26 .. 37.2
+    assert 6.26 < total < 37.2, total
