@@ -17,6 +17,7 @@ angle: ``theta = theta_n + (eps/N) sin(N theta_n)``, so the rate is
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -163,7 +164,6 @@ class PlatePlant:
     # -- evaluation -----------------------------------------------------------------
     def state(self, t_s: np.ndarray | float) -> PlateState:
         """True (rippled) angle, rate and angular acceleration at times ``t_s``."""
-        t = np.atleast_1d(np.asarray(t_s, dtype=float))
         if self.watchers and not self._watching:
             self._watching = True
             try:
@@ -171,6 +171,9 @@ class PlatePlant:
                     w()
             finally:
                 self._watching = False
+        if np.ndim(t_s) == 0:  # one time (the servo's 100 Hz reads): plain floats
+            return self._state_at(float(t_s))
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
         if self._arrays is None:
             self._arrays = tuple(np.asarray(x) for x in (self._t, self._th, self._w, self._a))
         T, TH, W, A = self._arrays
@@ -185,3 +188,17 @@ class PlatePlant:
         rate = w_n * (1.0 + eps * c)
         accel = a_n * (1.0 + eps * c) - eps * n * w_n * w_n * s
         return PlateState(t_s=t, angle=angle, rate=rate, accel=accel)
+
+    def _state_at(self, t: float) -> PlateState:
+        k = max(0, bisect.bisect_right(self._t, t) - 1)
+        dt = t - self._t[k]
+        th_n = self._th[k] + self._w[k] * dt + 0.5 * self._a[k] * dt * dt
+        w_n = self._w[k] + self._a[k] * dt
+        eps, n = self.ripple_fraction, self.ripple_order
+        s, c = math.sin(n * th_n), math.cos(n * th_n)
+        return PlateState(
+            t_s=np.array([t]),
+            angle=np.array([th_n + (eps / n) * s]),
+            rate=np.array([w_n * (1.0 + eps * c)]),
+            accel=np.array([self._a[k] * (1.0 + eps * c) - eps * n * w_n * w_n * s]),
+        )
