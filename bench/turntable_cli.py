@@ -24,12 +24,18 @@ from typing import Any
 import click
 from dynamixel_sdk import PortHandler
 
+from bench.session import hold_signals, restore_signals
 from drivers.mock.clock import WallClock
 from drivers.mock.plate import PlatePlant
 from drivers.mock.servo_port import simulated_turntable_port
 from drivers.turntable.control_table import BAUD_CODES, CONTROL_TABLES
 from drivers.turntable.driver import Turntable
-from drivers.turntable.errors import SCAN_BAUDS, NoServoError, TurntableError
+from drivers.turntable.errors import (
+    SCAN_BAUDS,
+    NoServoError,
+    TurntableError,
+    TurntableLimitError,
+)
 from drivers.turntable.scan import FoundServo, scan
 from drivers.turntable.state import TurntableState
 
@@ -49,22 +55,44 @@ def make_port(port: str, model: str, servo_id: int, baud: int) -> tuple[PortHand
     return PortHandler(port), clock
 
 
+class _Refused(click.ClickException):
+    """A request refused before anything moved (exit code 2, as bench run uses)."""
+
+    exit_code = 2
+
+
 @contextmanager
 def _sigterm_raises() -> Iterator[None]:
-    """SIGTERM ends the command like Ctrl-C does, so the plate is stopped on the way out."""
+    """SIGTERM and SIGHUP end the command like Ctrl-C, so the plate is stopped on the way
+    out."""
 
     def handler(signum: int, frame: object) -> None:
         raise KeyboardInterrupt(f"signal {signum}")
 
-    try:
-        previous = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread: leave signals alone
-        yield
-        return
+    previous = {}
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        try:
+            previous[sig] = signal.signal(sig, handler)
+        except ValueError:  # not the main thread: leave signals alone
+            break
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def _finite(lo: float, hi: float, unit: str):
+    """A click callback: a finite number within [lo, hi]."""
+
+    def check(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+        if value is None:
+            return value
+        if not math.isfinite(value) or not lo <= value <= hi:
+            raise click.BadParameter(f"{value!r} is not allowed; allowed: {lo:g} to {hi:g} {unit}")
+        return value
+
+    return check
 
 
 @contextmanager
@@ -81,15 +109,22 @@ def connected(port: str, baud: int, servo_id: int, model: str) -> Iterator[Turnt
                 silent = True  # nothing to stop
                 raise
             yield tt
+    except TurntableLimitError as exc:  # a request the servo cannot do: nothing moved
+        raise _Refused(str(exc)) from None
     except TurntableError as exc:
         raise click.ClickException(str(exc)) from None
     finally:
-        if port_handler.is_open and not silent:
-            report = tt.close()
-            if not report.ok:
-                click.echo(f"warning: stop: {report.summary()}", err=True)
-        elif port_handler.is_open:
-            port_handler.closePort()
+        # a second Ctrl-C, SIGTERM or SIGHUP must not cut the stop short
+        held = hold_signals()
+        try:
+            if port_handler.is_open and not silent:
+                report = tt.close()
+                if not report.ok:
+                    click.echo(f"warning: stop: {report.summary()}", err=True)
+            elif port_handler.is_open:
+                port_handler.closePort()
+        finally:
+            restore_signals(held)
 
 
 def servo_options(f: Any) -> Any:
@@ -177,10 +212,23 @@ def status(port: str, baud: int, servo_id: int, model: str) -> None:
 
 @turntable.command("spin")
 @servo_options
-@click.option("--rpm", type=float, required=True, help="rate, rev/min (negative: clockwise)")
-@click.option("--seconds", type=click.FloatRange(min=0), required=True, help="how long")
 @click.option(
-    "--accel", type=click.FloatRange(min=0.1), default=30.0, show_default=True, help="rpm/s"
+    "--rpm",
+    type=float,
+    required=True,
+    callback=_finite(-1000.0, 1000.0, "rpm"),
+    help="rate, rev/min (negative: clockwise)",
+)
+@click.option(
+    "--seconds", type=float, required=True, callback=_finite(0.0, 86400.0, "s"), help="how long"
+)
+@click.option(
+    "--accel",
+    type=float,
+    default=30.0,
+    show_default=True,
+    help="rpm/s",
+    callback=_finite(0.1, 600.0, "rpm/s"),
 )
 def spin(
     port: str, baud: int, servo_id: int, model: str, rpm: float, seconds: float, accel: float
@@ -206,10 +254,17 @@ def spin(
 
 @turntable.command("goto")
 @servo_options
-@click.argument("degrees", type=float)
-@click.option("--rpm", type=click.FloatRange(min=0.23), default=10.0, show_default=True)
+@click.argument("degrees", type=float, callback=_finite(-360_000.0, 360_000.0, "deg"))
 @click.option(
-    "--accel", type=click.FloatRange(min=0.1), default=30.0, show_default=True, help="rpm/s"
+    "--rpm", type=float, default=10.0, show_default=True, callback=_finite(0.23, 1000.0, "rpm")
+)
+@click.option(
+    "--accel",
+    type=float,
+    default=30.0,
+    show_default=True,
+    help="rpm/s",
+    callback=_finite(0.1, 600.0, "rpm/s"),
 )
 def goto(
     port: str, baud: int, servo_id: int, model: str, degrees: float, rpm: float, accel: float

@@ -81,7 +81,7 @@ def test_spin_always_stops_after(ports) -> None:
     assert_plate_stopped(port)
 
 
-@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm", "sighup"])
 def test_interrupted_spin_stops_the_plate(ports, monkeypatch: pytest.MonkeyPatch, how) -> None:
     from drivers.mock.servo_port import EmulatedSerial
 
@@ -93,7 +93,7 @@ def test_interrupted_spin_stops_the_plate(ports, monkeypatch: pytest.MonkeyPatch
         if writes["n"] == 24:  # mid-spin (the 10th read), in the middle of a transaction
             if how == "ctrl-c":
                 raise KeyboardInterrupt
-            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signal.SIGTERM if how == "sigterm" else signal.SIGHUP)
         return real_write(self, data)
 
     monkeypatch.setattr(EmulatedSerial, "write", interrupting_write)
@@ -106,7 +106,8 @@ def test_interrupted_spin_stops_the_plate(ports, monkeypatch: pytest.MonkeyPatch
     assert was_moving > 1.0
     assert port.emulator.register("Goal Velocity") == 0
     assert_plate_stopped(port)
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handler put back
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers put back
+    assert signal.getsignal(signal.SIGHUP) is signal.SIG_DFL
 
 
 def test_goto(ports) -> None:
