@@ -57,7 +57,8 @@ class SampleClock:
     def restart(self) -> None:
         """The FIFO was reset: sample counting starts again (period kept)."""
         self._reset_segment()
-        # keep the slope sums but forget the intercept: refit slope within segments
+        # the count restarts, so the least-squares sums restart too (they are in
+        # the old count); the fitted period is kept until the new segment refits it
         self._n = 0
         self._sk = self._st = self._skk = self._skt = 0.0
 

@@ -22,7 +22,8 @@ Quantisation and range clipping belong to the chip's ADC: the fake chips apply t
 
 Error-model levels (``[simulation] error_model``): ``realistic`` (all of the
 above), ``noise-only`` (biases, drift and noise but perfect geometry, scale and
-clock), ``ideal`` (nothing at all: truth in, truth out).
+clock), ``ideal`` (no sensor errors at all; the chip's ADC still quantises, so
+a quantity below one LSB, such as Earth rate on a +-500 dps gyro, reads as zero).
 """
 
 from __future__ import annotations
