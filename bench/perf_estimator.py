@@ -100,6 +100,35 @@ def accuracy(duration: float = 600.0) -> None:
         print(f"    unobservable: {u[:150]}{'...' if len(u) > 150 else ''}")
 
 
+def two_sessions(duration: float = 600.0) -> None:
+    """Axis up, then down: the accelerometer separation one session cannot give."""
+    from dataclasses import replace
+
+    base = load_config()
+    cfgs = [replace(base, base=replace(base.base, axis=a)) for a in ("up", "down")]
+    est = BiasEstimator(cfgs[0])
+    last: dict[str, TruthSamples] = {}
+    for i, cfg in enumerate(cfgs):
+        if i:
+            est.next_session(cfg)
+        for b in simulate_blocks(cfg, resolve_profile("carousel"), duration):
+            if isinstance(b, TruthSamples):
+                last[b.name] = b
+            else:
+                est(b)
+    est.finish()
+    print(f"  two {duration / 60:.0f}-minute sessions, axis up then down (bench replay UP DOWN):")
+    for role in ("rotor", "stator"):
+        b, P = est.bias(role, "accel")
+        t = last[cfgs[1].imu(role).name].accel_bias[-1]
+        sig = np.sqrt(np.diag(P)) / UG
+        err = (b - t) / np.sqrt(np.diag(P))
+        print(
+            f"    {role} accel sigma {np.array2string(sig, precision=1)} ug, "
+            f"error/sigma {np.array2string(err, precision=2)} (target 20 ug)"
+        )
+
+
 def _write_hour(path: Path, seconds: float) -> float:
     cfg = load_config()
     t0 = time.perf_counter()
@@ -219,6 +248,7 @@ def speed(hour_s: float = 3600.0) -> None:
 
 def main() -> None:
     accuracy()
+    two_sessions()
     speed()
 
 
