@@ -57,12 +57,13 @@ def config_group() -> None:
 
 @config_group.command("default")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), help="write it here")
-def config_default(out: Path | None) -> None:
+@click.option("--force", is_flag=True, help="replace an existing file")
+def config_default(out: Path | None, force: bool) -> None:
     """Print the built-in simulated bench, a template for your own."""
     if out is None:
         click.echo(DEFAULT_BENCH_TOML, nl=False)
         return
-    check_writable_file(out, False, "--out", not_one_of=[])
+    check_writable_file(out, force, "--out", not_one_of=[])
     out.write_text(DEFAULT_BENCH_TOML, encoding="utf-8")
     click.echo(f"wrote {out}")
 
@@ -104,9 +105,10 @@ def parse_duration(text: str) -> float:
     if re.fullmatch(r"\d+(\.\d+)?", t):
         value = float(t)
     else:
-        parts = re.findall(r"(\d+(?:\.\d+)?)(h|m|s)", t)
-        if not parts or "".join(a + b for a, b in parts) != t:
+        m = re.fullmatch(r"(?:(\d+(?:\.\d+)?)h)?(?:(\d+(?:\.\d+)?)m)?(?:(\d+(?:\.\d+)?)s)?", t)
+        if not t or m is None:
             raise bad
+        parts = [(v, u) for v, u in zip(m.groups(), "hms", strict=True) if v is not None]
         value = sum(float(a) * {"h": 3600, "m": 60, "s": 1}[b] for a, b in parts)
     if not 0.1 <= value <= MAX_DURATION_S:
         raise UserError(f"--duration {text!r}: out of range; allowed: 0.1 s to 7 days")
@@ -235,10 +237,16 @@ def run_cmd(
         estimate=not no_estimate,
         create_folder=not dry_run,
     )
+    inputs = [p for p in (config, Path(plan.profile.source)) if p is not None and p.exists()]
+    for inp in inputs:
+        if plan.out.resolve() == inp.resolve():
+            raise UserError(
+                f"--out {plan.out}: is the input {inp}; give the recording its own name"
+            )
     if calibration is not None:
         if no_estimate:
             raise UserError("--calibration needs the estimator; drop --no-estimate")
-        check_writable_file(calibration, force, "--calibration", not_one_of=[plan.out])
+        check_writable_file(calibration, force, "--calibration", not_one_of=[plan.out, *inputs])
     where = "simulated bench" if plan.sim else f"{cfg.turntable.port}"
     if dry_run:
         d = plan.dry_run
@@ -281,6 +289,13 @@ def run_cmd(
         if calibration is not None:
             calibration.write_text(est.calibration_toml(), encoding="utf-8")
             click.echo(f"calibration: {calibration}")
+    if result.late_signal:
+        click.echo(
+            f"Error: {result.late_signal} came while the session was finishing; the "
+            "plate was already stopped and the recording is complete",
+            err=True,
+        )
+        raise click.exceptions.Exit(EXIT_INTERRUPTED)
     if result.estimate_error:
         click.echo(
             f"Error: the recording is complete, but the estimate failed: {result.estimate_error}",

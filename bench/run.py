@@ -14,6 +14,7 @@ import json
 import math
 import os
 import platform
+import signal
 import socket
 import time
 from collections.abc import Callable
@@ -243,16 +244,17 @@ def run_session(
         session = Session(
             devices, settings, subs, on_status=status_cb, on_event=event, on_command=command
         )
-        result = session.run()  # stops the plate on every way out
+        result = session.run(keep_holding=True)  # stops the plate on every way out
     except BaseException:
         # the session never ran (it stops its own plate otherwise): nothing moved
         recorder.close("fault: the session could not start", devices.clock.now_ns())
         raise
-    # the plate is at rest: finish the estimate and the file, whatever signal comes
-    held = hold_signals()
+    # the plate is at rest and the ending signals are still held: finish the estimate
+    # and the file first, then honour a signal that came meanwhile
+    held = result.held if result.held is not None else hold_signals()
     try:
         est_result = None
-        if estimator is not None and result.ok:
+        if estimator is not None and result.ok and not held.arrived:
             try:
                 estimator.finish()
                 truth = truth_at_end(plan.cfg, truth_last)
@@ -263,8 +265,11 @@ def run_session(
                 recorder.event(
                     devices.clock.now_ns(), "warning", f"estimator failed: {result.estimate_error}"
                 )
+        if held.arrived:
+            result.late_signal = signal.Signals(held.arrived[0]).name
         recorder.close(result.stop_reason, devices.clock.now_ns(), summary_of(result))
     finally:
+        result.held = None
         restore_signals(held)
     return result, est_result
 

@@ -42,12 +42,28 @@ Subscriber = Callable[[Any], None]
 ENDING_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
-def hold_signals() -> dict[int, Any]:
-    """Ignore the ending signals (main thread only); returns what to restore."""
-    held: dict[int, Any] = {}
+class HeldSignals(dict):
+    """The handlers to put back, and the ending signals that arrived meanwhile."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.arrived: list[int] = []
+
+
+def hold_signals() -> HeldSignals:
+    """Delay the ending signals (main thread only): note them, act on none.
+
+    Returns what to restore; ``.arrived`` lists what came while held, so the
+    caller can honour it once the critical part (stopping, closing) is done.
+    """
+    held = HeldSignals()
+
+    def note(signum: int, _frame: Any) -> None:
+        held.arrived.append(signum)
+
     for sig in ENDING_SIGNALS:
         with contextlib.suppress(ValueError):  # not the main thread: nothing to hold
-            held[sig] = signal.signal(sig, signal.SIG_IGN)
+            held[sig] = signal.signal(sig, note)
     return held
 
 
@@ -115,6 +131,9 @@ class SessionResult:
     plate_stopped: bool = False  # the servo confirmed torque off at the end
     stop_report: str = ""
     estimate_error: str | None = None  # the session ran, its estimate failed
+    held: HeldSignals | None = None  # signals still held (see Session.run)
+    #: an ending signal that came while the plate was stopped or the file finished
+    late_signal: str | None = None
 
 
 @dataclass
@@ -171,7 +190,14 @@ class Session:
         raise SessionInterruptedError(signal.Signals(signum).name)
 
     # -- the loop ----------------------------------------------------------------------
-    def run(self) -> SessionResult:
+    def run(self, keep_holding: bool = False) -> SessionResult:
+        """Run the session; on every way out the plate is stopped, torque off.
+
+        With ``keep_holding`` the ending signals stay held (noted, not acted on)
+        when this returns, in ``result.held``: the caller finishes its file and
+        then restores them (``restore_signals``), leaving no gap for a signal to
+        land between the stop and the file's close.
+        """
         wall0 = time.perf_counter()
         # SIGTERM (a service manager) and SIGHUP (the technician's terminal closed)
         # end the session like Ctrl-C does: through the stop below
@@ -197,8 +223,13 @@ class Session:
             try:
                 stopped, stop_said, stop_problems = self._shutdown()
             finally:
-                restore_signals(held)
-            restore_signals(old_handlers)
+                if not keep_holding:
+                    restore_signals(held)
+                # what to put back in the end: the handlers from before the session
+                for sig, old in old_handlers.items():
+                    held[sig] = old
+                if not keep_holding:
+                    restore_signals(old_handlers)
         if stop_problems:
             self._event("warning", "stop: " + "; ".join(stop_problems))
         elapsed = (self.clock.now_ns() - t_start) * 1e-9
@@ -217,6 +248,7 @@ class Session:
             fault=fault,
             plate_stopped=stopped,
             stop_report=stop_said,
+            held=held if keep_holding else None,
         )
 
     def _start(self) -> int:

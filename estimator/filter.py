@@ -96,6 +96,8 @@ class BiasEstimator:
             )
         self._history: list[Window | tuple[BenchConfig, float]] = []
         self.sessions = 1
+        #: nominal gravity direction in B of each session (pass 1 and 2 alike)
+        self.gravity_dirs: list[np.ndarray] = [self.accel.f0_dir]
         self._session_lin: list[dict[str, np.ndarray]] = []  # pass 1, end of each session
         self._bases: dict[tuple[str, str, int], tuple[np.ndarray, np.ndarray]] = {}
         self.passes = 1
@@ -160,13 +162,16 @@ class BiasEstimator:
         """
         if self.finished:
             raise RuntimeError("the estimator has finished; start a new one")
+        self._check_same_sensors(cfg)  # before anything changes
         for w in self.builder.finish():
             self._step(w)
         self._session_lin.append({k: self.kf[k].x.copy() for k in self.kf})
         self._history.append((cfg, gap_s))
         self.sessions += 1
         self._switch_session(cfg, gap_s)
-        for k in self._lin:  # pass 1 linearises each session at its own prior
+        self.gravity_dirs.append(self.accel.f0_dir)
+        for k in self._lin if not self._fixed_lin else []:
+            # pass 1 linearises each session at its own prior (a fixed point stays)
             x0 = self._models[k].prior()[0]
             for name in SESSION_BLOCKS[k]:
                 if name in self._models[k].L:
@@ -177,35 +182,33 @@ class BiasEstimator:
     def _models(self):
         return {"accel": self.accel, "gyro": self.gyro}
 
+    def _check_same_sensors(self, cfg: BenchConfig) -> None:
+        def sensors(c: BenchConfig) -> list[tuple]:
+            # what makes them the same sensors on the same mounts: everything of the
+            # [[imu]] tables, and in simulation the seed that drew the chips
+            return sorted(
+                (i.name, i.role, i.chip, i.bus, i.address, i.mount, i.lever_arm_m) for i in c.imus
+            )
+
+        if sensors(self.cfg) != sensors(cfg):
+            raise ValueError(
+                f"{cfg.source}: its [[imu]] tables differ from {self.cfg.source}'s: a "
+                "multi-session estimate needs the same sensors on the same mounts"
+            )
+        if (
+            cfg.turntable.simulated
+            and self.cfg.turntable.simulated
+            and cfg.simulation.seed != self.cfg.simulation.seed
+        ):
+            raise ValueError(
+                f"{cfg.source}: simulated with seed {cfg.simulation.seed}, "
+                f"{self.cfg.source} with seed {self.cfg.simulation.seed}: those are "
+                "different simulated sensors"
+            )
+
     def _use_session(self, cfg: BenchConfig) -> None:
-        names = {imu.name for _, imu in self.accel.sensors()} if hasattr(self, "accel") else None
         single = self.model_name == "single-sensor"
         accel, gyro = AccelModel(cfg, self.base, single), GyroModel(cfg, self.base, single)
-        if names is not None:
-
-            def sensors(c: BenchConfig) -> list[tuple]:
-                # what makes them the same sensors on the same mounts: everything of
-                # the [[imu]] tables, and in simulation the seed that drew the chips
-                return sorted(
-                    (i.name, i.role, i.chip, i.bus, i.address, i.mount, i.lever_arm_m)
-                    for i in c.imus
-                )
-
-            if sensors(self.cfg) != sensors(cfg):
-                raise ValueError(
-                    f"{cfg.source}: its [[imu]] tables differ from {self.cfg.source}'s: a "
-                    "multi-session estimate needs the same sensors on the same mounts"
-                )
-            if (
-                cfg.turntable.simulated
-                and self.cfg.turntable.simulated
-                and cfg.simulation.seed != self.cfg.simulation.seed
-            ):
-                raise ValueError(
-                    f"{cfg.source}: simulated with seed {cfg.simulation.seed}, "
-                    f"{self.cfg.source} with seed {self.cfg.simulation.seed}: those are "
-                    "different simulated sensors"
-                )
         self.cfg, self.accel, self.gyro = cfg, accel, gyro
         self.builder = WindowBuilder(
             self.window_s, {cfg.rotor.name}, {imu.name for _, imu in accel.sensors()}

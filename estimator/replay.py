@@ -57,6 +57,20 @@ def _gap_s(prev: Recording, nxt: Recording) -> tuple[float, str]:
     return gap, "from the wall-clock starts"
 
 
+def _check_same_world(opened: list) -> None:
+    """Simulated sessions of different seeds are different simulated sensors."""
+    seeds = {}
+    for p, state, _cfg, _blocks, _first in opened:
+        meta = state.metadata.get("session", {})
+        if json.loads(meta.get("simulated", "false")):
+            seeds[p] = json.loads(meta.get("seed", "null"))
+    if len(set(seeds.values())) > 1:
+        listed = ", ".join(f"{p} (seed {s})" for p, s in seeds.items())
+        raise ConfigError(
+            f"{listed}: different simulated sensors; they cannot be estimated together"
+        )
+
+
 def replay(
     paths: str | Path | list[str | Path], model: str = "two-sensor", base: str | None = None
 ) -> EstimateResult:
@@ -70,24 +84,28 @@ def replay(
         if r in seen:
             raise ConfigError(f"{p}: given twice (as {seen[r]}): a session counts once")
         seen[r] = p
+    opened = [(p, *_open(p)) for p in files]
+    # one base model for all: moving if any session's bench says its base moves
+    if base is None:
+        base = "moving" if any(base_model_for(o[2]) == "moving" for o in opened) else "still"
+    _check_same_world(opened)
     est: BiasEstimator | None = None
     prev: Recording | None = None
     state = None
     cfg = None
-    for p in files:
-        state, cfg, blocks, first = _open(p)
-        if est is None:
-            est = BiasEstimator(cfg, model=model, base=base or base_model_for(cfg))
-        else:
-            try:
+    for p, state, cfg, blocks, first in opened:
+        try:
+            if est is None:
+                est = BiasEstimator(cfg, model=model, base=base)
+            else:
                 est.next_session(cfg, _gap_s(prev, state)[0])
-            except ValueError as e:
-                raise ConfigError(str(e)) from None
+        except ValueError as e:
+            raise ConfigError(f"{p}: {e}") from None
         for b in first:
             est(b)
         for b in blocks:
             est(b)
-        if not state.message_counts or not any(t.startswith("/imu/") for t in state.message_counts):
+        if not any(t.startswith("/imu/") for t in state.message_counts):
             why = f" ({state.error})" if state.error else ""
             raise NotARecordingError(f"{p}: no IMU samples to estimate from{why}")
         prev = state

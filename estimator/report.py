@@ -185,7 +185,8 @@ def unobservable_directions(est: BiasEstimator) -> list[str]:
     Then the data did not determine it; the prior did.
     """
     out: list[str] = []
-    gravity_along_axis = abs(est.accel.f0_dir[2]) > 0.9
+    # the explanation "gravity along the axis" holds only if it did in every session
+    gravity_along_axis = all(abs(d[2]) > 0.9 for d in est.gravity_dirs)
     for kind in KINDS:
         model = est.accel if kind == "accel" else est.gyro
         P, Pl = _loosened(est, kind)

@@ -387,7 +387,7 @@ def test_more_bad_bench_files_are_refused(tmp_path, edit, words):
     assert words in r.stderr and "Traceback" not in r.stderr
 
 
-@pytest.mark.parametrize("dur", ["0", "", "1e9", "8d", "٣"])
+@pytest.mark.parametrize("dur", ["0", "", "1e9", "8d", "٣", "1h1h", "30s1m"])
 def test_durations_out_of_range_or_malformed(tmp_path, dur):
     r = bench("run", "--sim", "--duration", dur, "--out", "x.mcap", cwd=tmp_path)
     assert r.returncode == 2 and "--duration" in r.stderr
@@ -437,3 +437,40 @@ def test_gyro_errors_through_the_whole_stack_are_consistent_with_sigma(tmp_path)
         k += 3
     # chi-square(18): two-sided 99 % is 6.26 .. 37.2
     assert 6.26 < total < 37.2, total
+
+
+def test_outputs_never_replace_the_inputs_even_with_force(tmp_path):
+    from bench.config import DEFAULT_BENCH_TOML
+
+    cfg = tmp_path / "bench.toml"
+    cfg.write_text(DEFAULT_BENCH_TOML)
+    for extra in (["--out", "bench.toml"], ["--out", "x.mcap", "--calibration", "bench.toml"]):
+        r = bench("run", "bench.toml", "--duration", "2", "--force", *extra, cwd=tmp_path)
+        assert r.returncode == 2, r.stdout + r.stderr
+        assert "bench.toml" in r.stderr and ("input" in r.stderr or "of its own" in r.stderr)
+        assert cfg.read_text() == DEFAULT_BENCH_TOML
+
+
+def test_replay_of_a_stator_only_recording_is_a_clean_refusal(tmp_path):
+    from bench.config import DEFAULT_BENCH_TOML
+
+    stator_only = DEFAULT_BENCH_TOML.split('[[imu]]\nname = "rotor"')[0] + (
+        "[session]\n" + DEFAULT_BENCH_TOML.split("[session]\n")[1]
+    )
+    (tmp_path / "s.toml").write_text(stator_only)
+    assert (
+        bench(
+            "run",
+            "s.toml",
+            "--duration",
+            "2",
+            "--out",
+            "so.mcap",
+            "--no-estimate",
+            "-q",
+            cwd=tmp_path,
+        ).returncode
+        == 0
+    )
+    r = bench("replay", "so.mcap", cwd=tmp_path)
+    assert r.returncode == 2 and "rotor" in r.stderr and "Traceback" not in r.stderr
