@@ -524,10 +524,3 @@ def load_config(path: str | Path | None = None) -> BenchConfig:
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
     return parse_config(doc, str(p))
-
-
-def with_overrides(cfg: BenchConfig, **changes: Any) -> BenchConfig:
-    """A copy of ``cfg`` with top-level sections replaced (``session=...`` etc.)."""
-    from dataclasses import replace
-
-    return replace(cfg, **changes)

@@ -8,7 +8,6 @@ so both give the same numbers.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -371,10 +370,6 @@ class BiasEstimator:
         kf = self.kf[kind]
         return G @ kf.x, G @ kf.P @ G.T
 
-    def prior_cov(self, role: str, kind: str) -> np.ndarray:
-        G = self.bias_selector(role, kind)
-        return G @ self.prior[kind][1] @ G.T
-
     def roles(self) -> list[str]:
         return ["rotor"] + (["stator"] if self.model_name == "two-sensor" else [])
 
@@ -386,9 +381,3 @@ class BiasEstimator:
     def reversed_direction(self) -> bool:
         r = np.asarray(self.rates_seen)
         return bool((r > 0.01).any() and (r < -0.01).any())
-
-    @property
-    def rate_levels(self) -> int:
-        """How many distinct |plate rate| levels the session held (1-rpm bins)."""
-        r = np.abs(np.asarray(self.rates_seen)) * 60 / (2 * math.pi)
-        return int(np.unique(np.round(r)).size) if r.size else 0

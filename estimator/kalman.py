@@ -32,20 +32,6 @@ class ExtendedKalmanFilter:
         else:
             self.P += Q
 
-    def jacobian(self, h: Callable[[np.ndarray], np.ndarray], cols: np.ndarray) -> np.ndarray:
-        """Numerical dh/dx at the current state, for the state columns ``cols``."""
-        x = self.x
-        z0 = h(x)
-        J = np.zeros((z0.size, x.size))
-        sd = np.sqrt(np.maximum(np.diag(self.P), 1e-30))
-        for i in cols:
-            step = 1e-3 * sd[i]
-            xp, xm = x.copy(), x.copy()
-            xp[i] += step
-            xm[i] -= step
-            J[:, i] = (h(xp) - h(xm)) / (2 * step)
-        return J
-
     def update(self, z: np.ndarray, zhat: np.ndarray, H: np.ndarray, R: np.ndarray) -> float:
         """Measurement update; returns the innovation's normalised squared size (NIS)."""
         y = z - zhat
