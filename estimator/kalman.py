@@ -1,9 +1,10 @@
-"""A small extended Kalman filter, and the seed paper's closed form.
+"""A small Kalman filter core, a numerical Jacobian, and the seed paper's closed form.
 
-The filter is generic: the models (``estimator.models``) give it measurement
-functions; Jacobians are taken numerically with steps scaled to each state's own
-uncertainty (exact for the parts that are linear). Updates use the Joseph form so
-the covariance stays symmetric and positive through thousands of windows.
+The filter is generic: the caller (``estimator.filter``) gives it the predicted
+measurement and its Jacobian at a linearisation point (``numerical_jacobian``,
+with steps scaled to each state's uncertainty; exact for the linear parts).
+Updates use the Joseph form so the covariance stays symmetric and positive
+through thousands of windows.
 """
 
 from __future__ import annotations
