@@ -87,7 +87,7 @@ class SessionSettings:
     # FIFO drain period: well inside the FIFO's capacity (ICM-42688-P: 128 samples),
     # and short enough that one drain (~7 ms of I2C at 400 kHz) leaves room for the
     # turntable reads between drains
-    drain_s: float = 0.02
+    drain_s: float = 0.025
     turntable_hz: float = 100.0
     turntable_block_s: float = 0.1  # turntable reads are batched into blocks this long
     truth_every: int = 10  # simulated truth: every Nth sample (1 kHz -> 100 Hz)
@@ -339,6 +339,9 @@ class Session:
         rows, self._tt_rows = self._tt_rows, []
         if rows:
             self._publish(self.dev.turntable_block(rows))
+        # the simulated truth goes out in blocks of the same length (fewer messages)
+        for name in self.dev.imus:
+            self._publish_truth(name)
 
     def _drain(self, name: str) -> None:
         blk = self.dev.imus[name].read_block()
@@ -373,6 +376,9 @@ class Session:
             )
         if blk.overflow or getattr(blk, "fifo_reset", False):
             sc.restart()
+
+    def _publish_truth(self, name: str) -> None:
+        """Simulation: the truth behind the samples generated so far, decimated."""
         truth = self.dev.pop_truth(name)
         if truth is not None and truth.t_s.size:
             k = self.s.truth_every

@@ -55,8 +55,8 @@ class BaseMotion:
     def state(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(f_B, w_B) at times t_s: two (n, 3) arrays, m/s^2 and rad/s."""
         t = np.asarray(t_s, dtype=float)[:, None]
-        f = np.broadcast_to(self.f0, (t.shape[0], 3)).copy()
-        w = np.broadcast_to(self.w0, (t.shape[0], 3)).copy()
+        f = np.repeat(self.f0[None], t.shape[0], axis=0)
+        w = np.repeat(self.w0[None], t.shape[0], axis=0)
         if self._vib_a:
             ph = 2 * math.pi * self._vib_f[None] * t[:, :, None] + self._vib_p[None]
             f += self._vib_a * np.sin(ph).sum(axis=1)

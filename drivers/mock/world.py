@@ -106,21 +106,20 @@ class SimulatedImu:
             return f_b @ m, w_b @ m, zeros, zeros
         plate = self.world.plate.state(t)
         c, s = np.cos(plate.angle), np.sin(plate.angle)
-        # lever-arm acceleration in T (then rotate f_B into T and add)
+        rate, acc = plate.rate, plate.accel
         r = self.lever_arm
-        zr = np.array([-r[1], r[0], 0.0])  # z x r
-        zzr = np.array([-r[0], -r[1], 0.0])  # z x (z x r)
-        a_t = plate.accel[:, None] * zr + (plate.rate**2)[:, None] * zzr
-        f_t = (
-            np.column_stack(
-                [c * f_b[:, 0] + s * f_b[:, 1], -s * f_b[:, 0] + c * f_b[:, 1], f_b[:, 2]]
-            )
-            + a_t
-        )
-        w_t = np.column_stack(
-            [c * w_b[:, 0] + s * w_b[:, 1], -s * w_b[:, 0] + c * w_b[:, 1], w_b[:, 2] + plate.rate]
-        )
-        return f_t @ m, w_t @ m, plate.angle, plate.rate
+        n = t.shape[0]
+        # f in T: Rz(theta)^T f_B plus the lever arm's acceleration in T,
+        # theta'' z x r + theta'^2 z x (z x r)
+        f_t = np.empty((n, 3))
+        f_t[:, 0] = c * f_b[:, 0] + s * f_b[:, 1] - acc * r[1] - rate * rate * r[0]
+        f_t[:, 1] = -s * f_b[:, 0] + c * f_b[:, 1] + acc * r[0] - rate * rate * r[1]
+        f_t[:, 2] = f_b[:, 2]
+        w_t = np.empty((n, 3))
+        w_t[:, 0] = c * w_b[:, 0] + s * w_b[:, 1]
+        w_t[:, 1] = -s * w_b[:, 0] + c * w_b[:, 1]
+        w_t[:, 2] = w_b[:, 2] + rate
+        return f_t @ m, w_t @ m, plate.angle, rate
 
     def truth(self, t_s: np.ndarray) -> ImuTruth:
         """Truth at times t (does not consume noise; biases must not go backwards)."""
