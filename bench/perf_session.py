@@ -107,8 +107,8 @@ def main() -> None:
         solo = Path(d) / "imu-only.mcap"
         w = SessionRecorder(solo)
         for b in rec.imu.values():
-            for i in range(0, b.n, 20):  # 20 ms drains at 1 kHz
-                w.imu(b.take(i, i + 20))
+            for i in range(0, b.n, 25):  # 25 ms drains at 1 kHz, as sessions drain
+                w.imu(b.take(i, i + 25))
         w.close("completed", 0)
         imu_bytes = solo.stat().st_size
         print(

@@ -85,7 +85,7 @@ class SessionSettings:
     duration_s: float
     profile: Profile
     # FIFO drain period: well inside the FIFO's capacity (ICM-42688-P: 128 samples),
-    # and short enough that one drain (~7 ms of I2C at 400 kHz) leaves room for the
+    # and short enough that one drain (~9 ms of I2C at 400 kHz) leaves room for the
     # turntable reads between drains
     drain_s: float = 0.025
     turntable_hz: float = 100.0
