@@ -112,7 +112,7 @@ def main() -> None:
         w.close("completed", 0)
         imu_bytes = solo.stat().st_size
         print(
-            f"  IMU channels alone (20-sample blocks, zstd): {imu_bytes / n_imu:.1f} bytes per"
+            f"  IMU channels alone (25-sample blocks, zstd): {imu_bytes / n_imu:.1f} bytes per"
             " sample (raw: 14 bytes of counts + 8 of time + 4 of temperature)"
         )
         t0 = time.perf_counter()
