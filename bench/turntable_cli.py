@@ -55,6 +55,18 @@ def make_port(port: str, model: str, servo_id: int, baud: int) -> tuple[PortHand
     return PortHandler(port), clock
 
 
+def _accel_option(f: Any) -> Any:
+    """--accel, shared by spin and goto."""
+    return click.option(
+        "--accel",
+        type=float,
+        default=30.0,
+        show_default=True,
+        help="rpm/s",
+        callback=_finite(0.1, 600.0, "rpm/s"),
+    )(f)
+
+
 class _Refused(click.ClickException):
     """A request refused before anything moved (exit code 2, as bench run uses)."""
 
@@ -222,14 +234,7 @@ def status(port: str, baud: int, servo_id: int, model: str) -> None:
 @click.option(
     "--seconds", type=float, required=True, callback=_finite(0.0, 86400.0, "s"), help="how long"
 )
-@click.option(
-    "--accel",
-    type=float,
-    default=30.0,
-    show_default=True,
-    help="rpm/s",
-    callback=_finite(0.1, 600.0, "rpm/s"),
-)
+@_accel_option
 def spin(
     port: str, baud: int, servo_id: int, model: str, rpm: float, seconds: float, accel: float
 ) -> None:
@@ -258,14 +263,7 @@ def spin(
 @click.option(
     "--rpm", type=float, default=10.0, show_default=True, callback=_finite(0.23, 1000.0, "rpm")
 )
-@click.option(
-    "--accel",
-    type=float,
-    default=30.0,
-    show_default=True,
-    help="rpm/s",
-    callback=_finite(0.1, 600.0, "rpm/s"),
-)
+@_accel_option
 def goto(
     port: str, baud: int, servo_id: int, model: str, degrees: float, rpm: float, accel: float
 ) -> None:

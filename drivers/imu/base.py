@@ -11,7 +11,7 @@ from abc import ABC, abstractmethod
 from dataclasses import fields
 from typing import Any, ClassVar
 
-from drivers.imu.block import ImuBlock
+from drivers.imu.block import DEG, STANDARD_GRAVITY, ImuBlock
 from drivers.imu.errors import ImuBusError, ImuIdentityError, ImuNotFoundError, ImuStateError
 from drivers.imu.identity import WHO_AM_I_REGISTER, describe_who_am_i
 from drivers.imu.transport import ABSENT_ERRNOS, RegisterBus, SMBusLike, i2cdetect_hint
@@ -35,6 +35,8 @@ class FifoImu(ABC):
     FIFO_BYTES: ClassVar[int]
     BYTES_PER_SAMPLE: ClassVar[int]
     SETTINGS: ClassVar[type]
+    #: the chip's register module: its ACCEL_RANGES / GYRO_RANGES option tables
+    REGS: ClassVar[Any]
     HAS_CHIP_TIMESTAMP: ClassVar[bool] = False
 
     def __init__(
@@ -102,14 +104,15 @@ class FifoImu(ABC):
         return float(self.settings.odr_hz)
 
     @property
-    @abstractmethod
     def accel_lsb(self) -> float:
-        """m/s^2 per count at the configured range."""
+        """m/s^2 per count at the configured range (the chip's option table)."""
+        sensitivity = self.REGS.ACCEL_RANGES.by_value(self.settings.accel_range_g).sensitivity
+        return STANDARD_GRAVITY / sensitivity
 
     @property
-    @abstractmethod
     def gyro_lsb(self) -> float:
-        """rad/s per count at the configured range."""
+        """rad/s per count at the configured range (the chip's option table)."""
+        return DEG / self.REGS.GYRO_RANGES.by_value(self.settings.gyro_range_dps).sensitivity
 
     @property
     def connected(self) -> bool:

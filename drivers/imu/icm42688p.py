@@ -30,7 +30,7 @@ import numpy as np
 
 from drivers.imu import icm42688p_regs as regs
 from drivers.imu.base import FifoImu
-from drivers.imu.block import DEG, STANDARD_GRAVITY, ImuBlock
+from drivers.imu.block import ImuBlock
 from drivers.imu.icm42688p_regs import MAP
 from drivers.imu.identity import KNOWN_WHO_AM_I, WHO_AM_I_REGISTER
 
@@ -109,6 +109,7 @@ class Icm42688p(FifoImu):
     WHO_AM_I = 0x47
     FIFO_BYTES = regs.FIFO_BYTES
     BYTES_PER_SAMPLE = regs.PACKET_BYTES
+    REGS = regs
     SETTINGS = Icm42688pSettings
     HAS_CHIP_TIMESTAMP = True
 
@@ -118,16 +119,6 @@ class Icm42688p(FifoImu):
         self._bank: int | None = None  # unknown until the soft reset
         #: FIFO packets dropped because their header was not a packet-3 header
         self.invalid_packets = 0
-
-    @property
-    def accel_lsb(self) -> float:
-        return (
-            STANDARD_GRAVITY / regs.ACCEL_RANGES.by_value(self.settings.accel_range_g).sensitivity
-        )
-
-    @property
-    def gyro_lsb(self) -> float:
-        return DEG / regs.GYRO_RANGES.by_value(self.settings.gyro_range_dps).sensitivity
 
     # -- register access with bank selection -------------------------------------------------
     def _select_bank(self, bank: int) -> None:

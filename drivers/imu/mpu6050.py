@@ -29,7 +29,7 @@ import numpy as np
 
 from drivers.imu import mpu6050_regs as regs
 from drivers.imu.base import FifoImu
-from drivers.imu.block import DEG, STANDARD_GRAVITY, ImuBlock
+from drivers.imu.block import ImuBlock
 from drivers.imu.mpu6050_regs import MAP
 
 CHIP = "MPU-6050"
@@ -84,17 +84,8 @@ class Mpu6050(FifoImu):
     WHO_AM_I = 0x68
     FIFO_BYTES = regs.FIFO_BYTES
     BYTES_PER_SAMPLE = regs.RECORD_BYTES
+    REGS = regs
     SETTINGS = Mpu6050Settings
-
-    @property
-    def accel_lsb(self) -> float:
-        return (
-            STANDARD_GRAVITY / regs.ACCEL_RANGES.by_value(self.settings.accel_range_g).sensitivity
-        )
-
-    @property
-    def gyro_lsb(self) -> float:
-        return DEG / regs.GYRO_RANGES.by_value(self.settings.gyro_range_dps).sensitivity
 
     def _write(self, name: str, value: int) -> None:
         self._io.write(MAP[name].address, value)
