@@ -39,7 +39,7 @@ format: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[dev,bench]'
-	$(BIN)/python -m bench.perf
+	$(BIN)/python -m perf
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache tools/mcap-check/node_modules

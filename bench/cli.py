@@ -13,7 +13,7 @@ from pathlib import Path
 
 import click
 
-from bench.config import DEFAULT_BENCH_TOML, ConfigError, load_config
+from common.config import DEFAULT_BENCH_TOML, ConfigError, load_config
 
 #: exit codes
 EXIT_USAGE = 2  # bad config, profile, arguments: nothing moved
@@ -173,10 +173,10 @@ class _Live:
 @main.command("profiles")
 def profiles_cmd() -> None:
     """List the built-in rotation profiles, their parameters and defaults."""
-    from bench.profiles import COMMON, KINDS
+    from common.profiles import COMMON, KINDS
 
     click.echo("Built-in profiles (use --profile NAME or NAME:key=value,key=value,")
-    click.echo("or a TOML file of [[segment]] tables; see bench/profiles.py):\n")
+    click.echo("or a TOML file of [[segment]] tables; see common/profiles.py):\n")
     for kind, params in KINDS.items():
         default = " (default)" if kind == "carousel" else ""
         click.echo(f"{kind}{default}")

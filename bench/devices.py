@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from bench.config import BenchConfig, ConfigError
-from bench.profiles import Command
+from common.clock import Clock, VirtualClock, WallClock
+from common.config import BenchConfig, ConfigError
+from common.profiles import Command
 from drivers.imu import CHIPS, FifoImu, settings_from
-from drivers.mock.clock import Clock, VirtualClock, WallClock
 from drivers.turntable.control_table import OperatingMode
 from drivers.turntable.driver import Turntable
 from drivers.turntable.state import TurntableState

@@ -24,9 +24,7 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
-from bench.config import BenchConfig, ConfigError
 from bench.devices import BenchDevices, imu_settings, open_bench
-from bench.profiles import DryRun, Profile, check_limits, resolve_profile
 from bench.session import (
     Session,
     SessionResult,
@@ -35,7 +33,9 @@ from bench.session import (
     hold_signals,
     restore_signals,
 )
-from drivers.specs import CHIP_SPECS, DPH
+from common.config import BenchConfig, ConfigError
+from common.profiles import DryRun, Profile, check_limits, resolve_profile
+from common.specs import CHIP_SPECS, DPH
 from estimator.filter import BiasEstimator, base_model_for
 from estimator.report import EstimateResult, result_from
 from recordings.blocks import TruthSamples

@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 
 from bench.devices import BenchDevices
-from bench.profiles import Command, Profile
 from bench.timebase import SampleClock
+from common.profiles import Command, Profile
 from recordings.blocks import ImuSamples, TruthSamples
 
 Subscriber = Callable[[Any], None]

@@ -25,8 +25,8 @@ import click
 from dynamixel_sdk import PortHandler
 
 from bench.session import hold_signals, restore_signals
-from drivers.mock.clock import WallClock
-from drivers.mock.plate import PlatePlant
+from common.clock import WallClock
+from common.plate import PlatePlant
 from drivers.mock.servo_port import simulated_turntable_port
 from drivers.turntable.control_table import BAUD_CODES, CONTROL_TABLES
 from drivers.turntable.driver import Turntable
@@ -420,7 +420,7 @@ def devices(config: Path | None, port: str | None, baud: int | None, scan_bauds:
     """
     cfg = None
     if config is not None or port is None:
-        from bench.config import load_config
+        from common.config import load_config
 
         cfg = load_config(config)
     problems: list[str] = []

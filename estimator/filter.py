@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bench.config import BenchConfig
+from common.config import BenchConfig
 from estimator.kalman import ExtendedKalmanFilter, numerical_jacobian
 from estimator.models import ENCODER_SIGMA, AccelModel, GyroModel
 from estimator.windows import Window, WindowBuilder

@@ -26,7 +26,7 @@ known to the gravity model's accuracy; ``w`` is Earth rate with its vertical par
 known from the latitude and its horizontal part (heading) left free. With
 ``base = "moving"`` both are free and follow a random walk.
 
-Priors come from the chip specs (``drivers.specs``): turn-on bias bounds, scale and
+Priors come from the chip specs (``common.specs``): turn-on bias bounds, scale and
 cross-axis tolerances, mount misalignment. Bias drift (instability and random walk)
 is the process noise of the bias states.
 """
@@ -38,9 +38,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.config import BenchConfig, ImuConfig
-from drivers.mock.site import base_attitude, earth_rate_enu, normal_gravity
-from drivers.specs import CHIP_SPECS, DPH, GM_ADEV_PEAK
+from common.config import BenchConfig, ImuConfig
+from common.site import base_attitude, earth_rate_enu, normal_gravity
+from common.specs import CHIP_SPECS, DPH, GM_ADEV_PEAK
 from estimator.windows import SensorWindow, Window
 
 #: one-sigma prior of the base's level (tilt) on a bench set up with a spirit level

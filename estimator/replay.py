@@ -12,7 +12,7 @@ import json
 from collections.abc import Iterator
 from pathlib import Path
 
-from bench.config import BenchConfig, ConfigError, parse_config
+from common.config import BenchConfig, ConfigError, parse_config
 from estimator.filter import DEFAULT_GAP_S, BiasEstimator, base_model_for
 from estimator.report import EstimateResult, result_from
 from recordings.reader import NotARecordingError, Recording, iter_blocks, last_truth

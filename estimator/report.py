@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.specs import DPH, G0
+from common.specs import DPH, G0
 from estimator.filter import BiasEstimator
 
 KINDS = ("accel", "gyro")

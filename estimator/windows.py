@@ -105,6 +105,7 @@ class WindowBuilder:
         self._pending: dict[str, list[ImuSamples]] = {s: [] for s in self.sensors}
         self._last_end: dict[str, float | None] = {s: None for s in self.sensors}
         self.plate = PlateTrack()
+        self.tilt = PlateTrack()  # the tilt servo's angle (two-axis benches)
 
     # -- input --------------------------------------------------------------------------
     def push(self, block: object) -> list[Window]:
@@ -115,7 +116,7 @@ class WindowBuilder:
                     self.t0 = int(block.t_ns[0])
         elif isinstance(block, TurntableSamples):
             if block.n:
-                self.plate.extend(block)
+                (self.tilt if block.axis == "tilt" else self.plate).extend(block)
         else:
             return []
         return self._emit(final=False)

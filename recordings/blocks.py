@@ -69,6 +69,9 @@ class TurntableSamples:
     voltage: np.ndarray  # (n,) float32 V
     temperature: np.ndarray  # (n,) float32 degC
     hardware_error: np.ndarray  # (n,) uint8 Hardware Error Status bits
+    #: which servo: "spin" (the turntable, /turntable/state) or "tilt" (the second
+    #: axis of a two-axis bench, /turntable/tilt/state); angle is that servo's angle
+    axis: str = "spin"
 
     @property
     def n(self) -> int:

@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from bench.cli import main
-from bench.config import DEFAULT_BENCH_TOML, ConfigError, load_config, named_mount
+from common.config import DEFAULT_BENCH_TOML, ConfigError, load_config, named_mount
 
 
 def write(tmp_path, text, name="bench.toml"):
@@ -127,3 +127,12 @@ def test_cli_config_check_and_default(tmp_path):
     assert r.exit_code == 0 and load_config(out).imus
     r = CliRunner().invoke(main, ["config", "default", "--out", str(out)])
     assert r.exit_code == 2 and "already exists" in r.output
+
+
+def test_config_vocabulary_matches_the_driver_tables():
+    """The config names what the turntable driver has tables for, no more, no less."""
+    from common.config import BAUDS, TURNTABLE_MODELS
+    from drivers.turntable.control_table import BAUD_CODES, CONTROL_TABLES
+
+    assert set(TURNTABLE_MODELS) == set(CONTROL_TABLES)
+    assert set(BAUDS) == set(BAUD_CODES)

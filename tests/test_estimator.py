@@ -8,10 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from bench.config import load_config
-from bench.profiles import resolve_profile
+from common.config import load_config
+from common.profiles import resolve_profile
+from common.specs import DPH
 from drivers.mock.streams import simulate_blocks
-from drivers.specs import DPH
 from estimator.filter import BiasEstimator
 from estimator.kalman import ExtendedKalmanFilter, seed_closed_form
 from estimator.report import result_from

@@ -9,7 +9,7 @@ import pytest
 import smbus2
 from smbus2 import i2c_msg
 
-from drivers.mock.clock import VirtualClock
+from common.clock import VirtualClock
 from drivers.mock.fake_i2c import FakeSMBus
 from drivers.mock.fake_i2c_chip import RegisterChip
 from drivers.mock.fake_i2c_script import ScriptedSMBus

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from smbus2 import i2c_msg
 
-from drivers.mock.clock import VirtualClock
+from common.clock import VirtualClock
 from drivers.mock.fake_i2c import FakeSMBus
 from drivers.mock.fake_i2c_chip import SampleTimer, quantise
 from drivers.mock.fake_icm42688 import FakeIcm42688p

@@ -7,10 +7,10 @@ import errno
 import numpy as np
 import pytest
 
+from common.clock import VirtualClock
 from drivers.imu import CHIPS, ImuBusError, open_imu, probe
 from drivers.imu.icm42688p import Icm42688p
 from drivers.imu.mpu6050 import Mpu6050
-from drivers.mock.clock import VirtualClock
 from drivers.mock.fake_i2c import FakeSMBus
 from drivers.mock.fake_i2c_chip import RegisterChip
 from drivers.mock.fake_icm42688 import FakeIcm42688p
@@ -198,7 +198,7 @@ def test_context_manager_connects_and_puts_the_chip_to_sleep(chip: str) -> None:
 def test_world_model_through_driver_and_fake_bus_matches_its_truth() -> None:
     """The default simulated bench: what the drivers deliver is the world's truth,
     scaled and biased by the drawn sensor errors, plus noise and rounding only."""
-    from bench.config import load_config
+    from common.config import load_config
     from drivers.mock.world import World
 
     cfg = load_config(None)

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from common.clock import VirtualClock
 from drivers.imu import ImuBusError, ImuIdentityError, ImuNotFoundError, ImuStateError
 from drivers.imu.icm42688p import Icm42688p, Icm42688pSettings
-from drivers.mock.clock import VirtualClock
 from drivers.mock.fake_i2c import FakeSMBus
 from drivers.mock.fake_i2c_script import ScriptedSMBus
 from drivers.mock.fake_icm42688 import FakeIcm42688p

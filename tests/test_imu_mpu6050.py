@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from common.clock import VirtualClock
 from drivers.imu import ImuIdentityError, ImuNotFoundError
 from drivers.imu.mpu6050 import Mpu6050, Mpu6050Settings
-from drivers.mock.clock import VirtualClock
 from drivers.mock.fake_i2c import FakeSMBus
 from drivers.mock.fake_i2c_script import ScriptedSMBus
 from drivers.mock.fake_icm42688 import FakeIcm42688p

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from drivers.mock.plate import TORQUE_OFF_DECEL, PlatePlant
+from common.plate import TORQUE_OFF_DECEL, PlatePlant
 
 
 def test_velocity_mode_ramps_at_the_limit_then_holds():

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from bench.config import ConfigError, load_config
-from bench.profiles import KINDS, RPM, check_limits, dry_run, resolve_profile
+from common.config import ConfigError, load_config
+from common.profiles import KINDS, RPM, check_limits, dry_run, resolve_profile
 
 TT = load_config().turntable  # 20 rpm, 30 rpm/s, 3 turns of cable
 

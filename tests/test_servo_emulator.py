@@ -7,9 +7,9 @@ import math
 import pytest
 from dynamixel_sdk import GroupSyncRead, PacketHandler
 
+from common.clock import VirtualClock
+from common.plate import PlatePlant
 from drivers.mock import servo_protocol as sp
-from drivers.mock.clock import VirtualClock
-from drivers.mock.plate import PlatePlant
 from drivers.mock.servo_emulator import BOOT_TIME_S, ServoBus, ServoEmulator
 from drivers.mock.servo_port import EmulatedPortHandler
 from drivers.turntable.control_table import POSITION_RAD, VELOCITY_RAD_S

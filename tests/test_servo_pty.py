@@ -12,8 +12,8 @@ import math
 import pytest
 from dynamixel_sdk import PortHandler
 
-from drivers.mock.clock import WallClock
-from drivers.mock.plate import PlatePlant
+from common.clock import WallClock
+from common.plate import PlatePlant
 from drivers.mock.servo_emulator import ServoEmulator
 from drivers.mock.servo_pty import PtyServoServer
 from drivers.turntable import NoServoError, Turntable

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.config import load_config
 from bench.devices import open_bench
 from bench.run import plan_session, run_session
+from common.config import load_config
 from estimator.replay import replay
 from recordings.reader import read_recording
 
@@ -225,7 +225,7 @@ def test_a_device_lost_mid_session_stops_safely_and_is_recorded(tmp_path):
 
 
 def test_a_chip_setting_its_driver_refuses_stops_the_run_before_it_starts(tmp_path):
-    from bench.config import DEFAULT_BENCH_TOML
+    from common.config import DEFAULT_BENCH_TOML
 
     cfg = tmp_path / "fast.toml"
     cfg.write_text(DEFAULT_BENCH_TOML.replace("odr_hz = 1000", "odr_hz = 4000", 1))
@@ -266,7 +266,7 @@ def test_dry_run_checks_the_plan_and_moves_nothing(tmp_path):
 
 
 def test_replay_of_two_sessions_up_and_down(tmp_path):
-    from bench.config import DEFAULT_BENCH_TOML
+    from common.config import DEFAULT_BENCH_TOML
 
     down = tmp_path / "down.toml"
     down.write_text(DEFAULT_BENCH_TOML.replace('axis = "up"', 'axis = "down"'))
@@ -376,7 +376,7 @@ def test_replay_refuses_a_file_twice_other_sensors_and_empty_files(tmp_path, min
     ],
 )
 def test_more_bad_bench_files_are_refused(tmp_path, edit, words):
-    from bench.config import DEFAULT_BENCH_TOML
+    from common.config import DEFAULT_BENCH_TOML
 
     (tmp_path / "afile").write_text("x")
     cfg = tmp_path / "b.toml"
@@ -394,7 +394,7 @@ def test_durations_out_of_range_or_malformed(tmp_path, dur):
 
 
 def test_a_stator_only_bench_needs_no_estimate_and_a_pole_is_fine(tmp_path):
-    from bench.config import DEFAULT_BENCH_TOML
+    from common.config import DEFAULT_BENCH_TOML
 
     stator_only = DEFAULT_BENCH_TOML.split('[[imu]]\nname = "rotor"')[0] + (
         "[session]\n" + DEFAULT_BENCH_TOML.split("[session]\n")[1]
@@ -440,7 +440,7 @@ def test_gyro_errors_through_the_whole_stack_are_consistent_with_sigma(tmp_path)
 
 
 def test_outputs_never_replace_the_inputs_even_with_force(tmp_path):
-    from bench.config import DEFAULT_BENCH_TOML
+    from common.config import DEFAULT_BENCH_TOML
 
     cfg = tmp_path / "bench.toml"
     cfg.write_text(DEFAULT_BENCH_TOML)
@@ -452,7 +452,7 @@ def test_outputs_never_replace_the_inputs_even_with_force(tmp_path):
 
 
 def test_replay_of_a_stator_only_recording_is_a_clean_refusal(tmp_path):
-    from bench.config import DEFAULT_BENCH_TOML
+    from common.config import DEFAULT_BENCH_TOML
 
     stator_only = DEFAULT_BENCH_TOML.split('[[imu]]\nname = "rotor"')[0] + (
         "[session]\n" + DEFAULT_BENCH_TOML.split("[session]\n")[1]

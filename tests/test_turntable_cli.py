@@ -154,7 +154,7 @@ def test_devices_with_the_built_in_bench() -> None:
 
 
 def test_devices_on_a_missing_port_and_bus(tmp_path) -> None:
-    from bench.config import DEFAULT_BENCH_TOML
+    from common.config import DEFAULT_BENCH_TOML
 
     text = DEFAULT_BENCH_TOML.replace('port = "sim"', 'port = "/dev/ttyNONEXISTENT"')
     text = text.replace("bus = 1", "bus = 97")

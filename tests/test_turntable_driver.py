@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import pytest
 from dynamixel_sdk import PacketHandler
 
-from drivers.mock.clock import VirtualClock
-from drivers.mock.plate import PlatePlant
+from common.clock import VirtualClock
+from common.plate import PlatePlant
 from drivers.mock.servo_emulator import ServoEmulator
 from drivers.mock.servo_port import EmulatedPortHandler, simulated_turntable_port
 from drivers.turntable import (

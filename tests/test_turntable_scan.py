@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from drivers.mock.clock import VirtualClock
-from drivers.mock.plate import PlatePlant
+from common.clock import VirtualClock
+from common.plate import PlatePlant
 from drivers.mock.servo_emulator import ServoBus, ServoEmulator
 from drivers.mock.servo_port import EmulatedPortHandler
 from drivers.turntable.errors import SCAN_BAUDS

@@ -11,7 +11,7 @@ import math
 import pytest
 from dynamixel_sdk import PacketHandler, PortHandler
 
-from drivers.mock.clock import WallClock
+from common.clock import WallClock
 from drivers.turntable import Turntable, model_name
 
 pytestmark = pytest.mark.hardware

@@ -8,10 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from bench.config import load_config
-from drivers.mock.site import earth_rate_enu, normal_gravity
+from common.config import load_config
+from common.site import earth_rate_enu, normal_gravity
+from common.specs import DPH, G0, GM_ADEV_PEAK, ICM_42688_P, gm_allan_variance
 from drivers.mock.world import World
-from drivers.specs import DPH, G0, GM_ADEV_PEAK, ICM_42688_P, gm_allan_variance
 
 
 def make_world(error_model="realistic", overrides=None, seed=1, axis="up", **base):

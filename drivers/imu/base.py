@@ -11,11 +11,11 @@ from abc import ABC, abstractmethod
 from dataclasses import fields
 from typing import Any, ClassVar
 
+from common.clock import WallClock
 from drivers.imu.block import DEG, STANDARD_GRAVITY, ImuBlock
 from drivers.imu.errors import ImuBusError, ImuIdentityError, ImuNotFoundError, ImuStateError
 from drivers.imu.identity import WHO_AM_I_REGISTER, describe_who_am_i
 from drivers.imu.transport import ABSENT_ERRNOS, RegisterBus, SMBusLike, i2cdetect_hint
-from drivers.mock.clock import WallClock
 
 
 class FifoImu(ABC):

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from drivers.mock.site import base_attitude, earth_rate_enu, normal_gravity
+from common.site import base_attitude, earth_rate_enu, normal_gravity
 
 
 class BaseMotion:

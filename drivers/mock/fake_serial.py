@@ -20,7 +20,7 @@ from contextlib import contextmanager
 import serial
 from dynamixel_sdk import PortHandler
 
-from drivers.mock.clock import VirtualClock
+from common.clock import VirtualClock
 from drivers.mock.servo_protocol import hexbytes
 
 POLL_NS = 100_000

@@ -1,7 +1,7 @@
 """The error model of one simulated IMU, drawn once per sensor from a seed.
 
 What a MEMS sensor gets wrong, with the chip's datasheet figures as defaults
-(``drivers.specs``), each overridable per IMU in the config's
+(``common.specs``), each overridable per IMU in the config's
 ``[simulation.imu.<name>]`` table:
 
 * turn-on bias, uniform within the datasheet's offset bound;
@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.mock.site import small_rotation
-from drivers.specs import DEG, DPH, G0, GM_ADEV_PEAK, ChipSpec
+from common.site import small_rotation
+from common.specs import DEG, DPH, G0, GM_ADEV_PEAK, ChipSpec
 
 #: spacing of the knots on which the slow bias processes are generated and then
 #: linearly interpolated to sample times; their spectra have no power at this scale

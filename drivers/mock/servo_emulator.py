@@ -32,7 +32,7 @@ bytes. What it models, from the e-manual:
   Moving / Moving Status, a small Present Current (XM) or Present Load (XL), input
   voltage and temperature.
 
-Motion goes through :class:`drivers.mock.plate.PlatePlant` at clock time: Goal
+Motion goes through :class:`common.plate.PlatePlant` at clock time: Goal
 Velocity (velocity mode) and Goal Position (position modes) with Profile Acceleration
 / Profile Velocity become plant commands; torque off lets the gearbox brake the plate.
 A Profile value of 0 means "unlimited" on a real servo; here it is
@@ -47,9 +47,9 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from common.clock import Clock
+from common.plate import PlatePlant
 from drivers.mock import servo_protocol as sp
-from drivers.mock.clock import Clock
-from drivers.mock.plate import PlatePlant
 from drivers.turntable.control_table import (
     ACCELERATION_RAD_S2,
     BAUD_CODES,

@@ -25,8 +25,8 @@ import termios
 import serial
 from dynamixel_sdk import PortHandler
 
-from drivers.mock.clock import Clock, VirtualClock
-from drivers.mock.plate import PlatePlant
+from common.clock import Clock, VirtualClock
+from common.plate import PlatePlant
 from drivers.mock.servo_emulator import ServoBus, ServoEmulator, as_bus
 
 #: virtual time that one empty read of the input buffer takes

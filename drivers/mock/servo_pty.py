@@ -20,7 +20,7 @@ import termios
 import threading
 import tty
 
-from drivers.mock.clock import Clock, WallClock
+from common.clock import Clock, WallClock
 from drivers.mock.servo_emulator import ServoBus, ServoEmulator, as_bus
 
 #: termios speed constant -> bits per second

@@ -15,10 +15,10 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from bench.config import BenchConfig
-from bench.profiles import Profile
+from common.config import BenchConfig
+from common.profiles import Profile
+from common.specs import DEG, G0
 from drivers.mock.world import World
-from drivers.specs import DEG, G0
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
 
 COUNTS_PER_TURN = 4096

@@ -3,7 +3,7 @@
 One :class:`World` per simulated bench: the site, the base's motion, the turntable
 plant and one :class:`SimulatedImu` per configured sensor. Fake chips ask a
 ``SimulatedImu`` what its sensing element outputs at their sample instants; the
-servo emulator drives and reads the :class:`~drivers.mock.plate.PlatePlant`. Every
+servo emulator drives and reads the :class:`~common.plate.PlatePlant`. Every
 reading also leaves its truth behind (``pop_truth``), so a recording of a simulated
 session can carry what really happened.
 
@@ -23,13 +23,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.config import BenchConfig, ImuConfig
+from common.clock import Clock, VirtualClock
+from common.config import BenchConfig, ImuConfig
+from common.plate import PlatePlant
+from common.specs import CHIP_SPECS
 from drivers.mock.base_motion import BaseMotion
-from drivers.mock.clock import Clock, VirtualClock
 from drivers.mock.imu_source import ImuReading
-from drivers.mock.plate import PlatePlant
 from drivers.mock.sensor_errors import BiasProcess, ErrorParams, draw_errors
-from drivers.specs import CHIP_SPECS
 
 
 @dataclass(frozen=True)

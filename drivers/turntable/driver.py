@@ -46,7 +46,7 @@ from dynamixel_sdk import (
     PortHandler,
 )
 
-from drivers.mock.clock import Clock, WallClock
+from common.clock import Clock, WallClock
 from drivers.turntable.control_table import (
     ACCELERATION_RAD_S2,
     EXTENDED_POSITION_LIMIT,

@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.config import load_config
-from bench.profiles import resolve_profile
+from common.config import load_config
+from common.profiles import resolve_profile
+from common.specs import DPH, G0
 from drivers.mock.streams import simulate_blocks
 from drivers.mock.world import World
-from drivers.specs import DPH, G0
 from estimator.filter import BiasEstimator
 from estimator.replay import replay
 from estimator.report import result_from

@@ -3,7 +3,7 @@
 A profile is a sequence of segments; each segment expands to a timeline of servo
 commands (velocity-mode rates or position-mode moves). A profile can be listed,
 dry-run and checked without hardware: :func:`dry_run` plays the timeline through
-the same profile-generator model the simulator uses (``drivers.mock.plate``) and
+the same profile-generator model the simulator uses (``common.plate``) and
 reports the largest rate, acceleration and net turns, which :func:`check_limits`
 compares with the bench's limits before anything moves.
 
@@ -42,8 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from bench.config import ConfigError, TurntableConfig
-from drivers.mock.plate import PlatePlant
+from common.config import ConfigError, TurntableConfig
+from common.plate import PlatePlant
 
 RPM = 2 * math.pi / 60  # rad/s per rpm
 

@@ -21,8 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.specs import CHIP_SPECS
-from drivers.turntable.control_table import BAUD_CODES, CONTROL_TABLES
+from common.specs import CHIP_SPECS
 
 DEFAULT_BENCH_TOML = """\
 # modbench: the built-in simulated bench (print it with `bench config default`).
@@ -86,13 +85,40 @@ seed = 1
 error_model = "realistic"    # realistic | noise-only | ideal
 """
 
+#: the [tilt] table of the built-in two-axis bench (`bench config default --two-axis`)
+TILT_TOML = """\
+[tilt]
+servo_id = 2                 # the tilt servo, on the same bus (same U2D2) as the turntable
+model = "XM430-W350"
+max_rate_rpm = 5.0           # tilt moves may not ask for more
+max_accel_rpm_s = 20.0
+range_deg = [-185.0, 185.0]  # allowed tilt readings (servo angle, degrees); or continuous = true
+continuous = false           # a slip ring on the tilt axis: no range, only cable_wrap_turns
+cable_wrap_turns = 1.0       # with continuous = true: net turns either way from the start
+level_deg = 0.0              # the tilt reading at which the spin axis is [base] axis
+"""
+
+
+def default_bench_toml(two_axis: bool = False) -> str:
+    """The built-in simulated bench's file; ``two_axis`` adds the tilt servo."""
+    if not two_axis:
+        return DEFAULT_BENCH_TOML
+    text = DEFAULT_BENCH_TOML.replace(
+        "# modbench: the built-in simulated bench (print it with `bench config default`).",
+        "# modbench: the built-in simulated two-axis bench (`bench config default --two-axis`).",
+    ).replace('profile = "carousel"', 'profile = "two-axis"')
+    head, sep, rest = text.partition("[[imu]]")
+    return head + TILT_TOML + "\n" + sep + rest
+
+
 ROLES = ("stator", "rotor")
 AXES = ("up", "down", "north", "south", "east", "west")
 BASE_MOTIONS = ("still", "vibrating", "tilting")
 ERROR_MODELS = ("realistic", "noise-only", "ideal")
-# what the turntable driver has control tables and baud codes for
-TURNTABLE_MODELS = tuple(CONTROL_TABLES)
-BAUDS = tuple(sorted(BAUD_CODES))
+# what the turntable driver has control tables and baud codes for (the driver's own
+# tables must agree: tests/test_config.py checks them against drivers.turntable)
+TURNTABLE_MODELS = ("XM430-W350", "XM430-W210", "XL430-W250")
+BAUDS = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)
 MOUNT_NAMES = ("identity", "diagonal-111", "upside-down")
 ACCEL_RANGES_G = (2, 4, 8, 16)
 GYRO_RANGES_DPS = (15.625, 31.25, 62.5, 125, 250, 500, 1000, 2000)
@@ -173,6 +199,47 @@ class TurntableConfig:
 
 
 @dataclass(frozen=True)
+class TiltConfig:
+    """The optional second axis: a servo on the turntable's bus that tilts the spin axis.
+
+    The tilt turns the spin axis about ``y_B``; ``tilt_angle(reading)`` is the angle
+    ``phi`` of the frames (0 where the spin axis is ``[base] axis``). Port, baud and
+    watchdog are the turntable's (one bus).
+    """
+
+    servo_id: int
+    model: str
+    max_rate_rpm: float
+    max_accel_rpm_s: float
+    range_deg: tuple[float, float]
+    continuous: bool
+    cable_wrap_turns: float
+    level_deg: float
+
+    @property
+    def max_rate(self) -> float:
+        """rad/s"""
+        return self.max_rate_rpm * 2 * math.pi / 60
+
+    @property
+    def max_accel(self) -> float:
+        """rad/s^2"""
+        return self.max_accel_rpm_s * 2 * math.pi / 60
+
+    @property
+    def level(self) -> float:
+        """The servo angle (rad) at which the spin axis is ``[base] axis``."""
+        return math.radians(self.level_deg)
+
+    def allows(self, reading_rad: float, start_rad: float = 0.0) -> bool:
+        """Whether a tilt servo angle is inside the range (or the cable wrap)."""
+        if self.continuous:
+            return abs(reading_rad - start_rad) <= self.cable_wrap_turns * 2 * math.pi + 1e-9
+        lo, hi = (math.radians(x) for x in self.range_deg)
+        return lo - 1e-9 <= reading_rad <= hi + 1e-9
+
+
+@dataclass(frozen=True)
 class ImuConfig:
     name: str
     role: str
@@ -213,6 +280,7 @@ class BenchConfig:
     imus: tuple[ImuConfig, ...]
     session: SessionConfig
     simulation: SimulationConfig
+    tilt: TiltConfig | None = None  # a two-axis bench
     raw: Mapping[str, Any] = field(default_factory=dict, repr=False)  # the parsed TOML
 
     def imu(self, role_or_name: str) -> ImuConfig:
@@ -379,7 +447,7 @@ def _mount(c: _Checker, default: str) -> tuple[tuple[float, float, float], ...]:
 def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
     """Validate a parsed TOML document; raise ConfigError naming source and key."""
     top = _Checker(source, doc, "")
-    for k in ("site", "base", "turntable", "imu", "session", "simulation"):
+    for k in ("site", "base", "turntable", "tilt", "imu", "session", "simulation"):
         top.used.add(k)
     top.done()
 
@@ -417,6 +485,35 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         watchdog_ms=c.number("watchdog_ms", 500, lo=0, hi=2540, integer=True),
     )
     c.done()
+
+    tilt = None
+    if "tilt" in doc:
+        c = _Checker(source, _table(source, doc, "tilt"), "tilt")
+        tilt = TiltConfig(
+            servo_id=c.number("servo_id", 2, lo=0, hi=252, integer=True),
+            model=c.string("model", "XM430-W350", allowed=TURNTABLE_MODELS),
+            max_rate_rpm=c.number("max_rate_rpm", 5.0, lo=0.1, hi=60),
+            max_accel_rpm_s=c.number("max_accel_rpm_s", 20.0, lo=0.1, hi=600),
+            range_deg=c.vector("range_deg", [-185.0, 185.0], 2, limit=3600.0),  # type: ignore[arg-type]
+            continuous=c.boolean("continuous", False),
+            cable_wrap_turns=c.number("cable_wrap_turns", 1.0, lo=0.25, hi=1000),
+            level_deg=c.number("level_deg", 0.0, lo=-360, hi=360),
+        )
+        if tilt.range_deg[0] >= tilt.range_deg[1]:
+            raise c.fail("range_deg", f"{list(tilt.range_deg)}: expected [low, high], low < high")
+        if not tilt.continuous and not tilt.range_deg[0] <= tilt.level_deg <= tilt.range_deg[1]:
+            raise c.fail(
+                "level_deg",
+                f"{tilt.level_deg:g} is outside range_deg {list(tilt.range_deg)}: the level "
+                "position must be reachable",
+            )
+        if tilt.servo_id == turntable.servo_id:
+            raise c.fail(
+                "servo_id",
+                f"{tilt.servo_id} is the turntable's servo_id too; the two servos share one "
+                "bus and need different ids (set them with Dynamixel Wizard)",
+            )
+        c.done()
 
     imus_raw = doc.get("imu", None)
     if not isinstance(imus_raw, list) or not imus_raw:
@@ -502,14 +599,17 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         imus=tuple(imus),
         session=session,
         simulation=simulation,
+        tilt=tilt,
         raw=dict(doc),
     )
 
 
-def load_config(path: str | Path | None = None) -> BenchConfig:
-    """Read and validate a bench file; ``None`` gives the built-in simulated bench."""
+def load_config(path: str | Path | None = None, *, two_axis: bool = False) -> BenchConfig:
+    """Read and validate a bench file; ``None`` gives the built-in simulated bench
+    (``two_axis``: the built-in two-axis one)."""
     if path is None:
-        return parse_config(tomllib.loads(DEFAULT_BENCH_TOML), "<built-in default bench>")
+        name = "<built-in two-axis bench>" if two_axis else "<built-in default bench>"
+        return parse_config(tomllib.loads(default_bench_toml(two_axis)), name)
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.config import load_config
 from bench.run import plan_session, run_session
+from common.config import load_config
 from recordings.reader import read_recording
 
 

@@ -15,9 +15,9 @@ import time
 
 from dynamixel_sdk import PortHandler
 
+from common.clock import VirtualClock, WallClock
+from common.plate import PlatePlant
 from drivers.mock import servo_protocol as sp
-from drivers.mock.clock import VirtualClock, WallClock
-from drivers.mock.plate import PlatePlant
 from drivers.mock.servo_emulator import ServoEmulator
 from drivers.mock.servo_port import simulated_turntable_port
 from drivers.mock.servo_pty import PtyServoServer

@@ -1,28 +1,15 @@
-"""`make bench`: speed figures, measured and printed (never asserted).
-
-Each section is a module with a ``main()``; a section whose module is not there yet
-says so and the others still run.
-"""
+"""The world model's speed: simulated minutes per wall second."""
 
 from __future__ import annotations
 
-import importlib
 import time
 
 import numpy as np
 
-SECTIONS = [
-    ("world model", "bench.perf", "world_main"),
-    ("IMU drivers", "bench.perf_imu", "main"),
-    ("turntable driver", "bench.perf_turntable", "main"),
-    ("sessions", "bench.perf_session", "main"),
-    ("estimator", "bench.perf_estimator", "main"),
-]
 
-
-def world_main() -> None:
+def main() -> None:
     """Wall time to generate 10 simulated minutes of two IMUs at 1 kHz, plate at 100 Hz."""
-    from bench.config import load_config
+    from common.config import load_config
     from drivers.mock.world import World
 
     world = World(load_config())
@@ -41,18 +28,3 @@ def world_main() -> None:
     print(f"  {minutes} simulated minutes, 2 IMUs at 1 kHz in {drain_s * 1e3:.0f} ms blocks,")
     print(f"  plate at 100 Hz: {wall:.2f} s wall, {sim / wall:,.0f}x real time")
     print(f"  ({2 * sim * 1000 / wall:,.0f} samples/s with truth)")
-
-
-def main() -> None:
-    for title, module, func in SECTIONS:
-        print(f"== {title}")
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as e:
-            print(f"  not built yet ({e.name} missing)")
-            continue
-        getattr(mod, func)()
-
-
-if __name__ == "__main__":
-    main()

@@ -8,7 +8,7 @@ Prints, for each chip and drain interval at 1 kHz:
 - how busy the 400 kHz wire is at that ODR, and the most samples/s the wire could
   carry with drains of that size (the physical limit, host latency not included).
 
-No asserts: these are figures to read (``make bench`` / ``python -m bench.perf_imu``).
+No asserts: these are figures to read (``make bench`` / ``python -m perf.imu``).
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+from common.clock import VirtualClock
 from drivers.imu import CHIPS, open_imu
-from drivers.mock.clock import VirtualClock
 from drivers.mock.fake_i2c import FakeSMBus
 from drivers.mock.fake_icm42688 import FakeIcm42688p
 from drivers.mock.fake_mpu6050 import FakeMpu6050
