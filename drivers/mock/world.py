@@ -19,6 +19,7 @@ then errors: ``(I + S) (true) + bias(t) + noise``, with ``M`` the *true* mount
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,7 +77,9 @@ class SimulatedImu:
         self.rotor = cfg.role == "rotor"
         self._noise_rng = np.random.default_rng(rng.integers(2**63))
         self._bias = BiasProcess(
-            params, np.random.default_rng(rng.integers(2**63)), t0_s=world.t_start_s
+            params,
+            np.random.default_rng(rng.integers(2**63)),
+            t0_s=world.t_start_s - world.elapsed_s,
         )
         self.keep_truth = True
         self._truth: list[ImuTruth] = []
@@ -84,7 +87,7 @@ class SimulatedImu:
     # -- truth ----------------------------------------------------------------------
     def temperature(self, t: np.ndarray) -> np.ndarray:
         p = self.params
-        since_on = t - self.world.t_start_s + p.powered_before_s
+        since_on = t - self.world.t_start_s + self.world.elapsed_s + p.powered_before_s
         return p.ambient_c + p.warmup_delta_c * (1 - np.exp(-since_on / p.warmup_tau_s))
 
     def biases(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -153,9 +156,17 @@ class SimulatedImu:
 class World:
     """A whole simulated bench, seeded and deterministic."""
 
-    def __init__(self, config: BenchConfig, clock: Clock | None = None) -> None:
+    def __init__(
+        self, config: BenchConfig, clock: Clock | None = None, *, elapsed_s: float = 0.0
+    ) -> None:
+        """``elapsed_s``: sensor time since an earlier session of the same seed began
+        (that session's length plus the pause): the biases go on along the same path
+        and the chips stay warm, as real sensors do between sessions."""
+        if not math.isfinite(elapsed_s) or elapsed_s < 0:
+            raise ValueError(f"elapsed_s must be a finite time >= 0, not {elapsed_s!r}")
         self.config = config
         self.clock = clock if clock is not None else VirtualClock()
+        self.elapsed_s = float(elapsed_s)
         self.t_start_s = self.clock.now_ns() * 1e-9  # world time zero: the session's start
         seq = np.random.SeedSequence(config.simulation.seed)
         base_seed, plate_seed, *imu_seeds = seq.spawn(2 + len(config.imus))
@@ -176,6 +187,13 @@ class World:
         level = config.simulation.error_model
         ripple = 0.005 if level == "realistic" else 0.0
         self.plate = PlatePlant(ripple_fraction=ripple, t0_s=self.t_start_s)
+        #: the tilt servo's plant on a two-axis bench (its angle: the servo's own angle,
+        #: starting at the level position)
+        self.tilt = (
+            PlatePlant(angle0=config.tilt.level, ripple_fraction=ripple, t0_s=self.t_start_s)
+            if config.tilt is not None
+            else None
+        )
         self.imus: dict[str, SimulatedImu] = {}
         for cfg, s in zip(config.imus, imu_seeds, strict=True):
             rng = np.random.default_rng(s)
