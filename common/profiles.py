@@ -90,6 +90,7 @@ class Command:
     angle: float = 0.0  # rad goal (position)
     accel: float = 0.0  # rad/s^2
     segment: int = 0
+    axis: str = "spin"  # "spin" (the turntable) | "tilt" (the tilt servo)
 
 
 @dataclass(frozen=True)
