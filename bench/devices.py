@@ -148,8 +148,14 @@ def imu_settings(cfg: BenchConfig) -> dict[str, Any]:
     return out
 
 
-def open_bench(cfg: BenchConfig, *, sim: bool, realtime: bool = False) -> BenchDevices:
-    """Build the devices of ``cfg`` (simulated when ``sim`` or the port is "sim")."""
+def open_bench(
+    cfg: BenchConfig, *, sim: bool, realtime: bool = False, elapsed_s: float = 0.0
+) -> BenchDevices:
+    """Build the devices of ``cfg`` (simulated when ``sim`` or the port is "sim").
+
+    ``elapsed_s`` (simulation only): sensor time since an earlier session of the same
+    seed began, so the simulated sensors go on drifting through a pause (``World``).
+    """
     settings = imu_settings(cfg)
     tt = cfg.turntable
     if sim or tt.simulated:
@@ -160,7 +166,7 @@ def open_bench(cfg: BenchConfig, *, sim: bool, realtime: bool = False) -> BenchD
         from drivers.mock.world import World
 
         clock: Clock = WallClock() if realtime else VirtualClock()
-        world = World(cfg, clock)
+        world = World(cfg, clock, elapsed_s=elapsed_s)
         fakes = {"ICM-42688-P": FakeIcm42688p, "MPU-6050": FakeMpu6050}
         buses: dict[int, Any] = {}
         for imu in cfg.imus:

@@ -60,6 +60,12 @@ class RunPlan:
     realtime: bool
     force: bool
     dry_run: DryRun
+    #: simulation: sensor time since an earlier session of this seed began (its
+    #: length plus the pause), so the sensors go on drifting; 0 for a fresh world
+    elapsed_s: float = 0.0
+    #: the pause since the previous session ended, when known (a simulated bench
+    #: turned over by `bench calibrate`); recorded for replay's gap between sessions
+    pause_s: float | None = None
 
 
 def plan_session(
@@ -74,11 +80,13 @@ def plan_session(
     force: bool,
     estimate: bool = True,
     create_folder: bool = True,
+    elapsed_s: float = 0.0,
+    pause_s: float | None = None,
 ) -> RunPlan:
     """Resolve and check everything; raises ConfigError/RecordingError, moves nothing.
 
     ``create_folder=False`` (a dry run) checks the output folder could be made
-    without making it.
+    without making it. ``elapsed_s`` and ``pause_s``: see :class:`RunPlan`.
     """
     if seed is not None:
         # the recorded config must be the one that ran: the seed goes into it too
@@ -105,7 +113,18 @@ def plan_session(
                 cfg, prof, dur, Path(out), sim or cfg.turntable.simulated, realtime, force, dry
             )
     path = check_output_path(out, force)
-    return RunPlan(cfg, prof, dur, path, sim or cfg.turntable.simulated, realtime, force, dry)
+    return RunPlan(
+        cfg,
+        prof,
+        dur,
+        path,
+        sim or cfg.turntable.simulated,
+        realtime,
+        force,
+        dry,
+        elapsed_s=float(elapsed_s),
+        pause_s=pause_s,
+    )
 
 
 def _output_folder(folder: Path, source: str, create: bool) -> None:
@@ -170,7 +189,10 @@ def _metadata(plan: RunPlan, clock_kind: str, world: Any) -> dict[str, dict[str,
             for imu in cfg.imus
         },
     }
+    if plan.pause_s is not None:
+        meta["session"]["pause_before_s"] = plan.pause_s
     if world is not None:
+        meta["session"]["world_elapsed_s"] = world.elapsed_s
         from drivers.mock.world import describe_truth_constants
 
         meta["truth"] = describe_truth_constants(world)
@@ -192,7 +214,9 @@ def run_session(
     way to inject faults); by default they are built from the plan.
     """
     if devices is None:
-        devices = open_bench(plan.cfg, sim=plan.sim, realtime=plan.realtime)
+        devices = open_bench(
+            plan.cfg, sim=plan.sim, realtime=plan.realtime, elapsed_s=plan.elapsed_s
+        )
     recorder = SessionRecorder(plan.out, force=plan.force)
     try:
         clock_kind = (

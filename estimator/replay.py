@@ -39,7 +39,14 @@ def _open(p: Path) -> tuple[Recording, BenchConfig, Iterator[object], list[objec
 
 
 def _gap_s(prev: Recording, nxt: Recording) -> tuple[float, str]:
-    """Time between two sessions from their wall-clock starts, or the default."""
+    """Time between two sessions: recorded (a simulated pause), from their wall-clock
+    starts, or the default."""
+    try:  # `bench calibrate` turning a simulated bench over records its pause
+        pause = float(json.loads(nxt.metadata["session"]["pause_before_s"]))
+        if 0 <= pause < 1e9:
+            return pause, "recorded"
+    except (KeyError, ValueError, TypeError):
+        pass
     try:
         a = int(prev.metadata["session"]["wall_time_ns"])
         b = int(nxt.metadata["session"]["wall_time_ns"])
