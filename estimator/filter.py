@@ -16,6 +16,7 @@ import numpy as np
 from common.config import BenchConfig
 from estimator.kalman import ExtendedKalmanFilter, numerical_jacobian
 from estimator.models import ENCODER_SIGMA, AccelModel, GyroModel
+from estimator.two_axis import TwoAxisAccelModel, TwoAxisGyroModel
 from estimator.windows import Window, WindowBuilder
 
 DEFAULT_WINDOW_S = 1.0
@@ -41,6 +42,18 @@ class FilterTrack:
     t_ns: list[int] = field(default_factory=list)
     x: list[np.ndarray] = field(default_factory=list)
     sigma: list[np.ndarray] = field(default_factory=list)
+
+
+def models_for(cfg: BenchConfig, base: str, single: bool) -> tuple[AccelModel, GyroModel]:
+    """The accelerometer and gyro models of a bench: one axis, or two with [tilt]."""
+    if cfg.tilt is not None:
+        return TwoAxisAccelModel(cfg, base, single), TwoAxisGyroModel(cfg, base, single)
+    return AccelModel(cfg, base, single), GyroModel(cfg, base, single)
+
+
+def window_builder(cfg: BenchConfig, window_s: float, sensors: set[str]) -> WindowBuilder:
+    level = cfg.tilt.level if cfg.tilt is not None else None
+    return WindowBuilder(window_s, {cfg.rotor.name}, sensors, tilt_level=level)
 
 
 def base_model_for(cfg: BenchConfig) -> str:
@@ -70,14 +83,13 @@ class BiasEstimator:
         self.model_name = "single-sensor" if single else "two-sensor"
         self.base = base
         self.window_s = window_s
-        self.accel = AccelModel(cfg, base, single)
-        self.gyro = GyroModel(cfg, base, single)
+        self.accel, self.gyro = models_for(cfg, base, single)
         xa, Pa = self.accel.prior()
         xg, Pg = self.gyro.prior()
         self.prior = {"accel": (xa.copy(), Pa.copy()), "gyro": (xg.copy(), Pg.copy())}
         self.kf = {"accel": ExtendedKalmanFilter(xa, Pa), "gyro": ExtendedKalmanFilter(xg, Pg)}
         names = {imu.name for _, imu in self.accel.sensors()}
-        self.builder = WindowBuilder(window_s, {cfg.rotor.name}, names)
+        self.builder = window_builder(cfg, window_s, names)
         self.on_estimate = on_estimate
         self.windows = 0
         self.last_t_ns: int | None = None
@@ -189,6 +201,12 @@ class BiasEstimator:
                 (i.name, i.role, i.chip, i.bus, i.address, i.mount, i.lever_arm_m) for i in c.imus
             )
 
+        if (self.cfg.tilt is None) != (cfg.tilt is None):
+            raise ValueError(
+                f"{cfg.source}: {'a two-axis' if cfg.tilt else 'a one-axis'} bench after "
+                f"{'a two-axis' if self.cfg.tilt else 'a one-axis'} one: a multi-session "
+                "estimate needs the same bench kind in every session"
+            )
         if sensors(self.cfg) != sensors(cfg):
             raise ValueError(
                 f"{cfg.source}: its [[imu]] tables differ from {self.cfg.source}'s: a "
@@ -207,11 +225,9 @@ class BiasEstimator:
 
     def _use_session(self, cfg: BenchConfig) -> None:
         single = self.model_name == "single-sensor"
-        accel, gyro = AccelModel(cfg, self.base, single), GyroModel(cfg, self.base, single)
+        accel, gyro = models_for(cfg, self.base, single)
         self.cfg, self.accel, self.gyro = cfg, accel, gyro
-        self.builder = WindowBuilder(
-            self.window_s, {cfg.rotor.name}, {imu.name for _, imu in accel.sensors()}
-        )
+        self.builder = window_builder(cfg, self.window_s, {imu.name for _, imu in accel.sensors()})
 
     def _switch_session(self, cfg: BenchConfig, gap_s: float) -> None:
         for k, kf in self.kf.items():  # the biases drift while the bench is re-set
@@ -255,6 +271,8 @@ class BiasEstimator:
         # accelerometers
         kf = self.kf["accel"]
         kf.predict(self.accel.process_noise(dt), self.accel.transition(dt))
+        for name in getattr(self.accel, "renewed", lambda _w: ())(win):
+            self._restart_state(kf, "accel", name)
         rows = self.accel.rows(win)
         if rows:
             z, zhat_lin, H, R = self._linearized("accel", rows, kf.x.size)
@@ -267,12 +285,8 @@ class BiasEstimator:
         if rows:
             if rw is None or not win.contiguous.get(rotor, False):
                 # a gap: the boundary error of the previous window is not this one's
-                ie = self.gyro.L["e"]
-                kf.x[ie] = 0.0
-                kf.P[ie, :] = 0.0
-                kf.P[:, ie] = 0.0
-                kf.P[ie, ie] = ENCODER_SIGMA**2
-            self._update_with_new_boundary(kf, rows)
+                self._restart_state(kf, "gyro", "e")
+            self._update_with_new_boundary(kf, rows, self._renewed_boundaries(win))
         self.windows += 1
         self.last_t_ns = win.t1_ns
         if self.on_estimate and live:
@@ -281,6 +295,27 @@ class BiasEstimator:
                 self.on_estimate(
                     kind, win.t1_ns, self.state_names(kind), f.x.copy(), np.sqrt(np.diag(f.P))
                 )
+
+    def _restart_state(self, kf: ExtendedKalmanFilter, kind: str, name: str) -> None:
+        """A state starts afresh: its prior value and sigma, correlated with nothing."""
+        sl = self._models[kind].L[name]
+        x0, P0 = self.prior[kind]
+        kf.x[sl] = x0[sl]
+        kf.P[sl, :] = 0.0
+        kf.P[:, sl] = 0.0
+        kf.P[sl, sl] = P0[sl, sl]
+
+    def _boundaries(self) -> tuple[tuple[str, ...], tuple[float, ...]]:
+        """The gyro model's boundary states and the sigma of a new value of each."""
+        g = self.gyro
+        names = getattr(g, "BOUNDARIES", ("e",))
+        sigmas = g.boundary_sigmas() if hasattr(g, "boundary_sigmas") else (ENCODER_SIGMA,)
+        return names, sigmas
+
+    def _renewed_boundaries(self, win: Window) -> tuple[bool, ...]:
+        if hasattr(self.gyro, "renewed"):
+            return self.gyro.renewed(win)
+        return (True,)
 
     def _basis(self, kind: str, r: str, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Value and Jacobian terms of one sensor's model at the linearisation point.
@@ -295,14 +330,16 @@ class BiasEstimator:
         model = self.accel if kind == "accel" else self.gyro
         x_lin = self._lin[kind]
         sd = np.sqrt(np.diag(self.prior[kind][1]))
-        if kind == "gyro":  # augmented with the far boundary's encoder error
-            ie = model.L["e"].start
-            x_lin = np.concatenate([x_lin, [0.0]])
-            x_lin[ie] = 0.0  # the boundary errors are linear: linearise them at zero
-            sd = np.concatenate([sd, [ENCODER_SIGMA]])
+        if kind == "gyro":  # augmented with the far boundaries' encoder errors
+            names, sigmas = self._boundaries()
+            nb = len(names)
+            x_lin = np.concatenate([x_lin, np.zeros(nb)])
+            for name in names:  # the boundary errors: linearise them at zero
+                x_lin[model.L[name]] = 0.0
+            sd = np.concatenate([sd, sigmas])
 
             def p(x, w):
-                return model.predict_sensor(x[:-1], r, w, x[-1])
+                return model.predict_sensor(x[:-nb], r, w, *x[-nb:])
         else:
 
             def p(x, w):
@@ -333,23 +370,31 @@ class BiasEstimator:
             vs.append(var)
         return (np.concatenate(zs), np.concatenate(hs), np.vstack(Hs), np.diag(np.repeat(vs, 3)))
 
-    def _update_with_new_boundary(self, kf: ExtendedKalmanFilter, rows) -> None:
+    def _update_with_new_boundary(
+        self, kf: ExtendedKalmanFilter, rows, renewed: tuple[bool, ...]
+    ) -> None:
         n = kf.x.size
-        ie = self.gyro.L["e"].start
-        # augment: x' = [x, e_new]
-        xa = np.concatenate([kf.x, [0.0]])
-        Pa = np.zeros((n + 1, n + 1))
+        names, sigmas = self._boundaries()
+        nb = len(names)
+        idx = [self.gyro.L[name].start for name in names]
+        # augment: x' = [x, new values at the far boundary]
+        xa = np.concatenate([kf.x, np.zeros(nb)])
+        Pa = np.zeros((n + nb, n + nb))
         Pa[:n, :n] = kf.P
-        Pa[n, n] = ENCODER_SIGMA**2
+        Pa[n:, n:] = np.diag(np.square(sigmas))
         aug = ExtendedKalmanFilter(xa, Pa)
-        z, zhat_lin, H, R = self._linearized("gyro", rows, n + 1)
-        x_lin = np.concatenate([self._lin["gyro"], [0.0]])
-        x_lin[ie] = 0.0
+        z, zhat_lin, H, R = self._linearized("gyro", rows, n + nb)
+        x_lin = np.concatenate([self._lin["gyro"], np.zeros(nb)])
+        x_lin[idx] = 0.0
         zhat = zhat_lin + H @ (aug.x - x_lin)
         self.nis["gyro"].append(aug.update(z, zhat, H, R))
-        # the far boundary becomes the near one of the next window; forget the old one
-        keep = [i for i in range(n + 1) if i != ie]
-        order = keep[:ie] + [n] + keep[ie:-1]
+        # a renewed far boundary becomes the near one of the next window (the old one is
+        # forgotten); one that was not renewed is the old one still: drop the new copy,
+        # which no measurement touched
+        order = list(range(n))
+        for k, i in enumerate(idx):
+            if renewed[k]:
+                order[i] = n + k
         kf.x = aug.x[order]
         kf.P = aug.P[np.ix_(order, order)]
 

@@ -43,8 +43,12 @@ class SensorWindow:
     rate2_mean: float  # mean theta_dot^2, (rad/s)^2
     accel_mean_plate: float  # mean theta_ddot, rad/s^2
     dtheta: float  # plate angle change over the gyro span, rad
-    # mean of Rz(theta)^T over the samples' intervals for the gyro (same as above,
-    # to within the half-sample edges)
+    # two-axis benches only (``estimator.two_axis`` says what each entry is): the
+    # accelerometer and gyro regressors of the sensor's model over the same samples,
+    # and whether the tilt servo moved during the window
+    accel_reg: np.ndarray | None = None
+    gyro_reg: np.ndarray | None = None
+    tilt_moved: bool = False
 
 
 @dataclass(frozen=True)
@@ -56,12 +60,18 @@ class Window:
     contiguous: dict[str, bool]  # this sensor's span starts where its previous ended
 
 
+#: a plate turning slower than this (rad/s) keeps the direction it last moved in
+DIRECTION_RATE = 0.02
+
+
 class PlateTrack:
     """The encoder's plate angle, with smoothed rate, interpolated to any times."""
 
     def __init__(self) -> None:
         self.t = np.zeros(0, dtype=np.int64)
         self.angle = np.zeros(0)
+        #: direction of the last motion before the reads kept (0: never moved yet)
+        self._dir_before = 0.0
 
     def extend(self, b: TurntableSamples) -> None:
         self.t = np.concatenate([self.t, b.t_ns])
@@ -83,9 +93,22 @@ class PlateTrack:
             r = np.where(dt > 0, (a[hi] - a[lo]) / dt, 0.0)
         return r
 
+    def direction_at_reads(self, rate: np.ndarray | None = None) -> np.ndarray:
+        """The direction (+1/-1) the plate last moved in, at each read (0 before any).
+
+        The load of a geared turntable rests against one side of its backlash: the
+        side of its last motion, until the horn moves the other way.
+        """
+        r = self.rate_at_reads() if rate is None else rate
+        d = np.where(np.abs(r) > DIRECTION_RATE, np.sign(r), 0.0)
+        idx = np.where(d != 0, np.arange(d.size), -1)
+        np.maximum.accumulate(idx, out=idx)
+        return np.where(idx >= 0, d[np.maximum(idx, 0)], self._dir_before)
+
     def forget_before(self, t_ns: int) -> None:
         keep = np.searchsorted(self.t, t_ns) - 2 * RATE_HALF_SPAN - 2
         if keep > 0:
+            self._dir_before = float(self.direction_at_reads()[keep - 1])
             self.t, self.angle = self.t[keep:], self.angle[keep:]
 
 
@@ -96,10 +119,19 @@ class WindowBuilder:
     A window is emitted once every sensor's samples and the encoder reach past it.
     """
 
-    def __init__(self, window_s: float, plate_sensors: set[str], all_sensors: set[str]) -> None:
+    def __init__(
+        self,
+        window_s: float,
+        plate_sensors: set[str],
+        all_sensors: set[str],
+        tilt_level: float | None = None,
+    ) -> None:
+        """``tilt_level`` (rad): a two-axis bench, whose tilt servo reads this at the
+        level position; every sensor then rides the tilt (the rotor on the plate too)."""
         self.window_ns = int(round(window_s * 1e9))
         self.plate_sensors = set(plate_sensors)
         self.sensors = set(all_sensors)
+        self.tilt_level = tilt_level
         self.t0: int | None = None
         self.next_index = 0
         self._pending: dict[str, list[ImuSamples]] = {s: [] for s in self.sensors}
@@ -137,6 +169,10 @@ class WindowBuilder:
                 return None
             # the encoder must reach beyond the window for interpolation and rate
             ends.append(self.plate.last_t - int(0.06e9))
+        if self.tilt_level is not None:
+            if self.tilt.last_t is None:
+                return None
+            ends.append(self.tilt.last_t - int(0.06e9))
         return min(ends)
 
     def _emit(self, final: bool) -> list[Window]:
@@ -155,6 +191,8 @@ class WindowBuilder:
             cut_at = max(last)
             if self.plate_sensors and self.plate.last_t is not None:
                 cut_at = min(cut_at, self.plate.last_t - int(0.06e9))
+            if self.tilt_level is not None and self.tilt.last_t is not None:
+                cut_at = min(cut_at, self.tilt.last_t - int(0.06e9))
             ready = cut_at + self.window_ns - 1
         n_ready = (ready - self.t0) // self.window_ns
         out: list[Window] = []
@@ -178,6 +216,7 @@ class WindowBuilder:
         out = self._windows(data, self.next_index, n_ready, t_end)
         self.next_index = n_ready
         self.plate.forget_before(t_end)
+        self.tilt.forget_before(t_end)
         return out
 
     def _windows(
@@ -188,6 +227,12 @@ class WindowBuilder:
         per_sensor: dict[str, dict[int, SensorWindow]] = {}
         contig: dict[str, dict[int, bool]] = {}
         rate_reads = self.plate.rate_at_reads() if self.plate.t.size else None
+        two_axis = self.tilt_level is not None and self.tilt.t.size > 0
+        if two_axis:
+            dir_reads = (
+                self.plate.direction_at_reads(rate_reads) if rate_reads is not None else None
+            )
+            tilt_rate_reads = self.tilt.rate_at_reads()
         for s, b in data.items():
             per_sensor[s], contig[s] = {}, {}
             if b is None or b.n == 0:
@@ -224,6 +269,21 @@ class WindowBuilder:
                 c_sum = counts[nz].astype(float)
                 s_sum = r2_sum = np.zeros(nz.size)
                 th_lo = th_hi = w_lo = w_hi = np.zeros(nz.size)
+            extra = None
+            if two_axis:
+                on_plate = s in self.plate_sensors and rate_reads is not None
+                extra = two_axis_regressors(
+                    t,
+                    starts,
+                    counts[nz],
+                    period,
+                    self.tilt,
+                    tilt_rate_reads,
+                    self.tilt_level,
+                    self.plate if on_plate else None,
+                    rate_reads if on_plate else None,
+                    dir_reads if on_plate else None,
+                )
             for j, k in enumerate(nz):
                 n = int(counts[k])
                 span = n * period
@@ -244,6 +304,9 @@ class WindowBuilder:
                     rate2_mean=float(r2_sum[j] / n),
                     accel_mean_plate=float((w_hi[j] - w_lo[j]) / span) if span > 0 else 0.0,
                     dtheta=float(th_hi[j] - th_lo[j]),
+                    accel_reg=None if extra is None else extra[0][j],
+                    gyro_reg=None if extra is None else extra[1][j],
+                    tilt_moved=False if extra is None else bool(extra[2][j]),
                 )
         out = []
         for i in range(k1 - k0):
@@ -261,3 +324,122 @@ class WindowBuilder:
                 )
             )
         return out
+
+
+#: a tilt reading that changes by more than this within a window (rad: half an encoder
+#: count of 4096 a turn) means the tilt servo moved
+TILT_MOVED = 0.5 * 2 * np.pi / 4096
+
+
+def two_axis_regressors(
+    t: np.ndarray,
+    starts: np.ndarray,
+    counts: np.ndarray,
+    period: float,
+    tilt: PlateTrack,
+    tilt_rate_reads: np.ndarray,
+    level: float,
+    plate: PlateTrack | None,
+    rate_reads: np.ndarray | None,
+    dir_reads: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per window: (accel regressors, gyro regressors, tilt moved) of one sensor.
+
+    The entries are defined in ``estimator.two_axis`` (``ROTOR_ACCEL_REG`` etc.); a
+    sensor on the plate (``plate`` given) gets the rotor's, one on the tilt frame the
+    stator's. ``t`` are the sample times (ns, float), windows ``starts``/``counts``.
+    """
+    T_ns = period * 1e9
+    lo_t = t[starts] - 0.5 * T_ns
+    hi_t = t[starts + counts - 1] + 0.5 * T_ns
+    phi = np.interp(t, tilt.t, tilt.angle) - level
+    phid = np.interp(t, tilt.t, tilt_rate_reads)
+    cp, sp = np.cos(phi), np.sin(phi)
+    phi_lo = np.interp(lo_t, tilt.t, tilt.angle)
+    phi_hi = np.interp(hi_t, tilt.t, tilt.angle)
+    pd_lo = np.interp(lo_t, tilt.t, tilt_rate_reads)
+    pd_hi = np.interp(hi_t, tilt.t, tilt_rate_reads)
+    # moved: the readings over the window's span (and its edges) differ
+    ph_max = np.maximum(np.maximum.reduceat(phi, starts), np.maximum(phi_lo, phi_hi) - level)
+    ph_min = np.minimum(np.minimum.reduceat(phi, starts), np.minimum(phi_lo, phi_hi) - level)
+    moved = (ph_max - ph_min) > TILT_MOVED
+    n = counts.astype(float)
+    span = n * period
+    m = moved.astype(float)
+
+    def mean(v: np.ndarray) -> np.ndarray:
+        return np.add.reduceat(v, starts) / n
+
+    if plate is None:
+        accel = np.stack([np.ones_like(n), mean(cp), mean(sp)], axis=1)
+        gyro = np.stack(
+            [span, span * mean(cp), span * mean(sp), phi_hi - phi_lo, m, m * (pd_hi - pd_lo)],
+            axis=1,
+        )
+        return accel, gyro, moved
+    th = np.interp(t, plate.t, plate.angle)
+    thd = np.interp(t, plate.t, rate_reads)
+    idx = np.clip(np.searchsorted(plate.t, t, side="right") - 1, 0, plate.t.size - 1)
+    sig = dir_reads[idx]
+    ct, st = np.cos(th), np.sin(th)
+    us = (np.ones_like(th), ct, st, sig * ct, sig * st)
+    vs = (np.ones_like(th), cp, sp)
+    prods = [mean(u * v) for u in us for v in vs]
+    # the lever arm: K = [alpha x] + [omega x]^2 with omega = (phi' s, phi' c, theta')
+    # in plate axes (non-perpendicularity neglected: second order), alpha = omega'
+    th_acc = np.interp(t, plate.t, np.gradient(rate_reads, plate.t * 1e-9))
+    ph_acc = np.interp(t, tilt.t, np.gradient(tilt_rate_reads, tilt.t * 1e-9))
+    w = np.stack([phid * st, phid * ct, thd], axis=1)
+    a = np.stack([ph_acc * st + phid * thd * ct, ph_acc * ct - phid * thd * st, th_acc], axis=1)
+    K = np.empty((t.size, 3, 3))
+    K[:, 0, 0] = -(w[:, 1] ** 2 + w[:, 2] ** 2)
+    K[:, 1, 1] = -(w[:, 0] ** 2 + w[:, 2] ** 2)
+    K[:, 2, 2] = -(w[:, 0] ** 2 + w[:, 1] ** 2)
+    K[:, 0, 1] = w[:, 0] * w[:, 1] - a[:, 2]
+    K[:, 1, 0] = w[:, 0] * w[:, 1] + a[:, 2]
+    K[:, 0, 2] = w[:, 0] * w[:, 2] + a[:, 1]
+    K[:, 2, 0] = w[:, 0] * w[:, 2] - a[:, 1]
+    K[:, 1, 2] = w[:, 1] * w[:, 2] - a[:, 0]
+    K[:, 2, 1] = w[:, 1] * w[:, 2] + a[:, 0]
+    Kbar = np.add.reduceat(K.reshape(-1, 9), starts, axis=0) / n[:, None]
+    accel = np.column_stack(prods + [Kbar])
+    # gyro: the spin angle at which the tilt moved (|phi'|-weighted), for its boundary
+    wgt = np.abs(phid)
+    wsum = np.add.reduceat(wgt, starts)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c_mv = np.where(wsum > 0, np.add.reduceat(wgt * ct, starts) / wsum, 0.0) * m
+        s_mv = np.where(wsum > 0, np.add.reduceat(wgt * st, starts) / wsum, 0.0) * m
+    th_lo = np.interp(lo_t, plate.t, plate.angle)
+    th_hi = np.interp(hi_t, plate.t, plate.angle)
+    w_lo = np.interp(lo_t, plate.t, rate_reads)
+    w_hi = np.interp(hi_t, plate.t, rate_reads)
+    i_lo = np.clip(np.searchsorted(plate.t, lo_t, side="right") - 1, 0, plate.t.size - 1)
+    i_hi = np.clip(np.searchsorted(plate.t, hi_t, side="right") - 1, 0, plate.t.size - 1)
+    dpd = pd_hi - pd_lo
+    # the tilt's turn over each sample's own interval (they add up to phi_hi - phi_lo)
+    dphi = np.interp(t + 0.5 * T_ns, tilt.t, tilt.angle) - np.interp(
+        t - 0.5 * T_ns, tilt.t, tilt.angle
+    )
+    gyro = np.column_stack(
+        [span[:, None] * np.column_stack(prods)]
+        + [
+            np.column_stack(
+                [
+                    phi_hi - phi_lo,
+                    np.add.reduceat(dphi * ct, starts),
+                    np.add.reduceat(dphi * st, starts),
+                    th_hi - th_lo,
+                    w_hi - w_lo,
+                    dir_reads[i_hi] - dir_reads[i_lo],
+                    m,
+                    c_mv,
+                    s_mv,
+                    m * dpd,
+                    dpd * c_mv,
+                    dpd * s_mv,
+                    np.ones_like(span),
+                ]
+            )
+        ]
+    )
+    return accel, gyro, moved
