@@ -41,6 +41,39 @@ class SensorResult:
 
 
 @dataclass
+class Quantity:
+    """One estimated quantity beyond the biases: value, 1-sigma, truth (simulation)."""
+
+    value: np.ndarray
+    sigma: np.ndarray
+    unit: str  # SI
+    truth: np.ndarray | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "value": np.asarray(self.value).tolist(),
+            "sigma": np.asarray(self.sigma).tolist(),
+            "unit": self.unit,
+        }
+        if self.truth is not None:
+            out["truth"] = np.asarray(self.truth).tolist()
+        return out
+
+
+#: the sensor geometry each filter carries: E in ``z = (I + E) M^T v + bias``
+GEOMETRY_MATRICES = {"accel": "accel_scale_misalignment", "gyro": "gyro_scale_misalignment"}
+#: the bench's geometry states reported (filter, state, JSON name, SI unit)
+BENCH_STATES = (
+    ("accel", "beta", "nonperpendicularity", "rad"),
+    ("accel", "backlash", "spin_backlash_half_play", "rad"),
+    ("accel", "lever", "lever_arm_xy", "m"),
+    ("accel", "lever_z", "lever_arm_z", "m"),
+    ("accel", "tilt", "gravity_direction_in_base", "rad"),
+    ("gyro", "dt_enc", "encoder_time_offset", "s"),
+)
+
+
+@dataclass
 class EstimateResult:
     model: str
     base: str
@@ -50,6 +83,10 @@ class EstimateResult:
     truth: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     session: str = ""
     sessions: int = 1
+    #: role -> name -> Quantity (the sensors' scale/misalignment matrices)
+    sensor_geometry: dict[str, dict[str, Quantity]] = field(default_factory=dict)
+    #: name -> Quantity (the bench's geometry: two-axis benches)
+    bench_geometry: dict[str, Quantity] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -70,6 +107,10 @@ class EstimateResult:
                 "gyro_bias_cov": s.gyro_cov.tolist(),
                 "temperature_c": s.temperature_c,
             }
+            for name, q in self.sensor_geometry.get(role, {}).items():
+                out["sensors"][role][name] = q.to_json()
+        if self.bench_geometry:
+            out["geometry"] = {k: q.to_json() for k, q in self.bench_geometry.items()}
         out["unobservable"] = list(self.unobservable)
         if self.truth:
             out["truth"] = {
@@ -99,6 +140,39 @@ class EstimateResult:
                         tt = np.asarray(t)[i] / scale
                         row += f" {tt:10.3f} {(b[i] - tt) / sg[i]:11.2f}"
                     lines.append(row)
+        if self.sensor_geometry:
+            lines.append("")
+            lines.append(
+                "scale factor and cross-axis/misalignment, E in z = (I + E) M^T v + bias "
+                "(ppm; row: sensor axis)"
+            )
+            for role, qs in self.sensor_geometry.items():
+                for name, q in qs.items():
+                    for i, ax in enumerate("xyz"):
+                        cells = []
+                        for j in range(3):
+                            v, sg = q.value[i, j] * 1e6, q.sigma[i, j] * 1e6
+                            c = f"{v:8.0f} +-{sg:5.0f}"
+                            if q.truth is not None:
+                                c += f" ({(q.value[i, j] - q.truth[i, j]) / q.sigma[i, j]:+5.1f}s)"
+                            cells.append(c)
+                        lines.append(f"{role:7s} {name.split('_')[0]:6s} {ax}  " + "  ".join(cells))
+        if self.bench_geometry:
+            lines.append("")
+            lines.append("bench geometry:")
+            for name, q in self.bench_geometry.items():
+                scale, unit = _display_unit(q.unit, name)
+                vals = ", ".join(
+                    f"{v / scale:.4g} +- {sg / scale:.2g}"
+                    + (f" (true {t / scale:.4g})" if q.truth is not None else "")
+                    for v, sg, t in zip(
+                        np.atleast_1d(q.value),
+                        np.atleast_1d(q.sigma),
+                        np.atleast_1d(q.truth if q.truth is not None else q.value),
+                        strict=True,
+                    )
+                )
+                lines.append(f"  {name:28s} {vals} {unit}")
         if self.unobservable:
             lines.append("")
             which = "this session" if self.sessions == 1 else f"these {self.sessions} sessions"
@@ -127,6 +201,16 @@ class EstimateResult:
             if s.temperature_c is not None:
                 out.append(f"temperature_c = {s.temperature_c:.3f}")
         return "\n".join(out) + "\n"
+
+
+def _display_unit(si: str, name: str) -> tuple[float, str]:
+    if si == "rad":
+        return math.pi / 180, "deg"
+    if si == "m":
+        return 1e-3, "mm"
+    if si == "s":
+        return 1e-3, "ms"
+    return 1.0, si
 
 
 def _vec(v: np.ndarray) -> str:
@@ -280,6 +364,34 @@ def result_from(
         ab, aP = est.bias(role, "accel")
         gb, gP = est.bias(role, "gyro")
         sensors[role] = SensorResult(role, ab, aP, gb, gP, est.temperature(role))
+    truth = truth or {}
+    sensor_geometry: dict[str, dict[str, Quantity]] = {}
+    bench_geometry: dict[str, Quantity] = {}
+    if est.cfg.tilt is not None:  # a full calibration: say what the geometry came to
+        for role in est.roles():
+            sensor_geometry[role] = {}
+            for kind, name in GEOMETRY_MATRICES.items():
+                sl = est._models[kind].L[f"E_{role[0]}"]
+                kf = est.kf[kind]
+                t = truth.get(role, {}).get(f"{kind}_E")
+                sensor_geometry[role][name] = Quantity(
+                    kf.x[sl].reshape(3, 3),
+                    np.sqrt(np.diag(kf.P)[sl]).reshape(3, 3),
+                    "1",
+                    None if t is None else np.asarray(t, dtype=float).reshape(3, 3),
+                )
+        for kind, state, name, unit in BENCH_STATES:
+            L = est._models[kind].L
+            if state not in L:
+                continue
+            kf = est.kf[kind]
+            t = truth.get("bench", {}).get(name)
+            bench_geometry[name] = Quantity(
+                kf.x[L[state]].copy(),
+                np.sqrt(np.diag(kf.P)[L[state]]),
+                unit,
+                None if t is None else np.atleast_1d(np.asarray(t, dtype=float)),
+            )
     return EstimateResult(
         model=est.model_name,
         base=est.base,
@@ -287,6 +399,8 @@ def result_from(
         sessions=est.sessions,
         sensors=sensors,
         unobservable=unobservable_directions(est),
-        truth=truth or {},
+        truth=truth,
         session=session,
+        sensor_geometry=sensor_geometry,
+        bench_geometry=bench_geometry,
     )
