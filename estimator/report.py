@@ -238,7 +238,7 @@ RESOLVED_SHRINK = 20.0
 #: states that carry knowledge of the bench rather than a guess (gravity, Earth rate,
 #: the measured lever arm, the encoder's resolution, the chips' bias-instability
 #: process): their priors stay
-KNOWLEDGE = {"g", "lever", "w", "e", "dw_r", "dw_s", "bw_r", "bw_s"}
+KNOWLEDGE = {"g", "lever", "lever_z", "w", "e", "dphi", "dw_r", "dw_s", "bw_r", "bw_s"}
 
 
 def _loosened(est: BiasEstimator, kind: str) -> tuple[np.ndarray, np.ndarray]:
@@ -270,7 +270,7 @@ def unobservable_directions(est: BiasEstimator) -> list[str]:
     """
     out: list[str] = []
     # the explanation "gravity along the axis" holds only if it did in every session
-    gravity_along_axis = all(abs(d[2]) > 0.9 for d in est.gravity_dirs)
+    gravity_along_axis = est.cfg.tilt is None and all(abs(d[2]) > 0.9 for d in est.gravity_dirs)
     for kind in KINDS:
         model = est.accel if kind == "accel" else est.gyro
         P, Pl = _loosened(est, kind)

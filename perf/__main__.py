@@ -7,6 +7,7 @@ says so and the others still run.
 from __future__ import annotations
 
 import importlib
+import time
 
 SECTIONS = [
     ("world model", "perf.world", "main"),
@@ -17,7 +18,22 @@ SECTIONS = [
 ]
 
 
+def the_loop() -> float:
+    """Best of three runs of the reference loop (DEVELOPERS.md), seconds."""
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        s = 0
+        for i in range(10_000_000):
+            s += i
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def main() -> None:
+    loop = the_loop()
+    print(f"== the loop (s = 0; for i in range(10_000_000): s += i, best of 3): {loop:.3f} s")
+    print("   every wall time below is also given in loops (wall / loop) measured in this run")
     for title, module, func in SECTIONS:
         print(f"== {title}")
         try:
@@ -26,6 +42,8 @@ def main() -> None:
             print(f"  not built yet ({e.name} missing)")
             continue
         getattr(mod, func)()
+    loop_end = the_loop()
+    print(f"== the loop again at the end: {loop_end:.3f} s (the machine's speed drifts)")
 
 
 if __name__ == "__main__":
