@@ -13,7 +13,7 @@ from pathlib import Path
 
 import click
 
-from common.config import DEFAULT_BENCH_TOML, ConfigError, load_config
+from common.config import DEFAULT_BENCH_TOML, ConfigError, default_bench_toml, load_config
 
 #: exit codes
 EXIT_USAGE = 2  # bad config, profile, arguments: nothing moved
@@ -58,13 +58,15 @@ def config_group() -> None:
 @config_group.command("default")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), help="write it here")
 @click.option("--force", is_flag=True, help="replace an existing file")
-def config_default(out: Path | None, force: bool) -> None:
+@click.option("--two-axis", is_flag=True, help="the built-in two-axis bench (a [tilt] servo)")
+def config_default(out: Path | None, force: bool, two_axis: bool) -> None:
     """Print the built-in simulated bench, a template for your own."""
+    text = default_bench_toml(True) if two_axis else DEFAULT_BENCH_TOML
     if out is None:
-        click.echo(DEFAULT_BENCH_TOML, nl=False)
+        click.echo(text, nl=False)
         return
     check_writable_file(out, force, "--out", not_one_of=[])
-    out.write_text(DEFAULT_BENCH_TOML, encoding="utf-8")
+    out.write_text(text, encoding="utf-8")
     click.echo(f"wrote {out}")
 
 
@@ -351,6 +353,129 @@ def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) 
         calibration.write_text(res.calibration_toml(), encoding="utf-8")
         if not as_json:
             click.echo(f"calibration: {calibration}")
+
+
+@main.command("calibrate")
+@click.argument("config", type=click.Path(path_type=Path), required=False)
+@click.option("--sim", is_flag=True, help="run on the simulated bench (no hardware)")
+@click.option("--two-axis", is_flag=True, help="with no CONFIG: the built-in two-axis bench")
+@click.option("--duration", help="per session: seconds, or 90s, 10m, 1h (default: the config's)")
+@click.option(
+    "--out",
+    type=click.Path(path_type=Path),
+    help="folder for the recordings, calibration and summary (default: a new one)",
+)
+@click.option("--seed", type=int, help="simulation seed (overrides the config's)")
+@click.option("--json", "as_json", is_flag=True, help="print the estimate as replay --json does")
+@click.option(
+    "--resume", type=click.Path(path_type=Path), help="go on with the calibration in this folder"
+)
+@click.option("--force", is_flag=True, help="replace the files of an existing --out folder")
+@click.option("--quiet", "-q", is_flag=True, help="no live line")
+def calibrate_cmd(config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet):
+    """A complete calibration: every session the bench needs, then the estimate.
+
+    A two-axis bench ([tilt]) runs one session of its scheme. A one-axis bench runs
+    one session with the axis as configured and one with the bench turned over
+    (the technician is told what to do, and the new orientation is checked from
+    gravity); in simulation the bench turns itself over. Both sessions are then
+    estimated together (as `bench replay FIRST SECOND`). The folder gets the
+    recordings, calibration.toml and summary.json; Ctrl-C keeps every finished
+    recording, and --resume DIR goes on where it stopped.
+    """
+    import json
+
+    from bench import calibrate as cal
+
+    dur = parse_duration(duration) if duration is not None else None
+    cfg = None
+    if config is not None:
+        cfg = load_config(config)
+        if two_axis and cfg.tilt is None:
+            raise UserError(f"--two-axis: {config} has no [tilt] table; it is a one-axis bench")
+    elif two_axis or sim:
+        cfg = load_config(None, two_axis=two_axis)
+    say_err = as_json  # stdout carries only the JSON then
+
+    def say(line: str) -> None:
+        click.echo(line, err=say_err)
+
+    def ask(prompt: str) -> str:
+        click.echo(prompt + " ", nl=False, err=True)
+        line = sys.stdin.readline()
+        if not line:
+            click.echo("", err=True)
+            raise EOFError
+        return line
+
+    try:
+        if resume is not None:
+            if out is not None or force:
+                raise UserError("--resume goes on in its own folder; drop --out and --force")
+            plan = cal.resume_calibration(resume)
+            if sim and not plan.sim:
+                raise UserError(
+                    f"--resume {resume}: this calibration runs on a real bench; drop --sim"
+                )
+            cal.check_same_request(
+                plan, cfg if (config is not None or two_axis) else None, dur, seed
+            )
+        else:
+            if cfg is None:
+                raise UserError(
+                    "give a bench CONFIG file, or --sim for the built-in simulated bench "
+                    "(--two-axis for the two-axis one)"
+                )
+            plan = cal.plan_calibration(
+                cfg,
+                config_path=config,
+                sim=sim,
+                duration_s=dur,
+                out=out,
+                seed=seed,
+                force=force,
+            )
+    except cal.CalibrateError as e:
+        raise UserError(str(e)) from None
+    for line in plan.describe():
+        say(line)
+    live = _Live(quiet)
+
+    def session_end(step, result) -> None:
+        live.done()
+        per = ", ".join(f"{n} {s.samples} samples {s.gaps} gaps" for n, s in result.imu.items())
+        say(
+            f"session {step.index}: {result.stop_reason}, {result.elapsed_s:.1f} s; {per}; "
+            f"turntable: {result.stop_report}"
+        )
+
+    try:
+        outcome = cal.run_calibration(
+            plan, cal.Io(say=say, ask=ask), on_status=live, on_session_end=session_end
+        )
+    except cal.CalibrateError as e:
+        raise UserError(str(e)) from None
+    except (cal.CalibrationInterruptedError, cal.CalibrationFaultError) as e:
+        live.done()
+        stopped = isinstance(e, cal.CalibrationInterruptedError)
+        done = [s.file for s in plan.steps if s.done]
+        kept = (
+            f"finished recordings kept in {plan.folder}: {', '.join(done)}"
+            if done
+            else (f"no session finished yet ({plan.folder})")
+        )
+        click.echo(
+            f"{'Stopped' if stopped else 'Error'}: {e}; {kept}; to go on: {plan.resume_hint()}",
+            err=True,
+        )
+        raise click.exceptions.Exit(EXIT_INTERRUPTED if stopped else EXIT_FAULT) from None
+    if as_json:
+        click.echo(json.dumps(outcome.estimate.to_json(), indent=2))
+    else:
+        click.echo("")
+        click.echo(outcome.estimate.table())
+    say(f"calibration: {outcome.calibration}")
+    say(f"summary: {outcome.summary}")
 
 
 def _register_optional() -> None:
