@@ -102,7 +102,7 @@ def nominal_blocks(
     the plan needs only the times and the angles)."""
     spin = PlatePlant(ripple_fraction=0.0)
     tilt = PlatePlant(angle0=cfg.tilt.level, ripple_fraction=0.0) if cfg.tilt else None
-    for c in profile.commands(duration_s, cfg.turntable.max_accel):
+    for c in profile.commands(duration_s, cfg.turntable.max_accel, cfg.tilt):
         plant = spin
         if getattr(c, "axis", "spin") == "tilt":
             if tilt is None:

@@ -23,8 +23,14 @@ import numpy as np
 
 from recordings.blocks import ImuSamples, TurntableSamples, concat_imu
 
-#: encoder samples either side used to smooth the plate rate (at 100 Hz: +-50 ms)
-RATE_HALF_SPAN = 5
+#: encoder samples either side used to smooth the plate rate (at 100 Hz: +-20 ms). A
+#: central difference over +-h is the true rate averaged over +-h: it rounds the kinks
+#: where a ramp starts or ends, and a window's mean rate^2 then misses
+#: ~(h^2/3) * rate * (change of acceleration) per kink. Rate changes are where the lever
+#: arm shows against the bias, so +-50 ms put the estimated lever arm 3 % (5 sigma)
+#: long; +-20 ms leaves 0.5 %, and the encoder's quantisation adds only ~2e-4 (rad/s)^2
+#: of noise to the rate^2 (measured: perf/estimator.py, lever arm error/sigma).
+RATE_HALF_SPAN = 2
 
 
 @dataclass(frozen=True)
