@@ -96,7 +96,7 @@ def plan_session(
     prof = resolve_profile(profile or cfg.session.profile)
     dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
     where = prof.source if prof.source != "<built-in>" else cfg.source
-    dry = check_limits(prof, dur, cfg.turntable, where)
+    dry = check_limits(prof, dur, cfg.turntable, where, tilt=cfg.tilt)
     imu_settings(cfg)  # the chips' settings, checked against what their drivers allow
     if estimate and cfg.rotor is None:
         raise ConfigError(
