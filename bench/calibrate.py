@@ -711,7 +711,7 @@ def run_calibration(
                 )
                 step.record["orientation_check"] = check.to_json()
             _run_step(plan, step, io, devices_for, elapsed or 0.0, pause, on_status, on_session_end)
-        io.say("estimating " + ("the sessions together" if len(plan.steps) > 1 else "") + "...")
+        io.say("estimating the sessions together..." if len(plan.steps) > 1 else "estimating...")
         try:
             est = replay([plan.folder / s.file for s in plan.steps])
         except KeyboardInterrupt:
