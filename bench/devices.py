@@ -6,6 +6,13 @@ here, before anything moves) on either the real transports (``smbus2.SMBus`` on
 simulated ones: the fake I2C bus with register-level chip emulations and the
 Protocol 2.0 servo emulator, both backed by one seeded :class:`World` on one clock.
 The driver code is the same in both cases.
+
+A two-axis bench (``[tilt]``) has a second servo on the turntable's bus: both
+drivers share the one ``PortHandler``, both are read in one SYNC READ per tick
+(:class:`drivers.turntable.group.TurntableGroup`), commands go to the servo their
+``axis`` names (both at once in one SYNC WRITE when both are due together), and
+the stop stops both. In simulation the emulated bus carries two servos, the spin
+one on ``world.plate`` and the tilt one on ``world.tilt``.
 """
 
 from __future__ import annotations
@@ -21,9 +28,12 @@ from common.config import BenchConfig, ConfigError
 from common.profiles import Command
 from drivers.imu import CHIPS, FifoImu, settings_from
 from drivers.turntable.control_table import OperatingMode
-from drivers.turntable.driver import Turntable
+from drivers.turntable.driver import Turntable, stop_servos
+from drivers.turntable.group import TurntableGroup
 from drivers.turntable.state import TurntableState
 from recordings.blocks import TurntableSamples
+
+AXES = ("spin", "tilt")
 
 
 @dataclass
@@ -34,8 +44,12 @@ class BenchDevices:
     turntable: Turntable
     world: Any = None  # drivers.mock.world.World in simulation
     buses: dict[int, Any] = field(default_factory=dict)
+    #: the tilt servo of a two-axis bench (same port as the turntable), else None
+    tilt: Turntable | None = None
     _mode: str | None = None
     connected: bool = False
+    #: both servos read (and commanded together) in one transaction, once connected
+    group: TurntableGroup | None = None
 
     @property
     def simulated(self) -> bool:
@@ -45,15 +59,31 @@ class BenchDevices:
     def max_accel(self) -> float:
         return self.cfg.turntable.max_accel
 
+    @property
+    def servos(self) -> list[Turntable]:
+        """The turntable, then the tilt servo if there is one."""
+        return [self.turntable] if self.tilt is None else [self.turntable, self.tilt]
+
     def connect(self) -> None:
-        """Connect every device; the plate ends up in velocity mode, at rest, torque on."""
+        """Connect every device; the plate ends up in velocity mode, at rest, torque on;
+        the tilt servo (if any) in extended position mode, holding where it is."""
         tt = self.cfg.turntable
-        self.turntable.connect(tt.baud, watchdog_s=tt.watchdog_ms / 1000.0)
+        watchdog_s = tt.watchdog_ms / 1000.0
+        self.turntable.connect(tt.baud, watchdog_s=watchdog_s)
         self.connected = True
+        if self.tilt is not None:
+            self.tilt.connect(tt.baud, watchdog_s=watchdog_s)  # same bus, same baud
+            self.group = TurntableGroup([self.turntable, self.tilt])
         for imu in self.imus.values():
             imu.connect()
         self._enter("velocity")
         self.turntable.set_goal_velocity(0.0)
+        if self.tilt is not None:
+            tilt = self.tilt
+            if tilt.torque_enabled():
+                tilt.stop()
+            tilt.set_mode(OperatingMode.EXTENDED_POSITION)
+            tilt.set_torque(True)  # holds where it is
 
     def _enter(self, mode: str) -> None:
         """Change the operating mode (torque must be off for that: stop first)."""
@@ -68,9 +98,26 @@ class BenchDevices:
         t.set_torque(True)
         self._mode = mode
 
+    def _servo_for(self, c: Command) -> Turntable:
+        if c.axis == "spin":
+            return self.turntable
+        if c.axis == "tilt":
+            if self.tilt is None:
+                raise ConfigError(
+                    f"{self.cfg.source}: a tilt command, but the bench has no [tilt] servo"
+                )
+            if c.kind != "position":
+                raise ValueError(f"tilt commands are position moves, not {c.kind!r}")
+            return self.tilt
+        raise ValueError(f"command axis {c.axis!r} is not one of {', '.join(AXES)}")
+
     def command(self, c: Command) -> None:
-        t = self.turntable
-        if c.kind == "velocity":
+        """Send one command to the servo its ``axis`` names."""
+        t = self._servo_for(c)
+        if c.axis == "tilt":
+            t.set_profile(c.accel, c.rate)
+            t.set_goal_position(c.angle)
+        elif c.kind == "velocity":
             self._enter("velocity")
             t.set_profile(c.accel)
             t.set_goal_velocity(c.rate)
@@ -79,11 +126,43 @@ class BenchDevices:
             t.set_profile(c.accel, c.rate)
             t.set_goal_position(c.angle)
 
+    def command_all(self, cs: list[Command]) -> None:
+        """Commands that fall due together: one spin and one tilt command go out in one
+        SYNC WRITE (both axes start together); anything else one by one, in order."""
+        axes = sorted(c.axis for c in cs)
+        if self.group is None or axes != ["spin", "tilt"]:
+            for c in cs:
+                self.command(c)
+            return
+        goals = []
+        for c in cs:
+            t = self._servo_for(c)
+            if c.axis == "spin":
+                self._enter("velocity" if c.kind == "velocity" else "position")
+            if c.kind == "velocity":
+                raw = t.goal_raw(velocity_rad_s=c.rate, acceleration_rad_s2=c.accel)
+            else:
+                raw = t.goal_raw(angle_rad=c.angle, rate_rad_s=c.rate, acceleration_rad_s2=c.accel)
+            if raw is None:  # (no valid "hold here" for a servo 256 turns out)
+                for c2 in cs:
+                    self.command(c2)
+                return
+            goals.append((t, raw))
+        self.group.set_goals(goals)
+
     def read_turntable(self) -> TurntableState:
         return self.turntable.read_state()
 
+    def read_servos(self) -> tuple[TurntableState, TurntableState | None]:
+        """The turntable's state and the tilt servo's (None on a one-axis bench), from
+        one bus transaction."""
+        if self.group is None:
+            return self.turntable.read_state(), None
+        spin, tilt = self.group.read_states()
+        return spin, tilt
+
     @staticmethod
-    def turntable_block(rows: list[TurntableState]) -> TurntableSamples:
+    def turntable_block(rows: list[TurntableState], axis: str = "spin") -> TurntableSamples:
         cur = [r.current_a if r.current_a is not None else math.nan for r in rows]
         return TurntableSamples(
             t_ns=np.array([r.t_ns for r in rows], dtype=np.int64),
@@ -95,6 +174,7 @@ class BenchDevices:
             voltage=np.array([r.input_voltage_v for r in rows], dtype=np.float32),
             temperature=np.array([r.temperature_c for r in rows], dtype=np.float32),
             hardware_error=np.array([r.hardware_error_bits for r in rows], dtype=np.uint8),
+            axis=axis,
         )
 
     def pop_truth(self, name: str):
@@ -103,20 +183,37 @@ class BenchDevices:
         return self.world.imus[name].pop_truth()
 
     def comm_retries(self) -> int:
-        return int(self.turntable.comm_retries) + sum(imu.bus_retries for imu in self.imus.values())
+        servos = sum(int(t.comm_retries) for t in self.servos)
+        return servos + sum(imu.bus_retries for imu in self.imus.values())
 
     def stop_and_close(self) -> tuple[bool, str, list[str]]:
-        """Plate to rest, torque off, chips asleep, ports closed. Never raises.
+        """Plate (and tilt) to rest, torque off, chips asleep, ports closed. Never raises.
 
-        Returns (plate confirmed stopped with torque off, what the stop did, problems).
+        Returns (every servo confirmed stopped with torque off, what the stop did,
+        problems). Both servos are stopped together (``stop_servos``), each reported.
         """
         problems: list[str] = []
         stopped, said = False, "turntable never connected"
         try:
-            report = self.turntable.close()  # stop() then close the port
-            problems += list(report.failures)
-            stopped, said = report.ok, report.summary()
-        except Exception as e:  # pragma: no cover - close() promises not to raise
+            reports = stop_servos(self.servos)
+            port = self.turntable.port
+            if port.is_open:
+                try:
+                    port.closePort()
+                except Exception as e:
+                    reports[0].failures.append(f"closing {self.turntable.port_name}: {e}")
+            problems += list(reports[0].failures)
+            stopped, said = reports[0].ok, reports[0].summary()
+            if len(reports) > 1:
+                tilt = reports[1]
+                problems += [f"tilt: {f}" for f in tilt.failures]
+                stopped = stopped and tilt.ok
+                said = (
+                    "plate and tilt stopped, torque off"
+                    if stopped
+                    else f"spin: {said}; tilt: {tilt.summary()}"
+                )
+        except Exception as e:  # pragma: no cover - stop_servos promises not to raise
             problems.append(f"turntable: {e}")
         for name, imu in self.imus.items():
             try:
@@ -162,6 +259,7 @@ def open_bench(
         from drivers.mock.fake_i2c import FakeSMBus
         from drivers.mock.fake_icm42688 import FakeIcm42688p
         from drivers.mock.fake_mpu6050 import FakeMpu6050
+        from drivers.mock.servo_emulator import ServoEmulator
         from drivers.mock.servo_port import simulated_turntable_port
         from drivers.mock.world import World
 
@@ -177,6 +275,12 @@ def open_bench(
         )
         # the servo's watchdog acts on the plate even while the host is silent
         world.plate.watchers.append(port.emulator.update)
+        if cfg.tilt is not None:  # the tilt servo on the same bus, its own id
+            tilt_servo = ServoEmulator(
+                world.tilt, clock, cfg.tilt.model, cfg.tilt.servo_id, tt.baud
+            )
+            port.bus.servos.append(tilt_servo)
+            world.tilt.watchers.append(tilt_servo.update)
     else:
         from dynamixel_sdk import PortHandler
         from smbus2 import SMBus
@@ -207,6 +311,15 @@ def open_bench(
         for imu in cfg.imus
     }
     turntable = Turntable(port, tt.servo_id, tt.model, clock=clock)
+    tilt = None
+    if cfg.tilt is not None:  # on the turntable's port: one bus, one PortHandler
+        tilt = Turntable(port, cfg.tilt.servo_id, cfg.tilt.model, clock=clock)
     return BenchDevices(
-        cfg=cfg, clock=clock, imus=imus, turntable=turntable, world=world, buses=buses
+        cfg=cfg,
+        clock=clock,
+        imus=imus,
+        turntable=turntable,
+        world=world,
+        buses=buses,
+        tilt=tilt,
     )

@@ -263,6 +263,8 @@ def run_session(
             fields = {"rate_rad_s": c.rate, "accel_rad_s2": c.accel}
             if c.kind == "position":
                 fields["angle_rad"] = c.angle
+            if c.axis != "spin":  # (the tilt servo of a two-axis bench)
+                fields["axis"] = c.axis
             recorder.command(t_ns, c.kind, **fields)
 
         session = Session(
@@ -323,6 +325,7 @@ def summary_of(r: SessionResult) -> dict[str, Any]:
             for n, s in r.imu.items()
         },
         "turntable_reads": r.turntable_reads,
+        "tilt_reads": r.tilt_reads,
         "commands": r.commands,
         "comm_retries": r.comm_retries,
         "final_angle_deg": round(r.final_angle_deg, 3),

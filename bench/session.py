@@ -2,9 +2,11 @@
 
 It owns every bus (one owner per bus), and in one loop on one clock it:
 
-* sends the profile's commands to the turntable when they fall due;
+* sends the profile's commands to the servo each names (``Command.axis``: the
+  turntable, or the tilt servo of a two-axis bench) when they fall due;
 * reads the turntable state at ``turntable_hz`` (>= 100 Hz), each read stamped
-  with its bus transaction;
+  with its bus transaction; on a two-axis bench both servos in one transaction,
+  the tilt reads in blocks of their own (``axis="tilt"``);
 * drains each IMU's FIFO every ``drain_s`` and stamps every sample
   (``bench.timebase``: drain time, sample count and a fitted ODR);
 * hands the blocks to its subscribers: the recorder, the live estimator, a display.
@@ -13,9 +15,9 @@ With simulated devices the clock is virtual: the loop runs as fast as the Python
 stack allows and the same seed gives the same session. ``realtime`` paces it on
 the wall clock instead.
 
-Every way out (the end, Ctrl-C, SIGTERM, an exception, a lost device) goes through
-one ``finally``: the plate is stopped with torque off, then the recording is
-closed with a stop record saying why.
+Every way out (the end, Ctrl-C, SIGTERM, SIGHUP, an exception, a lost device) goes
+through one ``finally``: every servo is stopped with torque off, then the recording
+is closed with a stop record saying why.
 """
 
 from __future__ import annotations
@@ -124,6 +126,7 @@ class SessionResult:
     wall_s: float
     imu: dict[str, ImuStats] = field(default_factory=dict)
     turntable_reads: int = 0
+    tilt_reads: int = 0  # a two-axis bench: reads of the tilt servo
     commands: int = 0
     comm_retries: int = 0
     final_angle_deg: float = 0.0
@@ -147,6 +150,7 @@ class Status:
     angle_deg: float
     rate_rpm: float
     note: str = ""  # what a subscriber adds (the live estimator's convergence)
+    tilt_deg: float | None = None  # the tilt servo's angle on a two-axis bench
 
 
 class Session:
@@ -173,6 +177,9 @@ class Session:
         self._truth_phase = {name: 0 for name in devices.imus}
         self._tt_rows: list[Any] = []
         self._tt_reads = 0
+        self._tilt_rows: list[Any] = []
+        self._tilt_reads = 0
+        self._last_tilt: float | None = None
         self._commands = 0
         self._last_angle = 0.0
         self._last_rate = 0.0
@@ -242,6 +249,7 @@ class Session:
             wall_s=time.perf_counter() - wall0,
             imu=self.stats,
             turntable_reads=self._tt_reads,
+            tilt_reads=self._tilt_reads,
             commands=self._commands,
             comm_retries=self.dev.comm_retries(),
             final_angle_deg=math.degrees(self._last_angle),
@@ -268,10 +276,15 @@ class Session:
         s = self.s
         end = t_start + int(s.duration_s * 1e9)
         settle = min(s.settle_s, 0.1 * s.duration_s)
-        cmds: list[Command] = [
-            replace(c, t_s=c.t_s + settle)
-            for c in s.profile.commands(s.duration_s - settle, self.dev.max_accel)
-        ]
+        tilt = self.dev.cfg.tilt
+        timeline = (
+            s.profile.commands(s.duration_s - settle, self.dev.max_accel)
+            if tilt is None
+            else s.profile.commands(s.duration_s - settle, self.dev.max_accel, tilt)
+        )
+        cmds: list[Command] = sorted(  # (stable: commands of one instant keep their order)
+            (replace(c, t_s=c.t_s + settle) for c in timeline), key=lambda c: c.t_s
+        )
         ci = 0
         tt_period = int(1e9 / s.turntable_hz)
         drain_period = int(s.drain_s * 1e9)
@@ -286,17 +299,21 @@ class Session:
         segment = -1
         while True:
             now = self.clock.now_ns()
+            due: list[Command] = []
             while ci < len(cmds) and t_start + int(cmds[ci].t_s * 1e9) <= now:
                 c = cmds[ci]
                 if c.segment != segment:
                     segment = c.segment
                     seg = s.profile.segments[segment]
                     self._event("segment", seg.describe(), {"index": segment, "kind": seg.kind})
-                self.dev.command(c)
-                if self.on_command:
-                    self.on_command(self.clock.now_ns(), c)
-                self._commands += 1
+                due.append(c)
                 ci += 1
+            if due:  # (a spin and a tilt command due together start together)
+                self.dev.command_all(due)
+                if self.on_command:
+                    for c in due:
+                        self.on_command(self.clock.now_ns(), c)
+                self._commands += len(due)
             if now >= next_tt:
                 self._read_turntable()
                 next_tt += tt_period
@@ -328,17 +345,26 @@ class Session:
         self._flush_turntable()
 
     def _read_turntable(self) -> None:
-        st = self.dev.read_turntable()
+        st, tilt = self.dev.read_servos()  # (both servos: one transaction)
         self._tt_rows.append(st)
         self._tt_reads += 1
         self._last_angle, self._last_rate = st.angle_rad, st.velocity_rad_s
+        if tilt is not None:
+            self._tilt_rows.append(tilt)
+            self._tilt_reads += 1
+            self._last_tilt = tilt.angle_rad
         if st.hardware_error_bits:
             raise DeviceFaultError(f"turntable hardware error: {', '.join(st.hardware_errors)}")
+        if tilt is not None and tilt.hardware_error_bits:
+            raise DeviceFaultError(f"tilt servo hardware error: {', '.join(tilt.hardware_errors)}")
 
     def _flush_turntable(self) -> None:
         rows, self._tt_rows = self._tt_rows, []
         if rows:
             self._publish(self.dev.turntable_block(rows))
+        rows, self._tilt_rows = self._tilt_rows, []
+        if rows:
+            self._publish(self.dev.turntable_block(rows, axis="tilt"))
         # the simulated truth goes out in blocks of the same length (fewer messages)
         for name in self.dev.imus:
             self._publish_truth(name)
@@ -409,11 +435,12 @@ class Session:
                 drops=sum(st.overflows for st in self.stats.values()),
                 angle_deg=math.degrees(self._last_angle),
                 rate_rpm=self._last_rate * 60 / (2 * math.pi),
+                tilt_deg=None if self._last_tilt is None else math.degrees(self._last_tilt),
             )
         )
 
     def _shutdown(self) -> tuple[bool, str, list[str]]:
-        """Stop the plate (always first), then release the devices. Never raises."""
+        """Stop every servo (always first), then release the devices. Never raises."""
         out = self.dev.stop_and_close()
         self._flush_turntable_safely()
         return out
@@ -422,4 +449,4 @@ class Session:
         try:
             self._flush_turntable()
         except Exception:  # a subscriber failing here must not hide the stop reason
-            self._tt_rows = []
+            self._tt_rows, self._tilt_rows = [], []

@@ -6,10 +6,13 @@
     bench turntable stop --port /dev/ttyUSB0
     bench devices [CONFIG] [--port /dev/ttyUSB0] [--scan-bauds]
 
-``--port sim`` runs the same commands on an emulated servo (wall clock), to try them
-with no hardware. Every command leaves the plate stopped and torque off, however it
-ends (normal end, Ctrl-C, SIGTERM, an error). Errors are one line on stderr and a
-non-zero exit code, no traceback.
+``--port sim`` runs the same commands on an emulated bus (wall clock), to try them
+with no hardware: servos at ids 1 and 2 (the built-in two-axis bench's turntable and
+tilt servo) and at ``--id``, so ``--id 2`` reaches the tilt servo as on a real
+two-axis bench, where ``--id`` picks either servo on the shared U2D2. Every command
+leaves the servo it drove stopped and torque off, however it ends (normal end,
+Ctrl-C, SIGTERM, an error). Errors are one line on stderr and a non-zero exit code,
+no traceback.
 """
 
 from __future__ import annotations
@@ -27,7 +30,8 @@ from dynamixel_sdk import PortHandler
 from bench.session import hold_signals, restore_signals
 from common.clock import WallClock
 from common.plate import PlatePlant
-from drivers.mock.servo_port import simulated_turntable_port
+from drivers.mock.servo_emulator import ServoBus, ServoEmulator
+from drivers.mock.servo_port import EmulatedPortHandler
 from drivers.turntable.control_table import BAUD_CODES, CONTROL_TABLES
 from drivers.turntable.driver import Turntable
 from drivers.turntable.errors import (
@@ -43,16 +47,28 @@ RPM = 2 * math.pi / 60
 SIM_PORT = "sim"
 
 
+#: the ids ``--port sim`` always emulates: the built-in two-axis bench's two servos
+SIM_IDS = (1, 2)
+
+
 def make_port(port: str, model: str, servo_id: int, baud: int) -> tuple[PortHandler, WallClock]:
-    """The port to talk on: a real serial device, or an emulated servo for ``sim``."""
-    clock = WallClock()
+    """The port to talk on: a real serial device, or for ``sim`` an emulated bus with
+    servos of ``model`` at ids 1 and 2 and at ``servo_id``."""
     if port == SIM_PORT:
-        plant = PlatePlant(t0_s=clock.now_s())
-        return (
-            simulated_turntable_port(plant, clock, model=model, servo_id=servo_id, baud=baud),
-            clock,
-        )
-    return PortHandler(port), clock
+        ids = sorted({*SIM_IDS, servo_id})
+        return sim_bus_port([(i, model) for i in ids], baud)
+    return PortHandler(port), WallClock()
+
+
+def sim_bus_port(servos: list[tuple[int, str]], baud: int) -> tuple[PortHandler, WallClock]:
+    """An emulated bus (wall clock) with a servo of each (id, model), each on its own
+    plate at rest."""
+    clock = WallClock()
+    emulators = [
+        ServoEmulator(PlatePlant(t0_s=clock.now_s()), clock, model, servo_id, baud)
+        for servo_id, model in servos
+    ]
+    return EmulatedPortHandler(ServoBus(emulators), SIM_PORT, clock), clock
 
 
 def _accel_option(f: Any) -> Any:
@@ -304,13 +320,20 @@ def reboot(port: str, baud: int, servo_id: int, model: str) -> None:
 
 
 # -- bench devices --------------------------------------------------------------------------
+#: what a bench file says answers on its port: (what, id, model, baud)
+Expected = tuple[str, int, str, int]
+
+
 def _scan_dynamixel(
-    port: str, bauds: list[int], expect: tuple[int, str, int] | None, problems: list[str]
+    port: str, bauds: list[int], expect: list[Expected], problems: list[str]
 ) -> None:
-    """Print what answers on ``port``; note problems against the expected (id, model, baud)."""
+    """Print what answers on ``port``; note problems against each expected servo (the
+    turntable and, on a two-axis bench, the tilt servo: one broadcast PING finds both)."""
     if port == SIM_PORT:
-        servo_id, model, baud = expect if expect else (1, "XM430-W350", bauds[0])
-        handler, _ = make_port(port, model, servo_id, baud)
+        if expect:  # the configured servos, at the configured baud
+            handler, _ = sim_bus_port([(e[1], e[2]) for e in expect], expect[0][3])
+        else:
+            handler, _ = make_port(port, "XM430-W350", 1, bauds[0])
     else:
         handler = PortHandler(port)
     try:
@@ -320,8 +343,9 @@ def _scan_dynamixel(
         return
     for servo in found:
         mark = ""
-        if expect and (servo.servo_id, servo.baud) == (expect[0], expect[2]):
-            mark = "  <- the configured turntable"
+        for what, servo_id, _, baud in expect:
+            if (servo.servo_id, servo.baud) == (servo_id, baud):
+                mark = f"  <- the configured {what}"
         click.echo(
             f"dynamixel  {port}  {servo.baud:>7} baud  id {servo.servo_id:>3}  {servo.model} "
             f"(model {servo.model_number}), firmware v{servo.firmware}{mark}"
@@ -336,29 +360,32 @@ def _scan_dynamixel(
         )
         problems.append(f"no Dynamixel answered on {port} at {tried} baud: {hint}")
         click.echo(f"dynamixel  {port}: nothing answers at {tried} baud")
-    if expect:
-        _check_expected(found, expect, port, problems)
+    for e in expect:
+        _check_expected(found, e, port, problems)
 
 
 def _check_expected(
-    found: list[FoundServo], expect: tuple[int, str, int], port: str, problems: list[str]
+    found: list[FoundServo], expect: Expected, port: str, problems: list[str]
 ) -> None:
-    servo_id, model, baud = expect
+    what, servo_id, model, baud = expect
+    table = "tilt" if what == "tilt servo" else "turntable"
     at_id = [s for s in found if s.servo_id == servo_id]
     exact = [s for s in at_id if s.baud == baud]
     if exact and exact[0].model != model:
         problems.append(
             f"expected {model} at id {servo_id} on {port}, found {exact[0].model} "
-            f"(model {exact[0].model_number}): fix the model in the config"
+            f"(model {exact[0].model_number}): fix [{table}] model in the config"
         )
     elif not exact and at_id:
         problems.append(
-            f"the turntable (id {servo_id}) answers at {at_id[0].baud} baud, the config says "
+            f"the {what} (id {servo_id}) answers at {at_id[0].baud} baud, the config says "
             f"{baud}: set baud = {at_id[0].baud} or change the servo with Dynamixel Wizard"
         )
     elif not exact and found:
         ids = ", ".join(str(s.servo_id) for s in found)
-        problems.append(f"no servo at id {servo_id} (found id {ids}): fix servo_id in the config")
+        problems.append(
+            f"no {what} at id {servo_id} (found id {ids}): fix [{table}] servo_id in the config"
+        )
 
 
 def _probe_i2c(cfg: Any, problems: list[str]) -> None:
@@ -416,7 +443,7 @@ def devices(config: Path | None, port: str | None, baud: int | None, scan_bauds:
     """List the Dynamixel servos that answer and the IMUs on the configured I2C buses.
 
     With CONFIG (or none and no --port: the built-in bench), what answers is checked
-    against the configuration.
+    against the configuration: the turntable and, on a two-axis bench, the tilt servo.
     """
     cfg = None
     if config is not None or port is None:
@@ -425,10 +452,12 @@ def devices(config: Path | None, port: str | None, baud: int | None, scan_bauds:
         cfg = load_config(config)
     problems: list[str] = []
     port_name = port or cfg.turntable.port  # type: ignore[union-attr]
-    expect = None
+    expect: list[Expected] = []
     if cfg is not None and port_name == cfg.turntable.port:
         t = cfg.turntable
-        expect = (t.servo_id, t.model, baud or t.baud)
+        expect.append(("turntable", t.servo_id, t.model, baud or t.baud))
+        if cfg.tilt is not None:  # on the same bus, at the same baud
+            expect.append(("tilt servo", cfg.tilt.servo_id, cfg.tilt.model, baud or t.baud))
     default_baud = baud or (cfg.turntable.baud if cfg else 57600)
     bauds = list(SCAN_BAUDS) if scan_bauds else [default_baud]
     if default_baud not in bauds:

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from recordings.blocks import TurntableSamples
 from recordings.reader import Recording, read_recording
 
 
@@ -16,6 +17,13 @@ def gaps_in(t_ns: np.ndarray) -> int:
         return 0
     d = np.diff(t_ns)
     return int(np.count_nonzero(d > 1.5 * np.median(d)))
+
+
+def _read_rate(tt: TurntableSamples) -> float:
+    """Reads per second over the span of the reads."""
+    if tt.n < 2:
+        return 0.0
+    return round(float((tt.n - 1) / ((tt.t_ns[-1] - tt.t_ns[0]) * 1e-9)), 3)
 
 
 def summarize(rec: Recording) -> dict[str, Any]:
@@ -39,9 +47,10 @@ def summarize(rec: Recording) -> dict[str, Any]:
         if b.n:
             t_lo.append(int(b.t_ns[0]))
             t_hi.append(int(b.t_ns[-1]))
-    if rec.turntable is not None and rec.turntable.n:
-        t_lo.append(int(rec.turntable.t_ns[0]))
-        t_hi.append(int(rec.turntable.t_ns[-1]))
+    for tt in (rec.turntable, rec.tilt):
+        if tt is not None and tt.n:
+            t_lo.append(int(tt.t_ns[0]))
+            t_hi.append(int(tt.t_ns[-1]))
     duration = (max(t_hi) - min(t_lo)) * 1e-9 if t_lo else 0.0
     stop = rec.stop_event
     out: dict[str, Any] = {
@@ -54,6 +63,7 @@ def summarize(rec: Recording) -> dict[str, Any]:
         "stop_reason": stop["message"] if stop else None,
         "imu": imu,
         "turntable": None,
+        "tilt": None,
         "messages": dict(sorted(rec.message_counts.items())),
         "events": [
             {k: e[k] for k in ("t_ns", "kind", "message")}
@@ -66,12 +76,20 @@ def summarize(rec: Recording) -> dict[str, Any]:
         tt = rec.turntable
         out["turntable"] = {
             "reads": int(tt.n),
-            "rate_hz": round(float((tt.n - 1) / ((tt.t_ns[-1] - tt.t_ns[0]) * 1e-9)), 3)
-            if tt.n > 1
-            else 0.0,
+            "rate_hz": _read_rate(tt),
             "turns_range": [
                 float(tt.angle.min() / (2 * np.pi)),
                 float(tt.angle.max() / (2 * np.pi)),
+            ],
+        }
+    if rec.tilt is not None and rec.tilt.n:
+        tl = rec.tilt
+        out["tilt"] = {
+            "reads": int(tl.n),
+            "rate_hz": _read_rate(tl),
+            "angle_range_deg": [
+                float(np.degrees(tl.angle.min())),
+                float(np.degrees(tl.angle.max())),
             ],
         }
     if "session" in rec.metadata:
@@ -113,6 +131,12 @@ def human(s: dict[str, Any]) -> str:
         lines.append(
             f"turntable:   {t['reads']} reads at {t['rate_hz']:.1f} Hz, turns "
             f"{t['turns_range'][0]:+.2f} to {t['turns_range'][1]:+.2f}"
+        )
+    if s.get("tilt"):
+        t = s["tilt"]
+        lines.append(
+            f"tilt:        {t['reads']} reads at {t['rate_hz']:.1f} Hz, angle "
+            f"{t['angle_range_deg'][0]:+.1f} to {t['angle_range_deg'][1]:+.1f} deg"
         )
     lines.append("messages:    " + ", ".join(f"{k} {v}" for k, v in s["messages"].items()))
     return "\n".join(lines)

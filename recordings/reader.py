@@ -26,6 +26,7 @@ from recordings.schemas import (
     TOPIC_COMMANDS,
     TOPIC_ESTIMATE,
     TOPIC_EVENTS,
+    TOPIC_TILT,
     TOPIC_TURNTABLE,
     TRUTH_BLOCK,
     TURNTABLE_BLOCK,
@@ -55,6 +56,8 @@ class Recording:
     imu: dict[str, ImuSamples] = field(default_factory=dict)
     truth: dict[str, TruthSamples] = field(default_factory=dict)
     turntable: TurntableSamples | None = None
+    #: a two-axis bench: the tilt servo's reads (``axis="tilt"``), else None
+    tilt: TurntableSamples | None = None
     events: list[dict[str, Any]] = field(default_factory=list)
     commands: list[dict[str, Any]] = field(default_factory=list)
     estimates: dict[str, EstimateTrack] = field(default_factory=dict)  # by filter kind
@@ -100,8 +103,17 @@ def _truth_block(name: str, d: dict[str, Any]) -> TruthSamples:
     )
 
 
-def _turntable_block(d: dict[str, Any]) -> TurntableSamples:
-    return TurntableSamples(**d)
+def _turntable_block(d: dict[str, Any], axis: str = "spin") -> TurntableSamples:
+    return TurntableSamples(**d, axis=axis)
+
+
+def _concat_turntable(ds: list[dict[str, Any]], axis: str) -> TurntableSamples:
+    return TurntableSamples(
+        **{f: np.concatenate([d[f] for d in ds]) for f in _TT_FIELDS}, axis=axis
+    )
+
+
+_TT_FIELDS = tuple(f for f in TurntableSamples.__dataclass_fields__ if f != "axis")
 
 
 def iter_records(
@@ -178,7 +190,8 @@ def iter_blocks(
 ) -> Iterator[Any]:
     """The session's blocks in file order, rebuilt as the scheduler streamed them.
 
-    Yields ImuSamples, TurntableSamples, TruthSamples and event dicts; this is what
+    Yields ImuSamples, TurntableSamples (the tilt servo's with ``axis="tilt"``),
+    TruthSamples and event dicts; this is what
     replay feeds the same consumers (estimator, display) that ran live. With
     ``truth=False`` the truth channels are skipped (see :func:`last_truth`).
     """
@@ -189,6 +202,8 @@ def iter_blocks(
             yield _imu_block(topic[5:], d)
         elif topic == TOPIC_TURNTABLE:
             yield _turntable_block(d)
+        elif topic == TOPIC_TILT:
+            yield _turntable_block(d, "tilt")
         elif topic.startswith("/truth/"):
             yield _truth_block(topic[7:], d)
         elif topic == TOPIC_EVENTS:
@@ -210,12 +225,15 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
     imu: dict[str, list[ImuSamples]] = {}
     tru: dict[str, list[TruthSamples]] = {}
     tt: list[dict[str, Any]] = []
+    tilt: list[dict[str, Any]] = []
     est: dict[str, list[dict[str, Any]]] = {}
     for topic, d in iter_records(path, rec):
         if topic.startswith("/imu/"):
             imu.setdefault(topic[5:], []).append(_imu_block(topic[5:], d))
         elif topic == TOPIC_TURNTABLE:
             tt.append(d)
+        elif topic == TOPIC_TILT:
+            tilt.append(d)
         elif topic.startswith("/truth/"):
             if truth:
                 tru.setdefault(topic[7:], []).append(_truth_block(topic[7:], d))
@@ -227,18 +245,16 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
             est.setdefault(topic[len(TOPIC_ESTIMATE) + 1 :], []).append(d)
     rec.imu = {k: concat_imu(v) for k, v in imu.items()}
     for k, v in tru.items():
-        rec.truth[k] = TruthSamples(
-            name=k,
-            **{
-                f: np.concatenate([getattr(b, f) for b in v])
-                for f in TruthSamples.__dataclass_fields__
-                if f != "name"
-            },
-        )
+        fields: dict[str, Any] = {}
+        for f in TruthSamples.__dataclass_fields__:
+            parts = [getattr(b, f) for b in v] if f != "name" else []
+            if parts and all(p is not None for p in parts):  # (optional fields: None)
+                fields[f] = np.concatenate(parts)
+        rec.truth[k] = TruthSamples(name=k, **fields)
     if tt:
-        rec.turntable = TurntableSamples(
-            **{f: np.concatenate([d[f] for d in tt]) for f in TurntableSamples.__dataclass_fields__}
-        )
+        rec.turntable = _concat_turntable(tt, "spin")
+    if tilt:
+        rec.tilt = _concat_turntable(tilt, "tilt")
     for kind, ds in est.items():
         names = ds[0]["state_names"].split(",")
         k = len(names)

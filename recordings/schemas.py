@@ -80,7 +80,7 @@ EVENT_SCHEMA = {
 
 COMMAND_SCHEMA = {
     "title": "modbench.TurntableCommand",
-    "description": "A command sent to the turntable.",
+    "description": "A command sent to the turntable (or, with axis tilt, the tilt servo).",
     "type": "object",
     "properties": {
         "t_ns": {"type": "integer"},
@@ -92,6 +92,11 @@ COMMAND_SCHEMA = {
         "angle_rad": {"type": "number"},
         "accel_rad_s2": {"type": "number"},
         "mode": {"type": "string"},
+        "axis": {
+            "type": "string",
+            "enum": ["spin", "tilt"],
+            "description": "which servo (absent: spin, the turntable)",
+        },
     },
     "required": ["t_ns", "kind"],
 }
@@ -99,6 +104,8 @@ COMMAND_SCHEMA = {
 TOPIC_EVENTS = "/session/events"
 TOPIC_COMMANDS = "/turntable/command"
 TOPIC_TURNTABLE = "/turntable/state"
+#: a two-axis bench: the tilt servo's reads (TurntableBlock too; angle = its own angle)
+TOPIC_TILT = "/turntable/tilt/state"
 TOPIC_ESTIMATE = "/estimate"
 
 

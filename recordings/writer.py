@@ -33,6 +33,7 @@ from recordings.schemas import (
     TOPIC_COMMANDS,
     TOPIC_ESTIMATE,
     TOPIC_EVENTS,
+    TOPIC_TILT,
     TOPIC_TURNTABLE,
     TRUTH_BLOCK,
     TURNTABLE_BLOCK,
@@ -188,7 +189,8 @@ class SessionRecorder:
     def turntable(self, b: TurntableSamples) -> None:
         if b.n == 0:
             return
-        ch = self._cdr_channel(TOPIC_TURNTABLE, TURNTABLE_BLOCK)
+        topic = TOPIC_TILT if b.axis == "tilt" else TOPIC_TURNTABLE
+        ch = self._cdr_channel(topic, TURNTABLE_BLOCK)
         data = TURNTABLE_BLOCK.encode({f: getattr(b, f) for f in _TT_FIELDS})
         self._put(ch, int(b.t_ns[-1]), int(b.t_ns[0]), data)
 

@@ -493,8 +493,14 @@ class ServoEmulator:
         return -self._get(name[1:]) if name.startswith("-") else self._get(name)
 
     def _apply_write(self, addr: int, data: bytes, now: int) -> Callable[[], None] | None:
-        """Store a checked write and act on it; returns what waits for after the reply."""
+        """Store a checked write and act on it; returns what waits for after the reply.
+
+        Goals are acted on after every other item of the same packet is in: a goal
+        moves with the profile written beside it (a write of 104..119 puts Goal
+        Velocity before Profile Acceleration in address order).
+        """
         deferred: list[Callable[[], None]] = []
+        goals: list[tuple[ControlItem, int, int]] = []
         for a, d in self._resolve(addr, data):
             for item in self.table.items_in(a, a + len(d)):
                 old = self._get(item.name)
@@ -503,8 +509,14 @@ class ServoEmulator:
                     # takes effect once this status packet is out
                     deferred.append(lambda n=item.name, v=new: self._set(n, v))
                     continue
+                if item.name in _GOAL_ITEMS:
+                    goals.append((item, old, new))
+                    continue
                 self._mem[item.address : item.end] = item.encode(new)
                 self._on_write(item.name, old, new, now)
+        for item, old, new in goals:
+            self._mem[item.address : item.end] = item.encode(new)
+            self._on_write(item.name, old, new, now)
         if not deferred:
             return None
 
@@ -743,6 +755,8 @@ class ServoBus:
             raise ValueError("a bus needs at least one servo")
         self.servos = list(servos)
         self.clock = servos[0].clock
+        #: servos whose cable was cut (see disconnect)
+        self.disconnected: list[ServoEmulator] = []
 
     def receive(self, data: bytes, baud: int | None = None) -> list[Reply]:
         replies: list[Reply] = []
@@ -753,6 +767,14 @@ class ServoBus:
     def update(self) -> None:
         for servo in self.servos:
             servo.update()
+
+    def disconnect(self, servo_id: int) -> ServoEmulator:
+        """Cut one servo's cable: it hears nothing more and answers nothing (its own
+        Bus Watchdog, if armed, stops it once the silence outlasts it)."""
+        servo = self.servo(servo_id)
+        self.servos.remove(servo)
+        self.disconnected.append(servo)
+        return servo
 
     def servo(self, servo_id: int) -> ServoEmulator:
         for s in self.servos:

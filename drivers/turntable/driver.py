@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import suppress
 
 import serial
@@ -98,6 +98,8 @@ STATE_START, STATE_END = 120, 147
 CONFIG_START, CONFIG_END = 0, 99
 ERRNUM_CRC = 3
 ALERT = 0x80
+#: judge_reply's reason for a servo-side CRC error (retried, not logged as a warning)
+SERVO_CRC_ERROR = "the servo received a damaged instruction packet"
 CLEAR_MULTI_TURN = [0x01, 0x44, 0x58, 0x4C, 0x22]
 
 
@@ -354,32 +356,54 @@ class Turntable:
                     raise failure
                 log.debug("%s: %s (attempt %d)", what, failure, attempt + 1)
                 continue
-            n_params = (rx[5] | (rx[6] << 8)) - 4
-            error = rx[8]
-            data = list(rx[9 : 9 + max(n_params, 0)])
-            reason = None
-            if rx[4] != self.servo_id:
-                reason = f"status packet from id {rx[4]}"
-            elif expect_params is not None and n_params != expect_params:
-                reason = f"status packet with {n_params} data bytes, expected {expect_params}"
-            elif error & 0x7F == ERRNUM_CRC:
-                failure = status_error(ERRNUM_CRC, what, self._where())
-                log.debug("%s: %s (attempt %d)", what, failure, attempt + 1)
-                continue
-            elif validate is not None and error & 0x7F == 0:
-                reason = validate(data, t_before, t_after)
+            data, error, reason = self.judge_reply(rx, expect_params, validate, t_before, t_after)
             if reason is None:
                 return data, error, t_before, t_after
-            if reason.startswith("stale"):
-                self.stale_replies += 1
-            failure = CommCorruptError(
-                f"{what}: {reason} from {self._where()}; not taken as the reply"
-            )
-            log.warning("%s (attempt %d of %d)", failure, attempt + 1, attempts)
+            failure = self.refusal(reason, what)
+            if reason is SERVO_CRC_ERROR:
+                log.debug("%s: %s (attempt %d)", what, failure, attempt + 1)
+            else:
+                log.warning("%s (attempt %d of %d)", failure, attempt + 1, attempts)
         assert failure is not None
         if attempts > 1:
             failure.args = (f"{failure.args[0]} [after {attempts} attempts]",)
         raise failure
+
+    def judge_reply(
+        self,
+        rx: list[int],
+        expect_params: int | None,
+        validate: Callable[[list[int], int, int], str | None] | None,
+        t_before: int,
+        t_after: int,
+    ) -> tuple[list[int], int, str | None]:
+        """A status packet the SDK framed (CRC good): (data, error byte, why it is not
+        this servo's reply, or None). ``SERVO_CRC_ERROR``: the servo got a damaged packet.
+
+        The one judge of every reply, whether it came to this servo's own instruction
+        or in its turn to a group's (:class:`drivers.turntable.group.TurntableGroup`).
+        """
+        n_params = (rx[5] | (rx[6] << 8)) - 4
+        error = rx[8]
+        data = list(rx[9 : 9 + max(n_params, 0)])
+        reason = None
+        if rx[4] != self.servo_id:
+            reason = f"status packet from id {rx[4]}"
+        elif expect_params is not None and n_params != expect_params:
+            reason = f"status packet with {n_params} data bytes, expected {expect_params}"
+        elif error & 0x7F == ERRNUM_CRC:
+            reason = SERVO_CRC_ERROR
+        elif validate is not None and error & 0x7F == 0:
+            reason = validate(data, t_before, t_after)
+        return data, error, reason
+
+    def refusal(self, reason: str, what: str) -> TurntableError:
+        """The error for a reply ``judge_reply`` refused (counts stale replies)."""
+        if reason is SERVO_CRC_ERROR:
+            return status_error(ERRNUM_CRC, what, self._where())
+        if reason.startswith("stale"):
+            self.stale_replies += 1
+        return CommCorruptError(f"{what}: {reason} from {self._where()}; not taken as the reply")
 
     def _raise_alarm(self, what: str) -> None:
         """Read Hardware Error Status and raise the ServoAlarm it describes."""
@@ -434,9 +458,18 @@ class Turntable:
             raise status_error(error & 0x7F, what, self._where())
 
     # -- state -------------------------------------------------------------------------
-    def _validate_state(self, data: list[int], t_before: int, t_after: int) -> str | None:
+    def state_read_begins(self) -> None:
+        """A new state read: a position jump that an earlier read saw no longer counts
+        as the first of two agreeing replies (see :meth:`check_state_reply`)."""
+        self._jump_seen = None
+
+    def check_state_reply(self, data: list[int], t_before: int, t_after: int) -> str | None:
+        """None if a state block (addresses 120..146) can be the fresh reply to a request
+        sent at ``t_before`` and in by ``t_after``; else why not (stale, or a position
+        jump no plate can make). Nothing is updated unless it is then taken
+        (:meth:`take_state_reply`)."""
         block = self.table.decode_block(STATE_START, data)
-        self._validated = (data, block)  # read_state uses the block if data is accepted
+        self._validated = (data, block)  # take_state_reply uses the block if data is taken
         stale = self._freshness.check(block["Realtime Tick"], t_before, t_after)
         if stale:
             return stale
@@ -460,20 +493,30 @@ class Turntable:
         self._jump_seen = (raw, t_after)
         return f"implausible position jump of {jump} counts in {dt_s * 1e3:.1f} ms"
 
-    def read_state(self) -> TurntableState:
+    def read_state(self, *, retries: int | None = None) -> TurntableState:
         """Everything about the plate now, from one READ (27 bytes at address 120).
 
         Stamped with host time around the transaction (see :class:`TurntableState`).
-        Hardware errors are reported in the state, not raised.
+        Hardware errors are reported in the state, not raised. ``retries`` overrides
+        the driver's own count for this read.
         """
-        self._jump_seen = None
+        self.state_read_begins()
         data, error, t_before, t_after = self._transact(
             INST_READ,
             [STATE_START, 0, STATE_END - STATE_START, 0],
             what="read state",
             expect_params=STATE_END - STATE_START,
-            validate=self._validate_state,
+            validate=self.check_state_reply,
+            retries=retries,
         )
+        return self.take_state_reply(data, error, t_before, t_after)
+
+    def take_state_reply(
+        self, data: list[int], error: int, t_before: int, t_after: int
+    ) -> TurntableState:
+        """The state in a reply :meth:`check_state_reply` passed: decoded, unwrapped,
+        and the anchor of the next checks. An error number raises; the alert bit reads
+        Hardware Error Status (one more READ) into the state."""
         if error & 0x7F:
             raise status_error(error & 0x7F, "read state", self._where())
         validated, self._validated = self._validated, None
@@ -731,6 +774,51 @@ class Turntable:
             )
         self.write_item("Goal Position", self._position_raw(angle_rad))
 
+    def goal_raw(
+        self,
+        *,
+        velocity_rad_s: float | None = None,
+        angle_rad: float | None = None,
+        acceleration_rad_s2: float | None = None,
+        rate_rad_s: float | None = None,
+    ) -> tuple[int, int, int, int] | None:
+        """Raw (Goal Velocity, Profile Acceleration, Profile Velocity, Goal Position) of
+        one goal, addresses 104..119: what a group writes to several servos at once.
+
+        ``velocity_rad_s`` (velocity mode) or ``angle_rad`` (position modes, with
+        ``rate_rad_s`` the Profile Velocity); checked as :meth:`set_goal_velocity`,
+        :meth:`set_goal_position` and :meth:`set_profile` check them, and the servo
+        must be in that mode already. The item the mode ignores is written as the
+        servo has it in effect: Goal Velocity 0 in a position mode, Goal Position the
+        last Present Position in velocity mode (None if that is outside the goal's
+        range after more than 256 turns: then write the goal on its own).
+        """
+        if (velocity_rad_s is None) == (angle_rad is None):
+            raise ValueError("goal_raw: give velocity_rad_s or angle_rad, not both")
+        accel = self._accel_raw(acceleration_rad_s2)
+        if velocity_rad_s is not None:
+            raw = self._velocity_raw(velocity_rad_s)
+            if self._mode != OperatingMode.VELOCITY:
+                name = self._mode.name.lower() if self._mode is not None else "unknown"
+                raise TurntableError(
+                    f"goal velocity needs velocity mode; id {self.servo_id} is in {name} mode"
+                )
+            if self._last is None:
+                self.read_state()
+            assert self._last is not None
+            hold = self._last.position_counts
+            if not -EXTENDED_POSITION_LIMIT <= hold <= EXTENDED_POSITION_LIMIT:
+                return None
+            return raw, accel, 0, hold
+        assert angle_rad is not None
+        velocity = self._profile_velocity_raw(rate_rad_s)
+        if self._mode not in POSITION_MODES:
+            name = self._mode.name.lower() if self._mode is not None else "unknown"
+            raise TurntableError(
+                f"goal position needs a position mode; id {self.servo_id} is in {name} mode"
+            )
+        return 0, accel, velocity, self._position_raw(angle_rad)
+
     def spin(self, rate_rad_s: float, acceleration_rad_s2: float | None) -> None:
         """Continuous rotation: velocity mode, ramp to ``rate_rad_s`` and hold it."""
         self._velocity_raw(rate_rad_s)
@@ -786,7 +874,7 @@ class Turntable:
     def wait_until_stopped(self, timeout_s: float = 5.0, poll_s: float = 0.02) -> TurntableState:
         """Poll until the servo says it is not moving and its velocity reads ~0."""
         return self._wait(
-            lambda s: not s.moving and abs(s.velocity_rad_s) <= 1.5 * VELOCITY_RAD_S,
+            _at_rest,
             timeout_s,
             poll_s,
             "wait until stopped",
@@ -808,29 +896,7 @@ class Turntable:
         is logged and listed in the report; torque off is always attempted. With the
         port gone, nothing can be sent: the Bus Watchdog (if armed) stops the servo.
         """
-        report = StopReport()
-        if not self.port.is_open or self.port.ser is None:
-            report.failures.append(
-                f"{self.port_name} is not open: nothing sent "
-                "(an armed Bus Watchdog stops the servo)"
-            )
-            log.warning("stop: %s", report.failures[-1])
-            return report
-        lost = False
-        try:
-            if self.torque_enabled():
-                self._command_rest(report)
-            self._wait_for_rest(report, timeout_s)
-        except (TurntableError, *_PORT_FAILURES) as exc:
-            report.failures.append(f"bringing the plate to rest: {exc}")
-            lost = isinstance(exc, PortLostError)
-        if lost:
-            report.failures.append("torque off not sent: the port is gone")
-        else:
-            self._torque_off(report)
-        for failure in report.failures:
-            log.warning("stop: %s", failure)
-        return report
+        return stop_servos([self], timeout_s)[0]
 
     def _command_rest(self, report: StopReport) -> None:
         """With torque on: a goal that stops the plate the way its profile allows."""
@@ -855,16 +921,6 @@ class Turntable:
             self.write_item("Torque Enable", 0, alarm_ok=True)
             report.actions.append(f"{mode.name.lower()} mode: torque off first")
 
-    def _wait_for_rest(self, report: StopReport, timeout_s: float) -> None:
-        """Poll until the plate is still (with torque off, the gearbox brakes it)."""
-        try:
-            report.final_state = self.wait_until_stopped(timeout_s)
-            report.actions.append("plate at rest")
-        except (PortError, CommError):
-            raise
-        except TurntableError:
-            report.failures.append(f"plate still moving after {timeout_s:g} s; torque off anyway")
-
     def _torque_off(self, report: StopReport) -> None:
         try:
             self.write_item("Torque Enable", 0, alarm_ok=True)
@@ -878,3 +934,74 @@ class Turntable:
         with suppress(TurntableError, *_PORT_FAILURES):
             if report.final_state is None:
                 report.final_state = self.read_state()
+
+
+def _at_rest(state: TurntableState) -> bool:
+    return not state.moving and abs(state.velocity_rad_s) <= 1.5 * VELOCITY_RAD_S
+
+
+def stop_servos(
+    servos: Sequence[Turntable], timeout_s: float = 5.0, poll_s: float = 0.02
+) -> list[StopReport]:
+    """Stop several servos together (one port or several); one report each. Never raises.
+
+    Every servo is first told to come to rest (velocity mode: Goal Velocity 0; position
+    modes: the goal becomes the point where the current profile can stop), then all are
+    polled in turn until each reports no motion (bounded by ``timeout_s`` on the clock;
+    the polls keep every servo's Bus Watchdog fed), then torque goes off on each. A
+    servo that fails (no answer, an error) is reported and keeps no other from being
+    stopped. With the port gone nothing can be sent: the Bus Watchdog stops the servo.
+    """
+    reports = [StopReport() for _ in servos]
+    reachable: list[tuple[Turntable, StopReport]] = []
+    for tt, report in zip(servos, reports, strict=True):
+        if not tt.port.is_open or tt.port.ser is None:
+            report.failures.append(
+                f"{tt.port_name} is not open: nothing sent to id {tt.servo_id} "
+                "(an armed Bus Watchdog stops the servo)"
+            )
+            continue
+        try:
+            if tt.torque_enabled():
+                tt._command_rest(report)
+        except (TurntableError, *_PORT_FAILURES) as exc:
+            report.failures.append(f"bringing the plate to rest: {exc}")
+            if isinstance(exc, PortLostError):
+                report.failures.append("torque off not sent: the port is gone")
+                continue
+        reachable.append((tt, report))
+    pending = [(tt, r) for tt, r in reachable if not r.failures]
+    lost: set[int] = set()
+    if pending:
+        clock = pending[0][0].clock
+        deadline = clock.now_ns() + round(timeout_s * 1e9)
+        while pending:
+            for tt, report in list(pending):
+                try:
+                    state = tt.read_state()
+                except (TurntableError, *_PORT_FAILURES) as exc:
+                    report.failures.append(f"bringing the plate to rest: {exc}")
+                    pending.remove((tt, report))
+                    if isinstance(exc, PortLostError):
+                        report.failures.append("torque off not sent: the port is gone")
+                        lost.add(id(tt))
+                    continue
+                if _at_rest(state):
+                    report.final_state = state
+                    report.actions.append("plate at rest")
+                    pending.remove((tt, report))
+            if pending and clock.now_ns() > deadline:
+                for _, report in pending:
+                    report.failures.append(
+                        f"plate still moving after {timeout_s:g} s; torque off anyway"
+                    )
+                break
+            if pending:
+                clock.sleep(poll_s)
+    for tt, report in reachable:
+        if id(tt) not in lost:
+            tt._torque_off(report)
+    for tt, report in zip(servos, reports, strict=True):
+        for failure in report.failures:
+            log.warning("stop id %d: %s", tt.servo_id, failure)
+    return reports
