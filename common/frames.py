@@ -73,3 +73,26 @@ def plate_rate(phi_dot, theta, theta_dot, beta: float = 0.0) -> np.ndarray:
     out[..., 1] = phi_dot * c * cb
     out[..., 2] = -phi_dot * sb + theta_dot
     return out
+
+
+def plate_accel(phi_dot, phi_ddot, theta, theta_dot, theta_ddot, beta: float = 0.0) -> np.ndarray:
+    """The time derivative of :func:`plate_rate` (the plate's angular acceleration
+    relative to ``B``, in plate axes, ``(..., 3)``).
+
+    ``alpha_T = phi'' u + phi' theta' (d u / d theta) + theta'' z`` with
+    ``u = Rz(theta)^T Rx(beta)^T y = (sin th cos b, cos th cos b, -sin b)``.
+    """
+    phi_dot = np.asarray(phi_dot, dtype=float)
+    phi_ddot = np.asarray(phi_ddot, dtype=float)
+    theta = np.asarray(theta, dtype=float)
+    theta_dot = np.asarray(theta_dot, dtype=float)
+    theta_ddot = np.asarray(theta_ddot, dtype=float)
+    cb, sb = np.cos(beta), np.sin(beta)
+    c, s = np.cos(theta), np.sin(theta)
+    cross = phi_dot * theta_dot
+    shape = np.broadcast(phi_dot, phi_ddot, theta, theta_dot, theta_ddot).shape
+    out = np.empty(shape + (3,))
+    out[..., 0] = cb * (phi_ddot * s + cross * c)
+    out[..., 1] = cb * (phi_ddot * c - cross * s)
+    out[..., 2] = -phi_ddot * sb + theta_ddot
+    return out

@@ -161,6 +161,31 @@ class PlatePlant:
             del self._t[:k], self._th[:k], self._w[:k], self._a[:k]
             self._arrays = None
 
+    def at_rest_from(self) -> float:
+        """When the last command's motion ends: the start of the final segment if the
+        plate holds still there (a position move's arrival), else ``math.inf``."""
+        if self._w[-1] == 0.0 and self._a[-1] == 0.0:
+            return self._t[-1]
+        return math.inf
+
+    def still_segment(self, t0_s: float, t1_s: float) -> int | None:
+        """The index (into :meth:`segments`) of the one segment over which the plate
+        holds still from ``t0_s`` to ``t1_s``, or None if it moves (or a segment starts)
+        in between."""
+        k = max(0, bisect.bisect_right(self._t, t0_s) - 1)
+        if k + 1 < len(self._t) and self._t[k + 1] <= t1_s:
+            return None
+        return k if self._w[k] == 0.0 and self._a[k] == 0.0 else None
+
+    def segments(self) -> tuple[np.ndarray, ...]:
+        """The nominal trajectory as arrays ``(t, angle, rate, accel)``: segment ``k``
+        starts at ``t[k]`` and holds ``accel[k]`` until ``t[k + 1]`` (the last one for
+        ever). The same tuple object until the trajectory changes, so a consumer that
+        derives something from it (the world's backlash model) can tell when to redo it."""
+        if self._arrays is None:
+            self._arrays = tuple(np.asarray(x) for x in (self._t, self._th, self._w, self._a))
+        return self._arrays
+
     # -- evaluation -----------------------------------------------------------------
     def state(self, t_s: np.ndarray | float) -> PlateState:
         """True (rippled) angle, rate and angular acceleration at times ``t_s``."""
@@ -174,10 +199,8 @@ class PlatePlant:
         if np.ndim(t_s) == 0:  # one time (the servo's 100 Hz reads): plain floats
             return self._state_at(float(t_s))
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
-        if self._arrays is None:
-            self._arrays = tuple(np.asarray(x) for x in (self._t, self._th, self._w, self._a))
-        T, TH, W, A = self._arrays
-        k = np.clip(np.searchsorted(T, t, side="right") - 1, 0, None)
+        T, TH, W, A = self.segments()
+        k = np.maximum(np.searchsorted(T, t, side="right") - 1, 0)
         dt = t - T[k]
         th_n = TH[k] + W[k] * dt + 0.5 * A[k] * dt * dt
         w_n = W[k] + A[k] * dt

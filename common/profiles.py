@@ -15,7 +15,21 @@ Built in by name (``bench profiles`` lists them):
   between -amplitude and +amplitude turns: respects cable wrap and separates gyro
   bias from scale-factor and axis errors (they flip sign with the rate, bias does not);
 * ``sine``: sinusoidal oscillation of the angle;
-* ``flips``: dwell at a list of angles in turn (the seed paper's 0/180 degrees).
+* ``flips``: dwell at a list of angles in turn (the seed paper's 0/180 degrees);
+* ``two-axis`` (the default of a two-axis bench): dwell at a cycle of tilt angles
+  (0, 90, 180, 90, 0, -90 degrees), a CW/CCW carousel at each, so every sensor axis
+  is put along, against and across gravity while spinning both ways.
+
+Tilt (a bench with a ``[tilt]`` servo): every segment may carry ``tilt_deg``, the
+tilt angle ``phi`` from level (the tilt servo's goal is ``level + phi``); without it a
+segment stays at the tilt the previous one left (0 at the session start; when a
+profile repeats, wherever its last segment left it). A segment that changes the
+tilt first brings the spin to rest at the turntable's acceleration limit, then
+moves the tilt at the ``[tilt]`` rate and acceleration limits, waits for the move
+plus ``TILT_SETTLE_S``, and runs its own spin commands for the rest of its duration:
+the move counts inside the segment, as a ``flips`` dwell includes its move, and a
+segment too short to hold it is refused. A profile that tilts is refused on a bench
+without ``[tilt]``.
 
 A profile file (TOML) is a sequence of those with their parameters::
 
@@ -27,6 +41,7 @@ A profile file (TOML) is a sequence of those with their parameters::
     kind = "carousel"
     duration_s = 540
     rate_rpm = 6
+    tilt_deg = 90            # two-axis benches: run this segment with the axis tilted
 
 The session runs for its duration: a shorter profile repeats from the start, a
 longer one is cut at the end. Every way out stops the plate.
@@ -42,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from common.config import ConfigError, TurntableConfig
+from common.config import ConfigError, TiltConfig, TurntableConfig
 from common.plate import PlatePlant
 
 RPM = 2 * math.pi / 60  # rad/s per rpm
@@ -72,12 +87,47 @@ KINDS: dict[str, dict[str, tuple[Any, float, float, str, str]]] = {
         "dwell_s": (10.0, 0.5, 3600.0, "s", "time at each angle, including the move"),
         "move_rate_rpm": (10.0, 0.1, 60.0, "rpm", "velocity limit of the moves"),
     },
+    "two-axis": {
+        "tilts_deg": (
+            [0.0, 90.0, 180.0, 90.0, 0.0, -90.0],
+            -3600.0,
+            3600.0,
+            "deg",
+            "tilt angles (from level) to dwell at, in turn",
+        ),
+        "dwell_s": (
+            60.0,
+            1.0,
+            3600.0,
+            "s",
+            "time at each tilt, including the spin's stop, the tilt move and its settling",
+        ),
+        "rate_rpm": (6.0, 0.1, 60.0, "rpm", "carousel rate at each tilt"),
+        "amplitude_turns": (
+            1.0,
+            0.05,
+            1000.0,
+            "turns",
+            "the spin swings between +/- this from the session's start angle",
+        ),
+    },
 }
 COMMON = {
     "duration_s": (None, 0.1, 7 * 86400.0, "s", "segment length (default: the whole session)"),
     "accel_rpm_s": (None, 0.1, 600.0, "rpm/s", "ramp rate (default: the turntable's limit)"),
+    "tilt_deg": (
+        None,
+        -3600.0,
+        3600.0,
+        "deg",
+        "tilt from level for this segment (default: where the previous one left it; "
+        "needs a [tilt] servo; not for two-axis)",
+    ),
 }
 SINE_UPDATE_HZ = 50.0  # velocity-command rate of a sine segment
+#: after a tilt move the spin waits this long before its own commands (the tilt's
+#: structure rings down; the move's own time comes from the plant model)
+TILT_SETTLE_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -99,11 +149,18 @@ class Segment:
     params: dict[str, Any]
     duration_s: float | None = None
     accel_rpm_s: float | None = None
+    tilt_deg: float | None = None  # tilt from level (None: where the previous one left it)
 
     def describe(self) -> str:
         ps = ", ".join(f"{k}={v}" for k, v in self.params.items())
         d = f"{self.duration_s:g} s" if self.duration_s else "rest of session"
-        return f"{self.kind}({ps}) for {d}"
+        tilt = f" at tilt {self.tilt_deg:g} deg" if self.tilt_deg is not None else ""
+        return f"{self.kind}({ps}) for {d}{tilt}"
+
+    @property
+    def tilts(self) -> bool:
+        """Whether this segment asks for the tilt servo."""
+        return self.tilt_deg is not None or self.kind == "two-axis"
 
 
 @dataclass(frozen=True)
@@ -115,8 +172,27 @@ class Profile:
     def describe(self) -> str:
         return "; ".join(s.describe() for s in self.segments)
 
-    def commands(self, duration_s: float, max_accel: float) -> list[Command]:
-        """The command timeline for a session of ``duration_s``."""
+    @property
+    def tilts(self) -> bool:
+        """Whether the profile needs a tilt servo (a two-axis bench)."""
+        return any(s.tilts for s in self.segments)
+
+    @property
+    def origin(self) -> str:
+        """Where the profile came from, for error messages."""
+        return self.source if self.source != "<built-in>" else f"profile {self.name!r}"
+
+    def commands(
+        self, duration_s: float, max_accel: float, tilt: TiltConfig | None = None
+    ) -> list[Command]:
+        """The command timeline for a session of ``duration_s``.
+
+        ``max_accel``: the turntable's acceleration limit (rad/s^2); ``tilt``: the
+        bench's ``[tilt]`` servo, needed by a profile that tilts (ConfigError without
+        it, or when a segment is too short to hold its tilt move). A profile that
+        does not tilt gives the same commands with or without ``tilt``.
+        """
+        tl = _Tilting(self, max_accel, tilt) if self.tilts else None
         out: list[Command] = []
         t = 0.0
         while t < duration_s - 1e-9:
@@ -127,7 +203,10 @@ class Profile:
                 length = seg.duration_s if seg.duration_s is not None else duration_s - t
                 length = min(length, duration_s - t)
                 acc = seg.accel_rpm_s * RPM if seg.accel_rpm_s else max_accel
-                out += _expand(seg, t, length, acc, i)
+                if tl is None:
+                    out += _expand(seg, t, length, acc, i)
+                else:
+                    out += tl.expand(seg, t, length, acc, i)
                 t += length
             if t - start_cycle <= 1e-9:
                 break
@@ -181,6 +260,136 @@ def _expand(seg: Segment, t0: float, length: float, acc: float, idx: int) -> lis
     raise ValueError(seg.kind)
 
 
+class _Tilting:
+    """Expands the segments of a profile that tilts, tracking both axes' motion.
+
+    The spin's commanded motion is played through a ripple-free plant as the
+    timeline grows, so a tilt move knows how long the spin takes to come to rest,
+    and the two-axis carousel knows where the spin is; the tilt's own plant gives
+    each move's time-optimal duration (the same model the simulator and the dry run
+    use).
+    """
+
+    def __init__(self, profile: Profile, max_accel: float, tilt: TiltConfig | None) -> None:
+        if tilt is None:
+            i, seg = next((i, s) for i, s in enumerate(profile.segments) if s.tilts)
+            raise ConfigError(
+                f"{profile.origin}: segment[{i}] ({seg.kind}): this profile tilts; "
+                "the bench has no [tilt] servo (add a [tilt] table to the bench file, or "
+                "use a profile without tilt_deg or two-axis)"
+            )
+        self.profile = profile
+        self.max_accel = max_accel
+        self.cfg = tilt
+        self.spin = PlatePlant(ripple_fraction=0.0)
+        self.tilt = PlatePlant(angle0=tilt.level, ripple_fraction=0.0)
+        self.phi_deg = 0.0  # the tilt (from level) the last move went to
+        self.last_leg = -1.0  # direction of the two-axis carousel's last leg
+
+    def _play(self, cmds: list[Command]) -> None:
+        for c in cmds:
+            plant = self.tilt if c.axis == "tilt" else self.spin
+            if c.kind == "velocity":
+                plant.command_velocity(c.t_s, c.rate, c.accel)
+            else:
+                plant.command_position(c.t_s, c.angle, c.rate, c.accel)
+            plant.forget_before(c.t_s)
+
+    def _tilt_to(self, phi_deg: float, t0: float, idx: int) -> tuple[list[Command], float, str]:
+        """Stop the spin, move the tilt: the commands, when the spin may go on, and
+        how that time is made up (for errors)."""
+        cmds: list[Command] = []
+        _, w = self.spin.nominal(t0)
+        t_stop = 0.0
+        if w != 0.0 or t0 < self.spin.at_rest_from():
+            cmds.append(Command(t0, "velocity", 0.0, accel=self.max_accel, segment=idx))
+            t_stop = abs(w) / self.max_accel
+        t1 = t0 + t_stop
+        goal = self.cfg.level + math.radians(phi_deg)
+        cmds.append(
+            Command(
+                t1,
+                "position",
+                self.cfg.max_rate,
+                angle=goal,
+                accel=self.cfg.max_accel,
+                segment=idx,
+                axis="tilt",
+            )
+        )
+        self._play(cmds)
+        t_move = self.tilt.at_rest_from() - t1
+        self.phi_deg = phi_deg
+        parts = f"spin stop {t_stop:.2f} s, tilt move {t_move:.2f} s, settle {TILT_SETTLE_S:g} s"
+        return cmds, t1 + t_move + TILT_SETTLE_S, parts
+
+    def _too_short(self, idx: int, seg: Segment, what: str, need: float, parts: str) -> None:
+        raise ConfigError(
+            f"{self.profile.origin}: segment[{idx}] ({seg.kind}): {what} is too short to hold "
+            f"its tilt move: it needs more than {need:.2f} s ({parts})"
+        )
+
+    def expand(self, seg: Segment, t0: float, length: float, acc: float, idx: int):
+        end = t0 + length
+        if seg.kind == "two-axis":
+            return self._two_axis(seg, t0, end, acc, idx)
+        out: list[Command] = []
+        start = t0
+        if seg.tilt_deg is not None and seg.tilt_deg != self.phi_deg:
+            cmds, start, parts = self._tilt_to(seg.tilt_deg, t0, idx)
+            if seg.duration_s is not None and start - t0 > seg.duration_s + 1e-9:
+                what = f"duration_s = {seg.duration_s:g} at tilt_deg = {seg.tilt_deg:g}"
+                self._too_short(idx, seg, what, start - t0, parts)
+            out += [c for c in cmds if c.t_s < end - 1e-9]
+        if start < end - 1e-9:
+            own = _expand(seg, start, end - start, acc, idx)
+            self._play(own)
+            out += own
+        return out
+
+    def _two_axis(self, seg: Segment, t0: float, end: float, acc: float, idx: int):
+        p = seg.params
+        tilts, dwell = p["tilts_deg"], p["dwell_s"]
+        out: list[Command] = []
+        t, k = t0, 0
+        while t < end - 1e-9:
+            phi = tilts[k % len(tilts)]
+            start = t
+            if phi != self.phi_deg:
+                cmds, start, parts = self._tilt_to(phi, t, idx)
+                if start - t > dwell + 1e-9:
+                    what = f"dwell_s = {dwell:g} (the move to {phi:g} deg)"
+                    self._too_short(idx, seg, what, start - t, parts)
+                out += [c for c in cmds if c.t_s < end - 1e-9]
+            stop = min(t + dwell, end)
+            if start < stop - 1e-9:
+                out += self._carousel(
+                    start, stop, p["rate_rpm"] * RPM, p["amplitude_turns"], acc, idx
+                )
+            t, k = t + dwell, k + 1
+        return out
+
+    def _carousel(self, t0: float, t1: float, w: float, turns: float, acc: float, idx: int):
+        """CW/CCW legs between -turns and +turns from the session's start angle, the
+        first from wherever the spin is, against the previous dwell's last leg."""
+        amp = turns * 2 * math.pi
+        angle, _ = self.spin.nominal(t0)
+        sign = -self.last_leg
+        if sign * (sign * amp - angle) <= 0:  # already beyond that bound: the other way
+            sign = -sign
+        # reverse when full speed would reach the bound; the ramps' overshoot beyond
+        # the reversal point makes up for the start from rest, as in ``carousel``
+        t = t0 + abs(sign * amp - angle) / w
+        cmds = [Command(t0, "velocity", sign * w, accel=acc, segment=idx)]
+        while t < t1 - 1e-9:
+            sign = -sign
+            cmds.append(Command(t, "velocity", sign * w, accel=acc, segment=idx))
+            t += 2 * amp / w
+        self.last_leg = sign
+        self._play(cmds)
+        return cmds
+
+
 # -- building profiles ------------------------------------------------------------------
 def _segment(raw: dict[str, Any], where: str) -> Segment:
     kind = raw.get("kind")
@@ -213,7 +422,10 @@ def _segment(raw: dict[str, Any], where: str) -> Segment:
         params.setdefault(key, default)
     dur = params.pop("duration_s", None)
     acc = params.pop("accel_rpm_s", None)
-    return Segment(kind=kind, params=params, duration_s=dur, accel_rpm_s=acc)
+    tilt = params.pop("tilt_deg", None)
+    if kind == "two-axis" and tilt is not None:
+        raise ConfigError(f"{where}.tilt_deg: not a parameter of two-axis; its tilts are tilts_deg")
+    return Segment(kind=kind, params=params, duration_s=dur, accel_rpm_s=acc, tilt_deg=tilt)
 
 
 def builtin_profile(spec: str) -> Profile:
@@ -228,11 +440,10 @@ def builtin_profile(spec: str) -> Profile:
             raise ConfigError(f"profile {spec!r}: {item!r} is not key=value")
         if key.strip() in raw:
             raise ConfigError(f"profile {spec!r}: {key.strip()} is given twice")
+        listed = isinstance(KINDS.get(name, {}).get(key.strip(), (None,))[0], list)
         try:
             raw[key.strip()] = (
-                [float(x) for x in val.split("/")]
-                if "/" in val or key.strip() == "angles_deg"
-                else float(val)
+                [float(x) for x in val.split("/")] if "/" in val or listed else float(val)
             )
         except ValueError:
             raise ConfigError(f"profile {spec!r}: {key}: {val!r} is not a number") from None
@@ -285,21 +496,58 @@ class DryRun:
     t_s: np.ndarray = field(repr=False)
     angle: np.ndarray = field(repr=False)
     rate: np.ndarray = field(repr=False)
+    # the tilt servo (None when the bench has no [tilt])
+    tilt_moves: int = 0
+    tilt_max_rate: float | None = None  # rad/s
+    tilt_max_accel: float | None = None  # rad/s^2
+    tilt_min_angle: float | None = None  # rad, the tilt servo's own angle (level + phi)
+    tilt_max_angle: float | None = None  # rad
+    tilt_angle: np.ndarray | None = field(default=None, repr=False)  # servo angle at t_s
 
 
-def dry_run(profile: Profile, duration_s: float, max_accel: float, dt: float = 0.01) -> DryRun:
-    """Play the command timeline through the plate model; nothing moves."""
+def dry_run(
+    profile: Profile,
+    duration_s: float,
+    max_accel: float,
+    dt: float = 0.01,
+    tilt: TiltConfig | None = None,
+) -> DryRun:
+    """Play the command timeline through the plate model; nothing moves.
+
+    With ``tilt`` (the bench's ``[tilt]`` servo) the tilt commands go through a plant
+    of their own, starting at the level angle, and the tilt figures are filled in.
+    """
+    return _dry_run(profile, duration_s, max_accel, dt, tilt)[0]
+
+
+def _dry_run(
+    profile: Profile, duration_s: float, max_accel: float, dt: float, tilt: TiltConfig | None
+) -> tuple[DryRun, list[Command]]:
     plant = PlatePlant(ripple_fraction=0.0)
-    cmds = profile.commands(duration_s, max_accel)
+    tplant = PlatePlant(angle0=tilt.level, ripple_fraction=0.0) if tilt is not None else None
+    cmds = profile.commands(duration_s, max_accel, tilt)
     for c in cmds:
+        p = tplant if c.axis == "tilt" else plant
+        assert p is not None  # commands() refuses a tilting profile without a tilt servo
         if c.kind == "velocity":
-            plant.command_velocity(c.t_s, c.rate, c.accel)
+            p.command_velocity(c.t_s, c.rate, c.accel)
         else:
-            plant.command_position(c.t_s, c.angle, c.rate, c.accel)
+            p.command_position(c.t_s, c.angle, c.rate, c.accel)
     t = np.arange(0.0, duration_s + dt / 2, dt)
     s = plant.state(t)
     turns = s.angle / (2 * math.pi)
-    return DryRun(
+    extra: dict[str, Any] = {}
+    if tplant is not None:
+        ts = tplant.state(t)
+        extra = dict(
+            tilt_moves=sum(c.axis == "tilt" for c in cmds),
+            tilt_max_rate=float(np.abs(ts.rate).max()),
+            tilt_max_accel=float(np.abs(ts.accel).max()),
+            tilt_min_angle=float(ts.angle.min()),
+            tilt_max_angle=float(ts.angle.max()),
+            tilt_angle=ts.angle,
+        )
+    d = DryRun(
         duration_s=duration_s,
         commands=len(cmds),
         max_rate=float(np.abs(s.rate).max()),
@@ -309,18 +557,38 @@ def dry_run(profile: Profile, duration_s: float, max_accel: float, dt: float = 0
         t_s=t,
         angle=s.angle,
         rate=s.rate,
+        **extra,
     )
+    return d, cmds
 
 
-def check_limits(profile: Profile, duration_s: float, tt: TurntableConfig, where: str) -> DryRun:
-    """Refuse a profile that would exceed the bench's limits (before anything moves)."""
+def check_limits(
+    profile: Profile,
+    duration_s: float,
+    tt: TurntableConfig,
+    where: str,
+    tilt: TiltConfig | None = None,
+) -> DryRun:
+    """Refuse a profile that would exceed the bench's limits (before anything moves).
+
+    ``tilt``: the bench's ``[tilt]`` servo (``BenchConfig.tilt``); a profile that
+    tilts is refused without one, and its tilt moves are checked against its range
+    (or cable wrap), rate and acceleration limits.
+    """
+    if profile.tilts and tilt is None:
+        i, seg = next((i, s) for i, s in enumerate(profile.segments) if s.tilts)
+        raise ConfigError(
+            f"{where}: profile {profile.name!r} segment[{i}] ({seg.kind}): this profile "
+            "tilts; the bench has no [tilt] servo (add a [tilt] table, or use a profile "
+            "without tilt_deg or two-axis)"
+        )
     for seg in profile.segments:
         if seg.accel_rpm_s is not None and seg.accel_rpm_s > tt.max_accel_rpm_s:
             raise ConfigError(
                 f"{where}: {seg.kind}: accel_rpm_s = {seg.accel_rpm_s:g} exceeds the turntable "
                 f"limit max_accel_rpm_s = {tt.max_accel_rpm_s:g}"
             )
-    d = dry_run(profile, duration_s, tt.max_accel)
+    d, cmds = _dry_run(profile, duration_s, tt.max_accel, 0.01, tilt)
     if d.max_rate > tt.max_rate * (1 + 1e-9):
         raise ConfigError(
             f"{where}: profile {profile.name!r} reaches {d.max_rate / RPM:.2f} rpm; the turntable "
@@ -332,4 +600,40 @@ def check_limits(profile: Profile, duration_s: float, tt: TurntableConfig, where
             f"{where}: profile {profile.name!r} winds the cable {wrap:.2f} turns from the start; "
             f"the limit is cable_wrap_turns = {tt.cable_wrap_turns:g} (or set slip_ring = true)"
         )
+    if tilt is not None:
+        _check_tilt(profile, d, cmds, tilt, where)
     return d
+
+
+def _check_tilt(
+    profile: Profile, d: DryRun, cmds: list[Command], tilt: TiltConfig, where: str
+) -> None:
+    """The tilt moves against the [tilt] table: range (or cable wrap), rate, acceleration."""
+    for c in cmds:
+        if c.axis != "tilt" or tilt.allows(c.angle, tilt.level):
+            continue
+        seg = profile.segments[c.segment]
+        phi = math.degrees(c.angle - tilt.level)
+        head = (
+            f"{where}: profile {profile.name!r} segment[{c.segment}] ({seg.kind}) tilts to "
+            f"{phi:g} deg from level (tilt servo angle {math.degrees(c.angle):g} deg)"
+        )
+        if tilt.continuous:
+            turns = abs(c.angle - tilt.level) / (2 * math.pi)
+            raise ConfigError(
+                f"{head}, {turns:.2f} turns from level; the limit is "
+                f"tilt.cable_wrap_turns = {tilt.cable_wrap_turns:g}"
+            )
+        lo, hi = tilt.range_deg
+        raise ConfigError(f"{head}; the allowed range is tilt.range_deg = [{lo:g}, {hi:g}]")
+    assert d.tilt_max_rate is not None and d.tilt_max_accel is not None
+    if d.tilt_max_rate > tilt.max_rate * (1 + 1e-9):
+        raise ConfigError(
+            f"{where}: profile {profile.name!r} tilts at {d.tilt_max_rate / RPM:.2f} rpm; the "
+            f"limit is tilt.max_rate_rpm = {tilt.max_rate_rpm:g}"
+        )
+    if d.tilt_max_accel > tilt.max_accel * (1 + 1e-6):
+        raise ConfigError(
+            f"{where}: profile {profile.name!r} tilts at {d.tilt_max_accel / RPM:.1f} rpm/s; "
+            f"the limit is tilt.max_accel_rpm_s = {tilt.max_accel_rpm_s:g}"
+        )

@@ -90,6 +90,9 @@ class TruthSamples:
     gyro_bias: np.ndarray  # (n, 3) float64, rad/s
     temperature: np.ndarray  # (n,) float32
     plate_angle: np.ndarray  # (n,) float64 rad
+    #: (n,) float64 true tilt phi (tilt load angle minus level), rad; None on a
+    #: one-axis bench (and in recordings that do not carry it)
+    tilt_angle: np.ndarray | None = None
 
     @property
     def n(self) -> int:

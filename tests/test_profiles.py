@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from common.config import ConfigError, load_config
-from common.profiles import KINDS, RPM, check_limits, dry_run, resolve_profile
+from common.profiles import KINDS, RPM, TILT_SETTLE_S, check_limits, dry_run, resolve_profile
 
 TT = load_config().turntable  # 20 rpm, 30 rpm/s, 3 turns of cable
 
@@ -86,3 +88,108 @@ def test_every_kind_has_documented_parameters():
         resolve_profile(kind)
         for key, (_default, lo, hi, unit, meaning) in params.items():
             assert lo < hi and unit and meaning, (kind, key)
+
+
+# -- tilt: profiles for a two-axis bench ------------------------------------------------
+BENCH2 = load_config(None, two_axis=True)
+TILT = BENCH2.tilt  # 5 rpm, 20 rpm/s, range -185..185 deg, level 0
+
+
+def test_two_axis_profile_passes_the_two_axis_bench_limits():
+    p = resolve_profile(BENCH2.session.profile)
+    assert p.name == "two-axis" and p.tilts
+    d = check_limits(p, 600, BENCH2.turntable, BENCH2.source, tilt=TILT)
+    assert math.degrees(d.tilt_min_angle) == pytest.approx(-90)
+    assert math.degrees(d.tilt_max_angle) == pytest.approx(180)
+    assert d.tilt_max_rate == pytest.approx(TILT.max_rate)
+    assert d.tilt_max_accel == pytest.approx(TILT.max_accel)
+    assert d.max_rate == pytest.approx(6 * RPM) and max(-d.min_turns, d.max_turns) < 1.05
+    cmds = p.commands(600, BENCH2.turntable.max_accel, TILT)
+    moves = [c for c in cmds if c.axis == "tilt"]
+    assert d.tilt_moves == len(moves) == 9  # a move per minute after the first dwell
+    goals = [round(math.degrees(c.angle)) for c in moves]
+    assert goals == [90, 180, 90, 0, -90, 0, 90, 180, 90]
+    spin_at_move = []
+    for c in moves:
+        k = int(round(c.t_s / 0.01))
+        assert d.rate[k] == pytest.approx(0.0, abs=1e-12)  # the spin is at rest first
+        # the spin holds still through the move and its settling, then goes on
+        nxt = next(x for x in cmds if x.axis == "spin" and x.t_s > c.t_s)
+        assert nxt.t_s > c.t_s + 0.5
+        assert np.abs(d.rate[k : int(round(nxt.t_s / 0.01))]).max() == 0.0
+        spin_at_move.append(d.angle[k])
+    # the spin angle at which the tilt moves is not always the same one
+    assert np.ptp(np.mod(spin_at_move, 2 * math.pi)) > 1.0
+
+
+def test_tilt_move_timing_follows_the_plant():
+    p = resolve_profile("two-axis:tilts_deg=0/90,dwell_s=20,rate_rpm=3")
+    cmds = p.commands(40, BENCH2.turntable.max_accel, TILT)
+    stop = next(c for c in cmds if c.axis == "spin" and c.t_s == 20.0)
+    assert stop.rate == 0.0 and stop.accel == BENCH2.turntable.max_accel
+    tilt = next(c for c in cmds if c.axis == "tilt")
+    assert tilt.t_s == pytest.approx(20.0 + 3 * RPM / BENCH2.turntable.max_accel)
+    assert (tilt.kind, tilt.rate, tilt.accel) == ("position", TILT.max_rate, TILT.max_accel)
+    # 90 degrees at 5 rpm and 20 rpm/s: 0.25 s ramps and 2.75 s of cruise
+    resume = next(c for c in cmds if c.axis == "spin" and c.t_s > tilt.t_s)
+    assert resume.t_s == pytest.approx(tilt.t_s + 3.25 + TILT_SETTLE_S)
+
+
+def test_tilting_profiles_are_refused_without_a_tilt_servo_or_beyond_its_range():
+    with pytest.raises(ConfigError, match=r"this profile tilts; the bench has no \[tilt\] servo"):
+        check_limits(resolve_profile("two-axis"), 600, TT, "bench.toml")
+    with pytest.raises(ConfigError, match=r"segment\[0\] \(carousel\): this profile tilts"):
+        resolve_profile("carousel:tilt_deg=90").commands(60, TT.max_accel)
+    with pytest.raises(ConfigError) as e:
+        check_limits(
+            resolve_profile("two-axis:tilts_deg=0/90/200"), 600, BENCH2.turntable, "b.toml", TILT
+        )
+    for w in ("b.toml", "segment[0] (two-axis)", "200 deg", "tilt.range_deg = [-185, 185]"):
+        assert w in str(e.value)
+    wrap = replace(TILT, continuous=True, cable_wrap_turns=0.5)
+    with pytest.raises(ConfigError, match="tilt.cable_wrap_turns = 0.5"):
+        check_limits(resolve_profile("carousel:tilt_deg=270"), 60, BENCH2.turntable, "b", wrap)
+    assert check_limits(resolve_profile("carousel:tilt_deg=170"), 60, BENCH2.turntable, "b", wrap)
+    with pytest.raises(ConfigError, match="two-axis.tilt_deg: not a parameter of two-axis"):
+        resolve_profile("two-axis:tilt_deg=90")
+
+
+def test_tilt_segments_from_a_file(tmp_path):
+    f = tmp_path / "tilt.toml"
+    f.write_text(
+        '[[segment]]\nkind = "stationary"\nduration_s = 10\n'
+        '[[segment]]\nkind = "carousel"\nduration_s = 30\ntilt_deg = 90\namplitude_turns = 0.5\n'
+        '[[segment]]\nkind = "constant"\nduration_s = 10\nrate_rpm = 2\n'
+    )
+    p = resolve_profile(str(f))
+    assert p.segments[1].tilt_deg == 90 and p.segments[2].tilt_deg is None
+    assert "at tilt 90 deg" in p.describe()
+    d = check_limits(p, 50, BENCH2.turntable, str(f), tilt=TILT)
+    phi = np.degrees(d.tilt_angle)
+    assert phi[d.t_s < 10].max() == 0.0
+    assert np.all(phi[(d.t_s > 14) & (d.t_s <= 50)] == pytest.approx(90))  # stays at 90
+    assert np.abs(d.rate[(d.t_s > 10) & (d.t_s < 13.75)]).max() == 0.0  # still while tilting
+    assert d.max_rate == pytest.approx(6 * RPM)
+    # a segment too short to hold its move is refused, naming it and the time it needs
+    f.write_text(
+        '[[segment]]\nkind = "carousel"\nduration_s = 10\n'
+        '[[segment]]\nkind = "flips"\nduration_s = 3\ntilt_deg = -90\n'
+    )
+    with pytest.raises(ConfigError) as e:
+        check_limits(resolve_profile(str(f)), 50, BENCH2.turntable, str(f), tilt=TILT)
+    for w in (str(f), "segment[1] (flips)", "duration_s = 3", "too short", "3.95 s"):
+        assert w in str(e.value)
+    with pytest.raises(ConfigError, match=r"dwell_s = 3 \(the move to 90 deg\) is too short"):
+        resolve_profile("two-axis:dwell_s=3").commands(60, TT.max_accel, TILT)
+
+
+def test_one_axis_profiles_are_unchanged_by_the_tilt():
+    for spec in ("carousel", "sine", "flips", "stationary", "constant:rate_rpm=2"):
+        p = resolve_profile(spec)
+        assert not p.tilts
+        assert p.commands(120, TT.max_accel) == p.commands(120, TT.max_accel, TILT)
+        d = dry_run(p, 30, TT.max_accel)
+        assert d.tilt_max_rate is None and d.tilt_angle is None and d.tilt_moves == 0
+        d2 = dry_run(p, 30, TT.max_accel, tilt=TILT)
+        assert d2.tilt_max_rate == 0.0 and d2.tilt_min_angle == d2.tilt_max_angle == TILT.level
+        np.testing.assert_array_equal(d.angle, d2.angle)

@@ -3,7 +3,10 @@
 For estimator tests and benchmarks that need many seeded sessions quickly: the
 world's sensing elements sampled at their true ODR, quantised like the chip's ADC,
 an encoder of 4096 counts per turn read at 100 Hz, and the profile's commands
-played on the world's plate. Timestamps are the true sample instants (the device
+played on the world's plate. On a two-axis bench the tilt commands are played on
+the world's tilt servo, and its encoder (4096 counts per turn too, the servo's own
+angle) is read at the same instants as the spin's: ``TurntableSamples(axis="tilt")``,
+yielded after the spin's block. Timestamps are the true sample instants (the device
 stack's reconstruction error is measured separately, in the session tests).
 Sessions on the real driver stack go through ``bench.session`` instead.
 """
@@ -16,6 +19,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from common.config import BenchConfig
+from common.plate import PlatePlant
 from common.profiles import Profile
 from common.specs import DEG, G0
 from drivers.mock.world import World
@@ -35,11 +39,13 @@ def simulate_blocks(
 ) -> Iterator[object]:
     """Yield ImuSamples, TurntableSamples and TruthSamples in time order."""
     world = world if world is not None else World(cfg)
-    for c in profile.commands(duration_s, cfg.turntable.max_accel):
+    for c in profile.commands(duration_s, cfg.turntable.max_accel, cfg.tilt):
+        plant = world.tilt if c.axis == "tilt" else world.plate
+        assert plant is not None  # commands() refuses a tilting profile on one axis
         if c.kind == "velocity":
-            world.plate.command_velocity(c.t_s, c.rate, c.accel)
+            plant.command_velocity(c.t_s, c.rate, c.accel)
         else:
-            world.plate.command_position(c.t_s, c.angle, c.rate, c.accel)
+            plant.command_position(c.t_s, c.angle, c.rate, c.accel)
     imus = list(world.imus.values())
     lsb = {
         imu.cfg.name: (
@@ -90,23 +96,32 @@ def simulate_blocks(
                     gyro_bias=tr.gyro_bias[idx],
                     temperature=tr.temperature[idx].astype(np.float32),
                     plate_angle=tr.plate_angle[idx],
+                    tilt_angle=tr.tilt_angle[idx] if world.tilt is not None else None,
                 )
         k_end = int(math.floor(t_end * encoder_hz))
         ke = np.arange(enc_k, k_end + 1)
         enc_k = k_end + 1
         if ke.size:
             t = ke / encoder_hz
-            st = world.plate.state(t)
-            counts = np.round(st.angle * COUNTS_PER_TURN / (2 * math.pi)).astype(np.int32)
-            n = ke.size
-            yield TurntableSamples(
-                t_ns=np.round(t * 1e9).astype(np.int64),
-                latency_ns=np.zeros(n, np.int32),
-                position=counts,
-                angle=counts * (2 * math.pi / COUNTS_PER_TURN),
-                velocity=st.rate.astype(np.float32),
-                current=np.zeros(n, np.float32),
-                voltage=np.full(n, 12.0, np.float32),
-                temperature=np.full(n, 30.0, np.float32),
-                hardware_error=np.zeros(n, np.uint8),
-            )
+            yield _encoder(world.plate, t, "spin")
+            if world.tilt is not None:
+                yield _encoder(world.tilt, t, "tilt")
+
+
+def _encoder(plant: PlatePlant, t: np.ndarray, axis: str) -> TurntableSamples:
+    """One servo's reads at times t: its horn's angle, quantised to encoder counts."""
+    st = plant.state(t)
+    counts = np.round(st.angle * COUNTS_PER_TURN / (2 * math.pi)).astype(np.int32)
+    n = t.size
+    return TurntableSamples(
+        t_ns=np.round(t * 1e9).astype(np.int64),
+        latency_ns=np.zeros(n, np.int32),
+        position=counts,
+        angle=counts * (2 * math.pi / COUNTS_PER_TURN),
+        velocity=st.rate.astype(np.float32),
+        current=np.zeros(n, np.float32),
+        voltage=np.full(n, 12.0, np.float32),
+        temperature=np.full(n, 30.0, np.float32),
+        hardware_error=np.zeros(n, np.uint8),
+        axis=axis,
+    )

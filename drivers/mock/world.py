@@ -15,6 +15,25 @@ Measurement models (DESIGN.md; ``M`` maps sensor axes into B or T):
 
 then errors: ``(I + S) (true) + bias(t) + noise``, with ``M`` the *true* mount
 (nominal turned by the drawn misalignment).
+
+A two-axis bench (``config.tilt`` set) moves the sensors by tilt, then spin
+(``common.frames``): the stator rides the tilt frame ``F = Ry(phi)``, the rotor the
+plate, ``C_BT = Ry(phi) Rx(beta) Rz(theta)``, with ``phi`` the tilt servo's load angle
+minus its level angle and ``theta`` the spin servo's load angle:
+
+* rotor:  ``f_T = C_BT^T f_B + alpha_T x r + omega_T x (omega_T x r)``,
+  ``w_T = C_BT^T w_B + omega_T``, with ``omega_T`` the plate's rate relative to B
+  (``frames.plate_rate``), ``alpha_T`` its derivative, ``r`` the rotor's lever arm
+  in T from the axes' intersection;
+* stator: ``f_F = Ry(phi)^T f_B + phi'' y x r + phi'^2 y x (y x r)``,
+  ``w_F = Ry(phi)^T w_B + phi' y``, ``r`` its lever arm in F from the intersection.
+
+The realistic error model adds the bench's own errors there (:class:`BenchErrors`):
+the true base frame ``B`` is the nominal one turned a little (the tilt axis off
+horizontal, the tilt encoder's zero), the axes are ``beta`` off perpendicular, and
+each servo's load lags its horn (which its encoder reads) through a play
+(:mod:`drivers.mock.backlash`). A one-axis bench has none of them and keeps the
+one-axis formulas above exactly.
 """
 
 from __future__ import annotations
@@ -26,8 +45,10 @@ import numpy as np
 
 from common.clock import Clock, VirtualClock
 from common.config import BenchConfig, ImuConfig
+from common.frames import plate_accel, plate_rate, rot_x, rot_y
 from common.plate import PlatePlant
 from common.specs import CHIP_SPECS
+from drivers.mock.backlash import Backlash
 from drivers.mock.base_motion import BaseMotion
 from drivers.mock.imu_source import ImuReading
 from drivers.mock.sensor_errors import BiasProcess, ErrorParams, draw_errors
@@ -45,6 +66,9 @@ class ImuTruth:
     temperature: np.ndarray  # (n,) degC
     plate_angle: np.ndarray  # (n,) true plate angle, rad (zeros for the stator)
     plate_rate: np.ndarray  # (n,) rad/s
+    #: (n,) true tilt phi (the tilt servo's load angle minus level), rad; zeros on a
+    #: one-axis bench
+    tilt_angle: np.ndarray
 
     @staticmethod
     def concat(parts: list[ImuTruth]) -> ImuTruth:
@@ -53,13 +77,45 @@ class ImuTruth:
         )
 
 
-def _cross_z(v: np.ndarray) -> np.ndarray:
-    """z x v for rows v."""
-    out = np.empty_like(v)
-    out[..., 0] = -v[..., 1]
-    out[..., 1] = v[..., 0]
-    out[..., 2] = 0.0
-    return out
+#: the bench's own errors on a two-axis bench, realistic level (1-sigma, or bounds)
+TILT_AXIS_SIGMA_DEG = 0.15  # the tilt axis off horizontal (rotation of B about x)
+TILT_ZERO_SIGMA_DEG = 0.15  # the tilt encoder's zero (rotation of B about y)
+NON_PERPENDICULAR_SIGMA_DEG = 0.1  # beta
+PLAY_DEG = (0.02, 0.05)  # each servo's play between horn and load, uniform in this
+
+
+@dataclass(frozen=True)
+class BenchErrors:
+    """A two-axis bench's own errors, drawn once per seed (SI: rad)."""
+
+    tilt_axis_tilt: float  # rotation of the true B about the nominal x: y_B's elevation
+    tilt_zero: float  # rotation of the true B about y: the level reading's error
+    non_perpendicularity: float  # beta of ``common.frames``
+    spin_play: float  # full play; the load lags the horn by half of it while driven
+    tilt_play: float
+    spin_offset0: float  # where the load starts inside the play, relative to the horn
+    tilt_offset0: float
+
+    @property
+    def base_rotation(self) -> np.ndarray:
+        """``C_B0B = Rx(tilt_axis_tilt) Ry(tilt_zero)``: the true base frame's axes in
+        the nominal one (the frame the ``[base]`` table describes). ``y_B``, the tilt
+        axis, rises by ``tilt_axis_tilt`` out of the level plane; about it the true
+        tilt is ``phi + tilt_zero`` (``C_B0T = Rx(e_x) Ry(e_y + phi) Rx(beta) Rz(theta)``)."""
+        return rot_x(self.tilt_axis_tilt) @ rot_y(self.tilt_zero)
+
+    @staticmethod
+    def draw(rng: np.random.Generator, realistic: bool) -> BenchErrors:
+        # drawn whatever the level, so the stream does not depend on it
+        ex, ey, beta = rng.normal(0.0, 1.0, size=3) * np.radians(
+            [TILT_AXIS_SIGMA_DEG, TILT_ZERO_SIGMA_DEG, NON_PERPENDICULAR_SIGMA_DEG]
+        )
+        plays = np.radians(rng.uniform(*PLAY_DEG, size=2))
+        offs = rng.uniform(-0.5, 0.5, size=2) * plays
+        on = 1.0 if realistic else 0.0
+        return BenchErrors(
+            *(on * float(x) for x in (ex, ey, beta, plays[0], plays[1], offs[0], offs[1]))
+        )
 
 
 class SimulatedImu:
@@ -100,13 +156,17 @@ class SimulatedImu:
         gb = p.gyro_turn_on + wander[:, 3:] + dtemp * p.gyro_tempco
         return ab, gb, temp
 
-    def kinematics(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """True specific force and rate in sensor axes, plate angle and rate."""
+    def kinematics(
+        self, t: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """True specific force and rate in sensor axes, plate angle and rate, tilt."""
+        if self.world.tilt is not None:
+            return self._kinematics_two_axis(t)
         f_b, w_b = self.world.base.state(t)
         m = self.mount_true
         if not self.rotor:
             zeros = np.zeros(t.shape[0])
-            return f_b @ m, w_b @ m, zeros, zeros
+            return f_b @ m, w_b @ m, zeros, zeros, zeros
         plate = self.world.plate.state(t)
         c, s = np.cos(plate.angle), np.sin(plate.angle)
         rate, acc = plate.rate, plate.accel
@@ -122,14 +182,86 @@ class SimulatedImu:
         w_t[:, 0] = c * w_b[:, 0] + s * w_b[:, 1]
         w_t[:, 1] = -s * w_b[:, 0] + c * w_b[:, 1]
         w_t[:, 2] = w_b[:, 2] + rate
-        return f_t @ m, w_t @ m, plate.angle, rate
+        return f_t @ m, w_t @ m, plate.angle, rate, np.zeros(n)
+
+    def _kinematics_two_axis(self, t: np.ndarray, fast: bool = True):
+        """Tilt, then spin. ``fast``: while the tilt holds still over the whole block
+        (most of a session) its rotation is one constant matrix, and the rotor's
+        formulas are the one-axis ones in the tilted frame (the same numbers to
+        round-off: ``fast=False`` takes the general path, for the tests)."""
+        world = self.world
+        r = self.lever_arm
+        m = self.mount_true
+        n = t.shape[0]
+        phi_rest = world.tilt_at_rest(t) if fast else None
+        if phi_rest is not None:
+            f_b, w_b = world.base.state(t)  # nominal B: the base rotation is in the matrix
+            tilt = np.full(n, phi_rest)
+            if not self.rotor:
+                k = world.frame_matrix(phi_rest, plate=False) @ m
+                zeros = np.zeros(n)
+                return f_b @ k, w_b @ k, zeros, zeros, tilt
+            k = world.frame_matrix(phi_rest, plate=True)
+            fp, wp = f_b @ k, w_b @ k  # in the plate's frame before the spin
+            theta, rate, acc = world.spin_load(t)
+            c, s = np.cos(theta), np.sin(theta)
+            f = np.empty((n, 3))
+            f[:, 0] = c * fp[:, 0] + s * fp[:, 1] - acc * r[1] - rate * rate * r[0]
+            f[:, 1] = -s * fp[:, 0] + c * fp[:, 1] + acc * r[0] - rate * rate * r[1]
+            f[:, 2] = fp[:, 2]
+            w = np.empty((n, 3))
+            w[:, 0] = c * wp[:, 0] + s * wp[:, 1]
+            w[:, 1] = -s * wp[:, 0] + c * wp[:, 1]
+            w[:, 2] = wp[:, 2] + rate
+            return f @ m, w @ m, theta, rate, tilt
+        f_b, w_b = world.base_state(t)
+        phi, phi_d, phi_dd = world.tilt_load(t)
+        cp, sp = np.cos(phi), np.sin(phi)
+        # Ry(phi)^T v = (c x - s z, y, s x + c z): into the tilt frame F
+        fx = cp * f_b[:, 0] - sp * f_b[:, 2]
+        fy = f_b[:, 1]
+        fz = sp * f_b[:, 0] + cp * f_b[:, 2]
+        wx = cp * w_b[:, 0] - sp * w_b[:, 2]
+        wy = w_b[:, 1]
+        wz = sp * w_b[:, 0] + cp * w_b[:, 2]
+        f = np.empty((n, 3))
+        w = np.empty((n, 3))
+        if not self.rotor:
+            # the tilt frame turns about y at phi': y x r = (r_z, 0, -r_x),
+            # y x (y x r) = (-r_x, 0, -r_z)
+            p2 = phi_d * phi_d
+            f[:, 0] = fx + phi_dd * r[2] - p2 * r[0]
+            f[:, 1] = fy
+            f[:, 2] = fz - phi_dd * r[0] - p2 * r[2]
+            w[:, 0], w[:, 1], w[:, 2] = wx, wy + phi_d, wz
+            zeros = np.zeros(n)
+            return f @ m, w @ m, zeros, zeros, phi
+        theta, th_d, th_dd = world.spin_load(t)
+        beta = world.bench.non_perpendicularity
+        if beta:  # Rx(beta)^T v = (x, cb y + sb z, -sb y + cb z)
+            cb, sb = math.cos(beta), math.sin(beta)
+            fy, fz = cb * fy + sb * fz, -sb * fy + cb * fz
+            wy, wz = cb * wy + sb * wz, -sb * wy + cb * wz
+        c, s = np.cos(theta), np.sin(theta)
+        om = plate_rate(phi_d, theta, th_d, beta)
+        al = plate_accel(phi_d, phi_dd, theta, th_d, th_dd, beta)
+        # alpha x r + omega x (omega x r) = alpha x r + omega (omega . r) - |omega|^2 r
+        od = om @ r
+        o2 = np.einsum("ij,ij->i", om, om)
+        f[:, 0] = c * fx + s * fy + al[:, 1] * r[2] - al[:, 2] * r[1] + om[:, 0] * od - o2 * r[0]
+        f[:, 1] = -s * fx + c * fy + al[:, 2] * r[0] - al[:, 0] * r[2] + om[:, 1] * od - o2 * r[1]
+        f[:, 2] = fz + al[:, 0] * r[1] - al[:, 1] * r[0] + om[:, 2] * od - o2 * r[2]
+        w[:, 0] = c * wx + s * wy + om[:, 0]
+        w[:, 1] = -s * wx + c * wy + om[:, 1]
+        w[:, 2] = wz + om[:, 2]
+        return f @ m, w @ m, theta, th_d, phi
 
     def truth(self, t_s: np.ndarray) -> ImuTruth:
         """Truth at times t (does not consume noise; biases must not go backwards)."""
         t = np.asarray(t_s, dtype=float)
-        f, w, ang, rate = self.kinematics(t)
+        f, w, ang, rate, tilt = self.kinematics(t)
         ab, gb, temp = self.biases(t)
-        return ImuTruth(t, f, w, ab, gb, temp, ang, rate)
+        return ImuTruth(t, f, w, ab, gb, temp, ang, rate, tilt)
 
     # -- the ImuSource interface --------------------------------------------------------
     def read(self, t_s: np.ndarray) -> ImuReading:
@@ -169,7 +301,7 @@ class World:
         self.elapsed_s = float(elapsed_s)
         self.t_start_s = self.clock.now_ns() * 1e-9  # world time zero: the session's start
         seq = np.random.SeedSequence(config.simulation.seed)
-        base_seed, plate_seed, *imu_seeds = seq.spawn(2 + len(config.imus))
+        base_seed, bench_seed, *imu_seeds = seq.spawn(2 + len(config.imus))
         b = config.base
         self.base = BaseMotion(
             latitude_deg=config.site.latitude_deg,
@@ -194,6 +326,17 @@ class World:
             if config.tilt is not None
             else None
         )
+        #: a two-axis bench's own errors (None on a one-axis bench: it has none)
+        self.bench: BenchErrors | None = None
+        self._base_rot: np.ndarray | None = None
+        self._frames: dict[tuple[float, bool], np.ndarray] = {}
+        self._rest: tuple[object, int, float] = (None, -1, 0.0)  # tilt_at_rest's last answer
+        if config.tilt is not None:
+            self.bench = BenchErrors.draw(np.random.default_rng(bench_seed), level == "realistic")
+            rot = self.bench.base_rotation
+            self._base_rot = None if np.array_equal(rot, np.eye(3)) else rot
+            self.spin_backlash = Backlash(self.plate, self.bench.spin_play, self.bench.spin_offset0)
+            self.tilt_backlash = Backlash(self.tilt, self.bench.tilt_play, self.bench.tilt_offset0)
         self.imus: dict[str, SimulatedImu] = {}
         for cfg, s in zip(config.imus, imu_seeds, strict=True):
             rng = np.random.default_rng(s)
@@ -221,10 +364,100 @@ class World:
     def now_s(self) -> float:
         return self.clock.now_ns() * 1e-9
 
+    # -- the truth of a two-axis bench's motion -------------------------------------
+    def base_state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(f_B, w_B) in the *true* base frame (the nominal one on a one-axis bench)."""
+        f, w = self.base.state(t)
+        if self._base_rot is not None:  # v_B = C_B0B^T v_B0, rows: v @ C_B0B
+            f, w = f @ self._base_rot, w @ self._base_rot
+        return f, w
+
+    def spin_load(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The plate's true angle, rate and acceleration (rad, /s, /s^2) at times t:
+        the spin servo's load, behind its horn's play on a two-axis bench."""
+        s = self.plate.state(t)
+        if self.tilt is None:
+            return s.angle, s.rate, s.accel
+        return self.spin_backlash.load(s.t_s, s.angle, s.rate, s.accel)
+
+    def tilt_at_rest(self, t: np.ndarray) -> float | None:
+        """The true tilt ``phi`` if the tilt servo holds still over all of ``t`` (the
+        last command's move has ended before the first time), else None."""
+        tilt = self.tilt
+        assert tilt is not None
+        if t.size == 0:
+            return None
+        t0 = float(t.min())
+        st = tilt.state(t0)  # one time, plain floats; lets the servo's watchers catch up
+        k = tilt.still_segment(t0, float(t.max()))
+        if k is None:
+            return None
+        segs = tilt.segments()
+        if self._rest[0] is not segs or self._rest[1] != k:
+            # holding still, the load stays where it stopped
+            angle = self.tilt_backlash.load(st.t_s, st.angle, st.rate, st.accel)[0]
+            self._rest = (segs, k, float(angle[0]) - self.config.tilt.level)
+        return self._rest[2]
+
+    def frame_matrix(self, phi: float, plate: bool) -> np.ndarray:
+        """For rows ``v`` in the nominal base frame, ``v @ K`` is the same vector in the
+        tilt frame F (``plate=False``: ``K = C_B0B Ry(phi)``) or in the plate's frame
+        before its spin (``plate=True``: ``K = C_B0B Ry(phi) Rx(beta)``)."""
+        key = (phi, plate)
+        k = self._frames.get(key)
+        if k is None:
+            assert self.bench is not None
+            k = self.bench.base_rotation @ rot_y(phi)
+            if plate:
+                k = k @ rot_x(self.bench.non_perpendicularity)
+            if len(self._frames) > 64:
+                self._frames.clear()
+            self._frames[key] = k
+        return k
+
+    def tilt_load(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The true tilt ``phi`` (the tilt servo's load angle minus its level angle),
+        its rate and acceleration at times t; zeros on a one-axis bench."""
+        if self.tilt is None:
+            z = np.zeros(np.shape(t))
+            return z, z, z
+        s = self.tilt.state(t)
+        angle, rate, accel = self.tilt_backlash.load(s.t_s, s.angle, s.rate, s.accel)
+        return angle - self.config.tilt.level, rate, accel
+
 
 def describe_truth_constants(world: World) -> dict[str, object]:
-    """The fixed part of the truth (for a simulated recording's metadata)."""
-    out: dict[str, object] = {"gravity_mps2": world.gravity, "earth_rate_b": world.base.w0.tolist()}
+    """The fixed part of the truth (for a simulated recording's metadata).
+
+    On a two-axis bench ``earth_rate_b`` is in the true base frame and a ``bench`` entry
+    holds the bench's own errors (SI): ``base_rotation`` (``C_B0B``, the true base
+    axes in the nominal frame), ``tilt_axis_tilt_rad`` and ``tilt_zero_rad`` (its two
+    angles: about x, the tilt axis's elevation; about y, the level reading's error),
+    ``specific_force_b`` (the still base's specific force in the true B),
+    ``non_perpendicularity_rad`` (``beta``), and per servo ``*_play_rad`` (the full
+    play), ``*_lag_rad`` (half of it: how far the load lags its horn while driven)
+    and ``*_offset0_rad`` (where the load started inside the play, load minus horn).
+    """
+    w0 = world.base.w0 if world.bench is None else world.bench.base_rotation.T @ world.base.w0
+    out: dict[str, object] = {"gravity_mps2": world.gravity, "earth_rate_b": w0.tolist()}
+    if world.bench is not None:
+        b = world.bench
+        rot = b.base_rotation
+        out["bench"] = {
+            "base_rotation": rot.tolist(),
+            "tilt_axis_tilt_rad": b.tilt_axis_tilt,
+            "tilt_zero_rad": b.tilt_zero,
+            "specific_force_b": (rot.T @ world.base.f0).tolist(),
+            "non_perpendicularity_rad": b.non_perpendicularity,
+            "spin_play_rad": b.spin_play,
+            "spin_lag_rad": 0.5 * b.spin_play,
+            "spin_offset0_rad": b.spin_offset0,
+            "tilt_play_rad": b.tilt_play,
+            "tilt_lag_rad": 0.5 * b.tilt_play,
+            "tilt_offset0_rad": b.tilt_offset0,
+            "tilt_level_rad": world.config.tilt.level,
+            "encoder_counts_per_turn": 4096,
+        }
     for name, imu in world.imus.items():
         p = imu.params
         out[name] = {

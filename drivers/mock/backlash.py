@@ -1,0 +1,126 @@
+"""Backlash: the play between a servo's output horn (which its encoder reads) and the load.
+
+A gear train and a horn coupling leave a little play ``p`` between the horn and the
+load it carries. While the horn drives the load, the load lags it by half the play
+in the direction of motion; after a reversal the load stands still while the horn
+crosses the play, then is taken along again. That is the play (hysteresis)
+operator, with ``h = p / 2``::
+
+    load(t) = clip(load(t_j), horn(t) - h, horn(t) + h)
+
+on every stretch ``[t_j, t_j+1)`` over which the horn moves one way only (or rests).
+The horn's motion is the plant's piecewise-constant-acceleration trajectory (plus
+its ripple, which never reverses the motion: it scales the rate by ``1 + eps cos``),
+so the stretches are its segments split where the rate crosses zero, and the load at
+their starts follows by one pass of that recurrence. The load at any vector of times
+is then one ``searchsorted`` and one ``clip``: vectorised, and the same whichever
+reader (an IMU, the other IMU, the encoder) asks first, because it depends only on
+the trajectory, never on the order of the questions.
+
+The recurrence is redone only from the first segment the plant changed (commands
+only ever replace the future), so a long session costs one pass in all.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from common.plate import PlatePlant
+
+
+class Backlash:
+    """The load behind ``plant``'s horn with a play of ``play`` rad.
+
+    ``offset0``: where the load starts inside the play, relative to the horn (rad,
+    within ``+-play/2``): 0 is centred.
+    """
+
+    def __init__(self, plant: PlatePlant, play: float, offset0: float = 0.0) -> None:
+        if play < 0:
+            raise ValueError(f"play must be >= 0, not {play!r}")
+        self.plant = plant
+        self.half = 0.5 * float(play)
+        if abs(offset0) > self.half + 1e-15:
+            raise ValueError("offset0 must lie within +-play/2")
+        self.offset0 = float(offset0)
+        self._segs: tuple[np.ndarray, ...] | None = None  # plant segments last used
+        self._t = np.zeros(0)  # stretch start times
+        self._load = np.zeros(0)  # load angle at each stretch start
+
+    # -- stretches and their anchors ----------------------------------------------
+    def _horn(self, t: np.ndarray) -> np.ndarray:
+        return self.plant.state(t).angle
+
+    def _sync(self) -> None:
+        segs = self.plant.segments()
+        if segs is self._segs:
+            return
+        T, TH, W, A = segs
+        if self._segs is None:
+            keep = 0
+            t_from = float(T[0])
+            load_from = float(self._horn(np.array([t_from]))[0]) + self.offset0
+        else:
+            # segments before the first one that differs are untouched; so are the
+            # anchors of stretches that start before it
+            To, THo, Wo, Ao = self._segs
+            i0 = int(np.searchsorted(To, T[0]))
+            n = min(To.size - i0, T.size)
+            same = (
+                (To[i0 : i0 + n] == T[:n])
+                & (THo[i0 : i0 + n] == TH[:n])
+                & (Wo[i0 : i0 + n] == W[:n])
+                & (Ao[i0 : i0 + n] == A[:n])
+            )
+            m = int(np.argmin(same)) if not same.all() else n
+            if m == T.size:  # nothing changed but the head the plant forgot
+                self._segs = segs
+                return
+            t_from = float(T[m])
+            keep = int(np.searchsorted(self._t, t_from, side="left"))
+            if keep == 0:
+                load_from = float(self._horn(np.array([t_from]))[0]) + self.offset0
+            else:
+                h = float(self._horn(np.array([t_from]))[0])
+                load_from = min(max(self._load[keep - 1], h - self.half), h + self.half)
+        # stretch starts from t_from on: segment starts, and zero crossings of the rate
+        k = max(0, int(np.searchsorted(T, t_from, side="right")) - 1)
+        Tk, Wk, Ak = T[k:], W[k:], A[k:]
+        ends = np.append(Tk[1:], np.inf)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tz = Tk - Wk / Ak
+        cross = (Ak != 0) & (tz > Tk) & (tz < ends)
+        starts = np.sort(np.concatenate([Tk, tz[cross]]))
+        starts = starts[starts > t_from]
+        loads = np.empty(starts.size)
+        if starts.size:
+            horn = self._horn(starts)
+            lo, hi = horn - self.half, horn + self.half
+            x = load_from
+            for i in range(starts.size):  # a few per reversal: cheap
+                x = min(max(x, lo[i]), hi[i])
+                loads[i] = x
+        self._t = np.concatenate([self._t[:keep], [t_from], starts])
+        self._load = np.concatenate([self._load[:keep], [load_from], loads])
+        self._segs = segs
+
+    # -- evaluation ---------------------------------------------------------------
+    def load(
+        self, t: np.ndarray, horn: np.ndarray, rate: np.ndarray, accel: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The load's angle, rate and acceleration at times ``t``, given the horn's
+        (``plant.state(t)``): the horn's motion while engaged, at rest in the play."""
+        if self.half == 0.0:
+            return horn, rate, accel
+        self._sync()
+        j = np.maximum(np.searchsorted(self._t, t, side="right") - 1, 0)
+        anchor = self._load[j]
+        lo, hi = horn - self.half, horn + self.half
+        angle = np.minimum(np.maximum(anchor, lo), hi)
+        engaged = (anchor < lo) | (anchor > hi)
+        return angle, np.where(engaged, rate, 0.0), np.where(engaged, accel, 0.0)
+
+    def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The load's angle, rate and acceleration at times ``t``."""
+        s = self.plant.state(np.asarray(t, dtype=float))
+        return self.load(s.t_s, s.angle, s.rate, s.accel)
