@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 import tomllib
 from pathlib import Path
 
@@ -391,3 +393,37 @@ def test_a_two_axis_bench_plans_one_session_of_its_scheme(tmp_path):
     assert [(s.name, s.file, s.axis) for s in plan.steps] == [("two-axis", "1-two-axis.mcap", "up")]
     assert plan.duration_s == load_config(None, two_axis=True).session.duration_s
     assert not (tmp_path / "c").exists()  # planning writes nothing
+
+
+def test_sigterm_in_the_second_session_keeps_the_first_and_says_how_to_go_on(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.Popen(
+        [sys.executable, "-m", "bench", "calibrate", "--sim", "--duration", "90", "--out", "c"],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    state = tmp_path / "c" / "calibrate.json"
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.05)
+        try:
+            if json.loads(state.read_text())["steps"][0]["done"]:
+                break
+        except (OSError, ValueError):
+            pass
+    time.sleep(0.5)  # into the second session
+    p.send_signal(signal.SIGTERM)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130, stdout + stderr
+    assert "Traceback" not in stderr
+    assert stderr.strip().splitlines()[-1] == (
+        "Stopped: session 2 interrupted (SIGTERM); finished recordings kept in c: 1-up.mcap; "
+        "to go on: bench calibrate --resume c"
+    )
+    assert "session 2: interrupted (SIGTERM)" in stdout and "plate stopped, torque off" in stdout
+    steps = json.loads(state.read_text())["steps"]
+    assert [s["done"] for s in steps] == [True, False]
+    assert read_recording(tmp_path / "c" / "2-down.mcap", truth=False).complete
