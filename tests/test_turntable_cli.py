@@ -173,3 +173,42 @@ def test_registered_in_the_bench_command() -> None:
     for name in ("status", "spin", "goto", "stop"):
         assert name in result.output
     assert CliRunner().invoke(cli.main, ["devices", "--help"]).exit_code == 0
+
+
+# -- two servos on one bus -----------------------------------------------------------------
+def test_id_2_reaches_the_second_servo_on_the_emulated_bus(ports) -> None:
+    result = run(
+        "spin", "--port", "sim", "--id", "2", "--rpm", "20", "--seconds", "0.6", "--accel", "200"
+    )
+    assert result.exit_code == 0, result.output
+    (port,) = ports
+    one, two = port.bus.servo(1), port.bus.servo(2)
+    now = two.clock.now_s()
+    times = np.linspace(now - 3.0, now, 3000)
+    assert two.plant.state(times).rate.max() == pytest.approx(
+        round(20 / 0.229) * VELOCITY_RAD_S, rel=0.01
+    )
+    assert one.plant.state(times).rate.max() == 0.0 and one.packets_received == 0
+    assert not two.torque and two.plant.state(now + 0.5).rate[0] == 0.0
+    result = run("status", "--port", "sim", "--id", "2")
+    assert result.exit_code == 0, result.output
+    assert "id 2 on sim at 57600 baud" in result.output
+
+
+def test_devices_checks_both_servos_of_a_two_axis_bench(tmp_path) -> None:
+    from common.config import default_bench_toml
+
+    config = tmp_path / "two.toml"
+    config.write_text(default_bench_toml(two_axis=True))
+    result = run("devices", str(config))
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    assert any("id   1  XM430-W350" in ln and "<- the configured turntable" in ln for ln in lines)
+    assert any("id   2  XM430-W350" in ln and "<- the configured tilt servo" in ln for ln in lines)
+    # the tilt servo at another id: what answers is what the file says
+    config.write_text(default_bench_toml(two_axis=True).replace("servo_id = 2", "servo_id = 7"))
+    result = run("devices", str(config))
+    assert result.exit_code == 0, result.output
+    assert "id   7  XM430-W350 (model 1020), firmware v46  <- the configured tilt servo" in (
+        result.output
+    )

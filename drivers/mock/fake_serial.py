@@ -7,14 +7,16 @@ byte that differs, and the context manager fails if an exchange was never used::
     with expected_protocol([(ping_bytes, status_bytes)]) as port:
         Turntable(port, 1, "XM430-W210").connect(57600, watchdog_s=0)
 
-``answer=None`` means the device stays silent (the SDK times out). Time is virtual:
+``answer=None`` means the device stays silent (the SDK times out); an answer may
+also be a function of the clock's ``now_ns`` at the write, for replies that carry the
+device's own time (a servo's Realtime Tick). Time is virtual:
 an empty read advances the port's VirtualClock by ``POLL_NS``, so timeouts cost no
 wall time, and the SDK's packet timer runs on that clock.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
 import serial
@@ -25,7 +27,8 @@ from drivers.mock.servo_protocol import hexbytes
 
 POLL_NS = 100_000
 
-Exchange = tuple[bytes, bytes | None]
+Answer = bytes | Callable[[int], bytes] | None
+Exchange = tuple[bytes, Answer]
 
 
 class ScriptMismatchError(AssertionError):
@@ -36,7 +39,9 @@ class ScriptedSerial:
     """Plays a device from a list of (expected write, answer) pairs."""
 
     def __init__(self, exchanges: Sequence[Exchange], clock: VirtualClock, baudrate: int) -> None:
-        self.exchanges = [(bytes(w), None if a is None else bytes(a)) for w, a in exchanges]
+        self.exchanges = [
+            (bytes(w), a if a is None or callable(a) else bytes(a)) for w, a in exchanges
+        ]
         self.clock = clock
         self.baudrate = baudrate
         self.is_open = True
@@ -75,6 +80,8 @@ class ScriptedSerial:
             )
             raise self.failure
         self.index += 1
+        if callable(answer):
+            answer = answer(self.clock.now_ns())
         if answer is not None:
             self._rx.extend(answer)
         return len(data)

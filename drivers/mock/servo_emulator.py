@@ -684,9 +684,11 @@ class ServoEmulator:
         mode, torque = self.mode, self.torque
         ongoing = False
         status = 0
+        # a Bus Watchdog trip ends the profile where it stopped the plate
+        tripped = self._get("Bus Watchdog") == -1
         if torque and mode in _POSITION_MODES:
             goal = (self._get("Goal Position") - offset) * POSITION_RAD
-            ongoing = abs(nominal_rate) > 1e-9 or abs(nominal_angle - goal) > 1e-9
+            ongoing = abs(nominal_rate) > 1e-9 or (abs(nominal_angle - goal) > 1e-9 and not tripped)
             status |= 0x02 if ongoing else 0
             in_position = abs(self._get("Goal Position") - position) <= 1
             status |= 0x01 if in_position and not ongoing else 0

@@ -397,11 +397,12 @@ class Turntable:
             reason = validate(data, t_before, t_after)
         return data, error, reason
 
-    def refusal(self, reason: str, what: str) -> TurntableError:
-        """The error for a reply ``judge_reply`` refused (counts stale replies)."""
+    def refusal(self, reason: str, what: str, *, count: bool = True) -> TurntableError:
+        """The error for a reply ``judge_reply`` refused (``count``: a stale one counts
+        in ``stale_replies``)."""
         if reason is SERVO_CRC_ERROR:
             return status_error(ERRNUM_CRC, what, self._where())
-        if reason.startswith("stale"):
+        if count and reason.startswith("stale"):
             self.stale_replies += 1
         return CommCorruptError(f"{what}: {reason} from {self._where()}; not taken as the reply")
 

@@ -163,6 +163,9 @@ class TurntableGroup:
                     problems.pop(tt.servo_id, None)
                 else:
                     problems[tt.servo_id] = reason
+                    if reason.startswith("stale"):
+                        tt.stale_replies += 1
+                    log.debug("%s: id %d: %s; not taken", what, tt.servo_id, reason)
         except _PORT_FAILURES as exc:
             self.port.is_using = False  # the SDK leaves it set when the port throws
             raise _lost(what, self.port_name, exc) from exc
@@ -179,7 +182,7 @@ class TurntableGroup:
             tt.comm_retries += 1
             reason = problems.get(tt.servo_id)
             failures[tt.servo_id] = (
-                tt.refusal(reason, what)
+                tt.refusal(reason, what, count=False)  # (counted when it came)
                 if reason is not None
                 else comm_error(COMM_RX_TIMEOUT, what, tt._where())
             )
