@@ -46,6 +46,7 @@ class Backlash:
         self._segs: tuple[np.ndarray, ...] | None = None  # plant segments last used
         self._t = np.zeros(0)  # stretch start times
         self._load = np.zeros(0)  # load angle at each stretch start
+        self._t_eval = np.zeros(0)
 
     # -- stretches and their anchors ----------------------------------------------
     def _horn(self, t: np.ndarray) -> np.ndarray:
@@ -103,6 +104,10 @@ class Backlash:
         self._t = np.concatenate([self._t[:keep], [t_from], starts])
         self._load = np.concatenate([self._load[:keep], [load_from], loads])
         self._segs = segs
+        # for evaluation: the first stretch reaches back for ever (the plant's first
+        # segment does too), so every time finds one
+        self._t_eval = self._t.copy()
+        self._t_eval[0] = -np.inf
 
     # -- evaluation ---------------------------------------------------------------
     def load(
@@ -113,11 +118,9 @@ class Backlash:
         if self.half == 0.0:
             return horn, rate, accel
         self._sync()
-        j = np.maximum(np.searchsorted(self._t, t, side="right") - 1, 0)
-        anchor = self._load[j]
-        lo, hi = horn - self.half, horn + self.half
-        angle = np.minimum(np.maximum(anchor, lo), hi)
-        engaged = (anchor < lo) | (anchor > hi)
+        anchor = self._load[np.searchsorted(self._t_eval, t, side="right") - 1]
+        angle = np.minimum(np.maximum(anchor, horn - self.half), horn + self.half)
+        engaged = angle != anchor  # taken along by the horn (else resting in the play)
         return angle, np.where(engaged, rate, 0.0), np.where(engaged, accel, 0.0)
 
     def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

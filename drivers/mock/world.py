@@ -138,6 +138,7 @@ class SimulatedImu:
             t0_s=world.t_start_s - world.elapsed_s,
         )
         self.keep_truth = True
+        self._frame: tuple[float | None, np.ndarray] = (None, np.eye(3))  # the stator's at rest
         self._truth: list[ImuTruth] = []
 
     # -- truth ----------------------------------------------------------------------
@@ -198,7 +199,9 @@ class SimulatedImu:
             f_b, w_b = world.base.state(t)  # nominal B: the base rotation is in the matrix
             tilt = np.full(n, phi_rest)
             if not self.rotor:
-                k = world.frame_matrix(phi_rest, plate=False) @ m
+                if self._frame[0] != phi_rest:
+                    self._frame = (phi_rest, world.frame_matrix(phi_rest, plate=False) @ m)
+                k = self._frame[1]
                 zeros = np.zeros(n)
                 return f_b @ k, w_b @ k, zeros, zeros, tilt
             k = world.frame_matrix(phi_rest, plate=True)
@@ -381,22 +384,27 @@ class World:
         return self.spin_backlash.load(s.t_s, s.angle, s.rate, s.accel)
 
     def tilt_at_rest(self, t: np.ndarray) -> float | None:
-        """The true tilt ``phi`` if the tilt servo holds still over all of ``t`` (the
-        last command's move has ended before the first time), else None."""
+        """The true tilt ``phi`` if the tilt servo holds still over all of ``t`` (one
+        resting segment of its plant covers them), else None."""
         tilt = self.tilt
         assert tilt is not None
         if t.size == 0:
             return None
-        t0 = float(t.min())
-        st = tilt.state(t0)  # one time, plain floats; lets the servo's watchers catch up
-        k = tilt.still_segment(t0, float(t.max()))
+        t0, t1 = float(t.min()), float(t.max())
+        k = tilt.still_segment(t0, t1)
         if k is None:
             return None
         segs = tilt.segments()
-        if self._rest[0] is not segs or self._rest[1] != k:
-            # holding still, the load stays where it stopped
-            angle = self.tilt_backlash.load(st.t_s, st.angle, st.rate, st.accel)[0]
-            self._rest = (segs, k, float(angle[0]) - self.config.tilt.level)
+        if self._rest[0] is segs and self._rest[1] == k:
+            return self._rest[2]  # holding still, the load stays where it stopped
+        # new: evaluate it (which also lets the servo's watchers catch up; a watchdog
+        # stop of a plate at rest starts a new resting segment, so look again)
+        st = tilt.state(t0)
+        k = tilt.still_segment(t0, t1)
+        if k is None:
+            return None
+        angle = self.tilt_backlash.load(st.t_s, st.angle, st.rate, st.accel)[0]
+        self._rest = (tilt.segments(), k, float(angle[0]) - self.config.tilt.level)
         return self._rest[2]
 
     def frame_matrix(self, phi: float, plate: bool) -> np.ndarray:
