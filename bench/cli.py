@@ -7,6 +7,7 @@ code 1 after the plate is stopped. No tracebacks for either.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from pathlib import Path
@@ -184,9 +185,11 @@ def profiles_cmd() -> None:
         click.echo(f"{kind}{default}")
         for key, (dflt, lo, hi, unit, meaning) in {**params, **COMMON}.items():
             d = (
-                "session's"
-                if dflt is None and key == "duration_s"
-                else ("turntable limit" if dflt is None else dflt)
+                {"duration_s": "session's", "tilt_deg": "previous segment's (0: level)"}.get(
+                    key, "turntable limit"
+                )
+                if dflt is None
+                else dflt
             )
             click.echo(f"    {key:16s} {meaning}; default {d}; {lo:g} to {hi:g} {unit}")
 
@@ -265,6 +268,19 @@ def run_cmd(
             + ("slip ring" if cfg.turntable.slip_ring else f"+/-{cfg.turntable.cable_wrap_turns:g}")
             + "): within limits"
         )
+        if d.tilt_max_rate is not None and cfg.tilt is not None:
+            tl = cfg.tilt
+            span = (
+                f"cable wrap +/-{tl.cable_wrap_turns:g} turns"
+                if tl.continuous
+                else f"range {tl.range_deg[0]:g} to {tl.range_deg[1]:g} deg"
+            )
+            click.echo(
+                f"  tilt: {d.tilt_moves} moves, servo angle {math.degrees(d.tilt_min_angle):+.1f}"
+                f" to {math.degrees(d.tilt_max_angle):+.1f} deg ({span}), peak rate "
+                f"{d.tilt_max_rate * rpm:.2f} rpm (limit {tl.max_rate_rpm:g}), peak acceleration "
+                f"{d.tilt_max_accel * rpm:.1f} rpm/s (limit {tl.max_accel_rpm_s:g}): within limits"
+            )
         click.echo(f"  would record to {plan.out}; nothing moved")
         return
     click.echo(

@@ -193,3 +193,25 @@ def test_one_axis_profiles_are_unchanged_by_the_tilt():
         d2 = dry_run(p, 30, TT.max_accel, tilt=TILT)
         assert d2.tilt_max_rate == 0.0 and d2.tilt_min_angle == d2.tilt_max_angle == TILT.level
         np.testing.assert_array_equal(d.angle, d2.angle)
+
+
+def test_dry_run_prints_the_tilt_check_on_a_two_axis_bench(tmp_path):
+    from click.testing import CliRunner
+
+    from bench.cli import main
+
+    cli = CliRunner()
+    bench_file = tmp_path / "two.toml"
+    assert (
+        cli.invoke(main, ["config", "default", "--two-axis", "--out", str(bench_file)]).exit_code
+        == 0
+    )
+    r = cli.invoke(main, ["run", str(bench_file), "--dry-run", "--out", str(tmp_path / "x.mcap")])
+    assert r.exit_code == 0, r.output
+    assert "tilt: 9 moves, servo angle -90.0 to +180.0 deg (range -185 to 185 deg)" in r.output
+    assert "peak rate 5.00 rpm (limit 5)" in r.output and "nothing moved" in r.output
+    r = cli.invoke(main, ["run", "--sim", "--dry-run", "--profile", "two-axis"])
+    assert r.exit_code == 2 and "the bench has no [tilt] servo" in r.output
+    r = cli.invoke(main, ["run", "--sim", "--dry-run"])
+    assert r.exit_code == 0 and "tilt:" not in r.output
+    assert not (tmp_path / "x.mcap").exists()
