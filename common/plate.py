@@ -70,7 +70,7 @@ class PlatePlant:
     # -- commands -------------------------------------------------------------------
     def nominal(self, t_s: float) -> tuple[float, float]:
         """Nominal (ripple-free) angle and rate at one time."""
-        k = max(0, int(np.searchsorted(self._t, t_s, side="right")) - 1)
+        k = max(0, bisect.bisect_right(self._t, t_s) - 1)
         dt = t_s - self._t[k]
         return (
             self._th[k] + self._w[k] * dt + 0.5 * self._a[k] * dt * dt,
@@ -187,8 +187,7 @@ class PlatePlant:
         return self._arrays
 
     # -- evaluation -----------------------------------------------------------------
-    def state(self, t_s: np.ndarray | float) -> PlateState:
-        """True (rippled) angle, rate and angular acceleration at times ``t_s``."""
+    def _run_watchers(self) -> None:
         if self.watchers and not self._watching:
             self._watching = True
             try:
@@ -196,6 +195,29 @@ class PlatePlant:
                     w()
             finally:
                 self._watching = False
+
+    def at(self, t_s: float) -> tuple[float, float, float, float, float]:
+        """One time in plain floats (a servo emulator's reads, 100 a second): the true
+        (rippled) angle, rate and acceleration, and the nominal angle and rate."""
+        self._run_watchers()
+        k = max(0, bisect.bisect_right(self._t, t_s) - 1)
+        dt = t_s - self._t[k]
+        a = self._a[k]
+        th_n = self._th[k] + self._w[k] * dt + 0.5 * a * dt * dt
+        w_n = self._w[k] + a * dt
+        eps, n = self.ripple_fraction, self.ripple_order
+        s, c = math.sin(n * th_n), math.cos(n * th_n)
+        return (
+            th_n + (eps / n) * s,
+            w_n * (1.0 + eps * c),
+            a * (1.0 + eps * c) - eps * n * w_n * w_n * s,
+            th_n,
+            w_n,
+        )
+
+    def state(self, t_s: np.ndarray | float) -> PlateState:
+        """True (rippled) angle, rate and angular acceleration at times ``t_s``."""
+        self._run_watchers()
         if np.ndim(t_s) == 0:  # one time (the servo's 100 Hz reads): plain floats
             return self._state_at(float(t_s))
         t = np.atleast_1d(np.asarray(t_s, dtype=float))

@@ -96,6 +96,18 @@ _PRESENT_ITEMS = (
     "Present Input Voltage",
     "Present Temperature",
 )
+#: the settings _refresh reads, in address order
+_REFRESH_ITEMS = (
+    "Operating Mode",
+    "Homing Offset",
+    "Moving Threshold",
+    "Torque Enable",
+    "Bus Watchdog",
+    "Goal Velocity",
+    "Profile Acceleration",
+    "Profile Velocity",
+    "Goal Position",
+)
 _REPLY_FAULTS = ("drop", "corrupt", "late")
 #: Indirect Data 1..28 and 29..56 (first and last address of each run)
 _INDIRECT_DATA = ((224, 251), (634, 661))
@@ -151,6 +163,12 @@ class ServoEmulator:
         self._present_at = present[0].address
         self._present = block_struct(self._present_at, present)
         assert self._present is not None, "present values overlap in the control table"
+        # the settings _refresh needs, in one unpack (they are read at every READ)
+        settings = sorted((self._items[n] for n in _REFRESH_ITEMS), key=lambda i: i.address)
+        self._settings_at = settings[0].address
+        self._settings = block_struct(self._settings_at, settings)
+        assert [i.name for i in settings] == list(_REFRESH_ITEMS), "_REFRESH_ITEMS out of order"
+        assert self._settings is not None, "_refresh's settings overlap in the control table"
         self._reader = sp.PacketReader()
         self._faults: deque[str] = deque()
         self._held: list[Reply] = []
@@ -674,31 +692,39 @@ class ServoEmulator:
 
     # -- present values -------------------------------------------------------------
     def _refresh(self, now: int) -> None:
-        t = self._t(now)
-        st = self.plant.state(t)
-        angle, rate, accel = float(st.angle[0]), float(st.rate[0]), float(st.accel[0])
-        nominal_angle, nominal_rate = self.plant.nominal(t)
-        offset = self._pos_offset + self._get("Homing Offset")
+        angle, rate, accel, nominal_angle, nominal_rate = self.plant.at(now * 1e-9)
+        (
+            mode,
+            homing,
+            moving_threshold,
+            torque_enable,
+            watchdog,
+            goal_velocity,
+            profile_accel,
+            profile_velocity,
+            goal_position,
+        ) = self._settings.unpack_from(self._mem, self._settings_at)  # _REFRESH_ITEMS
+        torque = torque_enable == 1
+        offset = self._pos_offset + homing
         position = round(angle / POSITION_RAD) + offset
         velocity = round(rate / VELOCITY_RAD_S)
-        mode, torque = self.mode, self.torque
         ongoing = False
         status = 0
         # a Bus Watchdog trip ends the profile where it stopped the plate
-        tripped = self._get("Bus Watchdog") == -1
+        tripped = watchdog == -1
         if torque and mode in _POSITION_MODES:
-            goal = (self._get("Goal Position") - offset) * POSITION_RAD
+            goal = (goal_position - offset) * POSITION_RAD
             ongoing = abs(nominal_rate) > 1e-9 or (abs(nominal_angle - goal) > 1e-9 and not tripped)
             status |= 0x02 if ongoing else 0
-            in_position = abs(self._get("Goal Position") - position) <= 1
+            in_position = abs(goal_position - position) <= 1
             status |= 0x01 if in_position and not ongoing else 0
         elif torque and mode == OperatingMode.VELOCITY:
-            ongoing = abs(nominal_rate - self._get("Goal Velocity") * VELOCITY_RAD_S) > 1e-9
-        if self._get("Profile Acceleration") and self._get("Profile Velocity"):
+            ongoing = abs(nominal_rate - goal_velocity * VELOCITY_RAD_S) > 1e-9
+        if profile_accel and profile_velocity:
             status |= 0x30
-        elif self._get("Profile Velocity"):
+        elif profile_velocity:
             status |= 0x10
-        moving = abs(velocity) > self._get("Moving Threshold") or ongoing
+        moving = abs(velocity) > moving_threshold or ongoing
         # a small current: friction with the sign of the rate, viscous, and inertia
         amps = (0.03 * math.copysign(1.0, rate) if abs(rate) > 1e-6 else 0.0) + 0.05 * rate
         amps = amps + 0.02 * accel if torque else 0.0
