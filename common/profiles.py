@@ -96,11 +96,11 @@ KINDS: dict[str, dict[str, tuple[Any, float, float, str, str]]] = {
             "tilt angles (from level) to dwell at, in turn",
         ),
         "dwell_s": (
-            60.0,
+            90.0,
             1.0,
             3600.0,
             "s",
-            "time at each tilt, including the spin's stop, the tilt move and its settling",
+            "time at each tilt, including the tilt move and its settling",
         ),
         "rate_rpm": (6.0, 0.1, 60.0, "rpm", "carousel rate at each tilt"),
         "amplitude_turns": (
@@ -109,6 +109,15 @@ KINDS: dict[str, dict[str, tuple[Any, float, float, str, str]]] = {
             1000.0,
             "turns",
             "the spin swings between +/- this from the session's start angle",
+        ),
+        "spin_through_moves": (
+            1.0,
+            0.0,
+            1.0,
+            "0/1",
+            "1: the carousel keeps turning through each tilt move, so the tilt turns the "
+            "rotor about an axis that sweeps its plane (the gyros' 3x3 geometry needs "
+            "that); 0: the spin stops first",
         ),
     },
 }
@@ -295,13 +304,15 @@ class _Tilting:
                 plant.command_position(c.t_s, c.angle, c.rate, c.accel)
             plant.forget_before(c.t_s)
 
-    def _tilt_to(self, phi_deg: float, t0: float, idx: int) -> tuple[list[Command], float, str]:
-        """Stop the spin, move the tilt: the commands, when the spin may go on, and
-        how that time is made up (for errors)."""
+    def _tilt_to(
+        self, phi_deg: float, t0: float, idx: int, stop_spin: bool = True
+    ) -> tuple[list[Command], float, str]:
+        """Stop the spin (unless not ``stop_spin``), move the tilt: the commands, when
+        the spin may go on, and how that time is made up (for errors)."""
         cmds: list[Command] = []
         _, w = self.spin.nominal(t0)
         t_stop = 0.0
-        if w != 0.0 or t0 < self.spin.at_rest_from():
+        if stop_spin and (w != 0.0 or t0 < self.spin.at_rest_from()):
             cmds.append(Command(t0, "velocity", 0.0, accel=self.max_accel, segment=idx))
             t_stop = abs(w) / self.max_accel
         t1 = t0 + t_stop
@@ -356,7 +367,8 @@ class _Tilting:
             phi = tilts[k % len(tilts)]
             start = t
             if phi != self.phi_deg:
-                cmds, start, parts = self._tilt_to(phi, t, idx)
+                keep = p["spin_through_moves"] >= 0.5
+                cmds, start, parts = self._tilt_to(phi, t, idx, stop_spin=not keep)
                 if start - t > dwell + 1e-9:
                     what = f"dwell_s = {dwell:g} (the move to {phi:g} deg)"
                     self._too_short(idx, seg, what, start - t, parts)

@@ -41,7 +41,7 @@ import numpy as np
 from common.config import BenchConfig, ImuConfig
 from common.site import base_attitude, earth_rate_enu, normal_gravity
 from common.specs import CHIP_SPECS, DPH, GM_ADEV_PEAK
-from estimator.windows import SensorWindow, Window
+from estimator.windows import EDGE_ACCEL_NOISE, SensorWindow, Window
 
 #: one-sigma prior of the base's level (tilt) on a bench set up with a spirit level
 LEVEL_SIGMA = math.radians(1.0)
@@ -340,7 +340,13 @@ class AccelModel(_Model):
         si = CHIP_SPECS[imu.chip].si()
         sigma = si["accel_noise_density"] * math.sqrt(imu.odr_hz / 2)
         vib = self.cfg.base.vibration_rms_mps2 if self.cfg.base.motion == "vibrating" else 0.0
-        return (sigma**2 + vib**2) / w.n
+        var = (sigma**2 + vib**2) / w.n
+        if imu.role == "rotor" and w.span_s > 0:
+            # the lever arm's tangential term uses the window's mean plate acceleration,
+            # which the encoder's quantisation makes noisy (estimator.windows)
+            lever = max(float(np.linalg.norm(imu.lever_arm_m)), LEVER_SIGMA)
+            var += (lever * EDGE_ACCEL_NOISE / w.span_s) ** 2
+        return var
 
     def observation(self, w: SensorWindow) -> np.ndarray:
         return w.accel_mean

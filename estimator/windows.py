@@ -23,14 +23,21 @@ import numpy as np
 
 from recordings.blocks import ImuSamples, TurntableSamples, concat_imu
 
-#: encoder samples either side used to smooth the plate rate (at 100 Hz: +-20 ms). A
-#: central difference over +-h is the true rate averaged over +-h: it rounds the kinks
-#: where a ramp starts or ends, and a window's mean rate^2 then misses
-#: ~(h^2/3) * rate * (change of acceleration) per kink. Rate changes are where the lever
-#: arm shows against the bias, so +-50 ms put the estimated lever arm 3 % (5 sigma)
-#: long; +-20 ms leaves 0.5 %, and the encoder's quantisation adds only ~2e-4 (rad/s)^2
-#: of noise to the rate^2 (measured: perf/estimator.py, lever arm error/sigma).
-RATE_HALF_SPAN = 2
+#: encoder reads either side of the central differences that give the plate's rate
+#: (at 100 Hz): +-50 ms for the rates at window edges (a window's mean acceleration
+#: is their difference over its span; the encoder's quantisation puts ~0.009 rad/s^2
+#: of noise into it then), +-20 ms for the rate at each sample, whose window mean
+#: square is the centripetal regressor. A central difference over +-h is the true rate
+#: averaged over +-h: it rounds the kinks where a ramp starts or ends, and the mean
+#: rate^2 then misses ~(h^2/3) * rate * (change of acceleration) per kink. Rate changes
+#: are where the lever arm shows against the bias, so +-50 ms there put the estimated
+#: lever arm 3 % (5 sigma) long; +-20 ms leaves 0.5 % and only ~2e-4 (rad/s)^2 of noise.
+RATE_HALF_SPAN = 5
+SAMPLE_RATE_HALF_SPAN = 2
+#: the quantisation noise of a window's mean plate acceleration from edge rates at
+#: 100 Hz (rad/s^2 times the window's span in s): two edges, each a difference of two
+#: reads 2 * RATE_HALF_SPAN apart, of 4096 counts a turn
+EDGE_ACCEL_NOISE = 2 * np.pi / 4096 / np.sqrt(12) * 2 / (2 * RATE_HALF_SPAN / 100.0)
 
 
 @dataclass(frozen=True)
@@ -87,11 +94,10 @@ class PlateTrack:
     def last_t(self) -> int | None:
         return int(self.t[-1]) if self.t.size else None
 
-    def rate_at_reads(self) -> np.ndarray:
-        """Central-difference plate rate at each read over +-RATE_HALF_SPAN reads."""
+    def rate_at_reads(self, k: int = RATE_HALF_SPAN) -> np.ndarray:
+        """Central-difference plate rate at each read over +-k reads."""
         t, a = self.t * 1e-9, self.angle
         n = t.size
-        k = RATE_HALF_SPAN
         lo = np.clip(np.arange(n) - k, 0, n - 1)
         hi = np.clip(np.arange(n) + k, 0, n - 1)
         dt = t[hi] - t[lo]
@@ -233,12 +239,14 @@ class WindowBuilder:
         per_sensor: dict[str, dict[int, SensorWindow]] = {}
         contig: dict[str, dict[int, bool]] = {}
         rate_reads = self.plate.rate_at_reads() if self.plate.t.size else None
+        rate_fine = self.plate.rate_at_reads(SAMPLE_RATE_HALF_SPAN) if self.plate.t.size else None
         two_axis = self.tilt_level is not None and self.tilt.t.size > 0
         if two_axis:
             dir_reads = (
                 self.plate.direction_at_reads(rate_reads) if rate_reads is not None else None
             )
             tilt_rate_reads = self.tilt.rate_at_reads()
+            tilt_rate_fine = self.tilt.rate_at_reads(SAMPLE_RATE_HALF_SPAN)
         for s, b in data.items():
             per_sensor[s], contig[s] = {}, {}
             if b is None or b.n == 0:
@@ -261,7 +269,7 @@ class WindowBuilder:
             t_last = t[starts + counts[nz] - 1]
             if s in self.plate_sensors and rate_reads is not None:
                 th = np.interp(t, self.plate.t, self.plate.angle)
-                rate = np.interp(t, self.plate.t, rate_reads)
+                rate = np.interp(t, self.plate.t, rate_fine)
                 c_sum = np.add.reduceat(np.cos(th), starts)
                 s_sum = np.add.reduceat(np.sin(th), starts)
                 r2_sum = np.add.reduceat(rate * rate, starts)
@@ -285,9 +293,11 @@ class WindowBuilder:
                     period,
                     self.tilt,
                     tilt_rate_reads,
+                    tilt_rate_fine,
                     self.tilt_level,
                     self.plate if on_plate else None,
                     rate_reads if on_plate else None,
+                    rate_fine if on_plate else None,
                     dir_reads if on_plate else None,
                 )
             for j, k in enumerate(nz):
@@ -344,22 +354,26 @@ def two_axis_regressors(
     period: float,
     tilt: PlateTrack,
     tilt_rate_reads: np.ndarray,
+    tilt_rate_fine: np.ndarray,
     level: float,
     plate: PlateTrack | None,
     rate_reads: np.ndarray | None,
+    rate_fine: np.ndarray | None,
     dir_reads: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per window: (accel regressors, gyro regressors, tilt moved) of one sensor.
 
     The entries are defined in ``estimator.two_axis`` (``ROTOR_ACCEL_REG`` etc.); a
     sensor on the plate (``plate`` given) gets the rotor's, one on the tilt frame the
-    stator's. ``t`` are the sample times (ns, float), windows ``starts``/``counts``.
+    stator's. ``t`` are the sample times (ns, float), windows ``starts``/``counts``;
+    ``*_reads`` are the rates at the encoder reads for window edges, ``*_fine`` those
+    for each sample (see RATE_HALF_SPAN).
     """
     T_ns = period * 1e9
     lo_t = t[starts] - 0.5 * T_ns
     hi_t = t[starts + counts - 1] + 0.5 * T_ns
     phi = np.interp(t, tilt.t, tilt.angle) - level
-    phid = np.interp(t, tilt.t, tilt_rate_reads)
+    phid = np.interp(t, tilt.t, tilt_rate_fine)
     cp, sp = np.cos(phi), np.sin(phi)
     phi_lo = np.interp(lo_t, tilt.t, tilt.angle)
     phi_hi = np.interp(hi_t, tilt.t, tilt.angle)
@@ -384,7 +398,7 @@ def two_axis_regressors(
         )
         return accel, gyro, moved
     th = np.interp(t, plate.t, plate.angle)
-    thd = np.interp(t, plate.t, rate_reads)
+    thd = np.interp(t, plate.t, rate_fine)
     idx = np.clip(np.searchsorted(plate.t, t, side="right") - 1, 0, plate.t.size - 1)
     sig = dir_reads[idx]
     ct, st = np.cos(th), np.sin(th)
@@ -392,9 +406,16 @@ def two_axis_regressors(
     vs = (np.ones_like(th), cp, sp)
     prods = [mean(u * v) for u in us for v in vs]
     # the lever arm: K = [alpha x] + [omega x]^2 with omega = (phi' s, phi' c, theta')
-    # in plate axes (non-perpendicularity neglected: second order), alpha = omega'
-    th_acc = np.interp(t, plate.t, np.gradient(rate_reads, plate.t * 1e-9))
-    ph_acc = np.interp(t, tilt.t, np.gradient(tilt_rate_reads, tilt.t * 1e-9))
+    # in plate axes (non-perpendicularity neglected: second order), alpha = omega'. The
+    # angular accelerations are each window's mean, from the rates at its ends (as on
+    # one axis): differentiating the encoder's rate per sample is all noise
+    th_lo = np.interp(lo_t, plate.t, plate.angle)
+    th_hi = np.interp(hi_t, plate.t, plate.angle)
+    w_lo = np.interp(lo_t, plate.t, rate_reads)
+    w_hi = np.interp(hi_t, plate.t, rate_reads)
+    which = np.repeat(np.arange(counts.size), counts)
+    th_acc = ((w_hi - w_lo) / span)[which]
+    ph_acc = ((pd_hi - pd_lo) / span)[which]
     w = np.stack([phid * st, phid * ct, thd], axis=1)
     a = np.stack([ph_acc * st + phid * thd * ct, ph_acc * ct - phid * thd * st, th_acc], axis=1)
     K = np.empty((t.size, 3, 3))
@@ -415,10 +436,6 @@ def two_axis_regressors(
     with np.errstate(invalid="ignore", divide="ignore"):
         c_mv = np.where(wsum > 0, np.add.reduceat(wgt * ct, starts) / wsum, 0.0) * m
         s_mv = np.where(wsum > 0, np.add.reduceat(wgt * st, starts) / wsum, 0.0) * m
-    th_lo = np.interp(lo_t, plate.t, plate.angle)
-    th_hi = np.interp(hi_t, plate.t, plate.angle)
-    w_lo = np.interp(lo_t, plate.t, rate_reads)
-    w_hi = np.interp(hi_t, plate.t, rate_reads)
     i_lo = np.clip(np.searchsorted(plate.t, lo_t, side="right") - 1, 0, plate.t.size - 1)
     i_hi = np.clip(np.searchsorted(plate.t, hi_t, side="right") - 1, 0, plate.t.size - 1)
     dpd = pd_hi - pd_lo

@@ -103,27 +103,40 @@ def test_two_axis_profile_passes_the_two_axis_bench_limits():
     assert math.degrees(d.tilt_max_angle) == pytest.approx(180)
     assert d.tilt_max_rate == pytest.approx(TILT.max_rate)
     assert d.tilt_max_accel == pytest.approx(TILT.max_accel)
-    assert d.max_rate == pytest.approx(6 * RPM) and max(-d.min_turns, d.max_turns) < 1.05
+    # +-1 turn, plus what the spin turns (0.1 turn/s) through a 90-degree tilt move (3.25 s at
+    # the [tilt] limits) and its settling (0.5 s): it keeps turning through the moves
+    assert d.max_rate == pytest.approx(6 * RPM) and max(-d.min_turns, d.max_turns) < 1.0 + 0.1 * 3.8
     cmds = p.commands(600, BENCH2.turntable.max_accel, TILT)
     moves = [c for c in cmds if c.axis == "tilt"]
-    assert d.tilt_moves == len(moves) == 9  # a move per minute after the first dwell
+    assert d.tilt_moves == len(moves) == 6  # a move every 90 s after the first dwell
     goals = [round(math.degrees(c.angle)) for c in moves]
-    assert goals == [90, 180, 90, 0, -90, 0, 90, 180, 90]
-    spin_at_move = []
+    assert goals == [90, 180, 90, 0, -90, 0]
+    spin_during_move = []
     for c in moves:
         k = int(round(c.t_s / 0.01))
-        assert d.rate[k] == pytest.approx(0.0, abs=1e-12)  # the spin is at rest first
-        # the spin holds still through the move and its settling, then goes on
-        nxt = next(x for x in cmds if x.axis == "spin" and x.t_s > c.t_s)
+        # the spin keeps turning through the move (at the carousel's rate), so the tilt
+        # turns the rotor about an axis that sweeps the plate's plane
+        k_end = k + int(round(3.25 / 0.01))
+        assert np.abs(d.rate[k:k_end]).mean() > 0.5 * 6 * RPM
+        spin_during_move.append(np.ptp(d.angle[k:k_end]))
+    assert min(spin_during_move) > 1.5  # rad: the axis sweeps well over a quadrant
+    # with the spin stopped first (spin_through_moves = 0) it rests through the move
+    p0 = resolve_profile("two-axis:spin_through_moves=0")
+    d0 = check_limits(p0, 600, BENCH2.turntable, BENCH2.source, tilt=TILT)
+    cmds0 = p0.commands(600, BENCH2.turntable.max_accel, TILT)
+    spin_at_move = []
+    for c in (c for c in cmds0 if c.axis == "tilt"):
+        k = int(round(c.t_s / 0.01))
+        assert d0.rate[k] == pytest.approx(0.0, abs=1e-12)  # the spin is at rest first
+        nxt = next(x for x in cmds0 if x.axis == "spin" and x.t_s > c.t_s)
         assert nxt.t_s > c.t_s + 0.5
-        assert np.abs(d.rate[k : int(round(nxt.t_s / 0.01))]).max() == 0.0
-        spin_at_move.append(d.angle[k])
-    # the spin angle at which the tilt moves is not always the same one
+        assert np.abs(d0.rate[k : int(round(nxt.t_s / 0.01))]).max() == 0.0
+        spin_at_move.append(d0.angle[k])
     assert np.ptp(np.mod(spin_at_move, 2 * math.pi)) > 1.0
 
 
 def test_tilt_move_timing_follows_the_plant():
-    p = resolve_profile("two-axis:tilts_deg=0/90,dwell_s=20,rate_rpm=3")
+    p = resolve_profile("two-axis:tilts_deg=0/90,dwell_s=20,rate_rpm=3,spin_through_moves=0")
     cmds = p.commands(40, BENCH2.turntable.max_accel, TILT)
     stop = next(c for c in cmds if c.axis == "spin" and c.t_s == 20.0)
     assert stop.rate == 0.0 and stop.accel == BENCH2.turntable.max_accel
@@ -208,7 +221,7 @@ def test_dry_run_prints_the_tilt_check_on_a_two_axis_bench(tmp_path):
     )
     r = cli.invoke(main, ["run", str(bench_file), "--dry-run", "--out", str(tmp_path / "x.mcap")])
     assert r.exit_code == 0, r.output
-    assert "tilt: 9 moves, servo angle -90.0 to +180.0 deg (range -185 to 185 deg)" in r.output
+    assert "tilt: 6 moves, servo angle -90.0 to +180.0 deg (range -185 to 185 deg)" in r.output
     assert "peak rate 5.00 rpm (limit 5)" in r.output and "nothing moved" in r.output
     r = cli.invoke(main, ["run", "--sim", "--dry-run", "--profile", "two-axis"])
     assert r.exit_code == 2 and "the bench has no [tilt] servo" in r.output

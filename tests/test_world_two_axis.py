@@ -387,7 +387,7 @@ def test_simulate_blocks_plays_and_reads_the_tilt():
     cfg = load_config(None, two_axis=True)
     world = World(cfg)
     spin, tilt, truth = [], [], []
-    for b in simulate_blocks(cfg, resolve_profile("two-axis"), 70.0, world=world):
+    for b in simulate_blocks(cfg, resolve_profile("two-axis:dwell_s=60"), 70.0, world=world):
         if isinstance(b, TurntableSamples):
             (tilt if b.axis == "tilt" else spin).append(b)
         elif isinstance(b, TruthSamples) and b.name == "rotor":

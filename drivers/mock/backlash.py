@@ -19,6 +19,11 @@ the trajectory, never on the order of the questions.
 
 The recurrence is redone only from the first segment the plant changed (commands
 only ever replace the future), so a long session costs one pass in all.
+
+Taking the load along again is an impact: its rate jumps from rest to the horn's.
+The acceleration a sensor on the load feels then is that jump spread over the
+contact (``ENGAGE_S``), so that the acceleration integrates to the rate change, as a
+real accelerometer's does (a lever arm's tangential term depends on it).
 """
 
 from __future__ import annotations
@@ -26,6 +31,9 @@ from __future__ import annotations
 import numpy as np
 
 from common.plate import PlatePlant
+
+#: how long the impact of re-engaging the play lasts (a stiff coupling: milliseconds)
+ENGAGE_S = 0.002
 
 
 class Backlash:
@@ -46,6 +54,8 @@ class Backlash:
         self._segs: tuple[np.ndarray, ...] | None = None  # plant segments last used
         self._t = np.zeros(0)  # stretch start times
         self._load = np.zeros(0)  # load angle at each stretch start
+        self._eng_t = np.zeros(0)  # when the horn takes the load along again
+        self._eng_dv = np.zeros(0)  # the load's rate jump then (rad/s)
         self._t_eval = np.zeros(0)
 
     # -- stretches and their anchors ----------------------------------------------
@@ -104,6 +114,31 @@ class Backlash:
         self._t = np.concatenate([self._t[:keep], [t_from], starts])
         self._load = np.concatenate([self._load[:keep], [load_from], loads])
         self._segs = segs
+        self._find_engagements()
+
+    def _find_engagements(self) -> None:
+        """Where inside a stretch the horn, crossing the play, takes the load along."""
+        t0 = self._t
+        t1 = np.append(t0[1:], t0[-1] + 1e6)
+        gap0 = self._horn(t0) - self._load
+        gap1 = self._horn(np.nextafter(t1, -np.inf)) - self._load
+        # the load is taken along inside a stretch if by its end the horn leans on the
+        # side it moves to (gap1 = +-half), having not at its start (the load rested
+        # in the play, or leant on the other side after a reversal)
+        side = np.sign(gap1)
+        tol = 1e-12
+        cand = np.nonzero((np.abs(gap1) >= self.half - tol) & (gap0 * side < self.half - tol))[0]
+        eng_t, eng_dv = [], []
+        for j in cand:  # a few per reversal: bisect the monotonic horn in its stretch
+            lo, hi = float(t0[j]), float(min(t1[j], t0[j] + 1e3))
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                g = (float(self._horn(np.array([mid]))[0]) - self._load[j]) * side[j]
+                lo, hi = (mid, hi) if g < self.half - tol else (lo, mid)
+            eng_t.append(hi)
+            eng_dv.append(float(self.plant.state(np.array([hi])).rate[0]))
+        self._eng_t = np.asarray(eng_t)
+        self._eng_dv = np.asarray(eng_dv)
         # for evaluation: the first stretch reaches back for ever (the plant's first
         # segment does too), so every time finds one
         self._t_eval = self._t.copy()
@@ -121,7 +156,13 @@ class Backlash:
         anchor = self._load[np.searchsorted(self._t_eval, t, side="right") - 1]
         angle = np.minimum(np.maximum(anchor, horn - self.half), horn + self.half)
         engaged = angle != anchor  # taken along by the horn (else resting in the play)
-        return angle, np.where(engaged, rate, 0.0), np.where(engaged, accel, 0.0)
+        acc = np.where(engaged, accel, 0.0)
+        if self._eng_t.size:  # the impacts of being taken along again
+            k = np.searchsorted(self._eng_t, t, side="right") - 1
+            since = t - self._eng_t[np.maximum(k, 0)]
+            hit = (k >= 0) & (since < ENGAGE_S)
+            acc = acc + np.where(hit, self._eng_dv[np.maximum(k, 0)] / ENGAGE_S, 0.0)
+        return angle, np.where(engaged, rate, 0.0), acc
 
     def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The load's angle, rate and acceleration at times ``t``."""
