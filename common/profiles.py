@@ -18,13 +18,16 @@ Built in by name (``bench profiles`` lists them):
 * ``flips``: dwell at a list of angles in turn (the seed paper's 0/180 degrees);
 * ``two-axis`` (the default of a two-axis bench): dwell at a cycle of tilt angles
   (0, 90, 180, 90, 0, -90 degrees), a CW/CCW carousel at each, so every sensor axis
-  is put along, against and across gravity while spinning both ways.
+  is put along, against and across gravity while spinning both ways; by default the
+  spin keeps turning through each tilt move (``spin_through_moves``), so the tilt
+  turns the rotor about an axis that sweeps the plate's plane.
 
 Tilt (a bench with a ``[tilt]`` servo): every segment may carry ``tilt_deg``, the
 tilt angle ``phi`` from level (the tilt servo's goal is ``level + phi``); without it a
 segment stays at the tilt the previous one left (0 at the session start; when a
 profile repeats, wherever its last segment left it). A segment that changes the
-tilt first brings the spin to rest at the turntable's acceleration limit, then
+tilt first brings the spin to rest at the turntable's acceleration limit (a
+``two-axis`` dwell only with ``spin_through_moves = 0``), then
 moves the tilt at the ``[tilt]`` rate and acceleration limits, waits for the move
 plus ``TILT_SETTLE_S``, and runs its own spin commands for the rest of its duration:
 the move counts inside the segment, as a ``flips`` dwell includes its move, and a
