@@ -56,6 +56,8 @@ ROTOR_GYRO_REG = tuple(f"span*{p}" for p in PRODUCTS) + (
     "dphi_dot*cos(th)",
     "dphi_dot*sin(th)",
     "1",  # the spin encoder's boundary errors
+    "int dphi sg*cos(th)",  # the tilt's turn, where the plate lags its horn (backlash)
+    "int dphi sg*sin(th)",
 )
 STATOR_ACCEL_REG = ("1", "mean cos(phi)", "mean sin(phi)")
 STATOR_GYRO_REG = ("span", "span*cos(phi)", "span*sin(phi)", "dphi", "moved", "moved*dphi_dot")
@@ -245,13 +247,17 @@ class TwoAxisGyroModel(GyroModel):
         span = reg[0]
         ct = _mean_ct(reg[:15], beta, float(x[L["backlash"]][0]), dphi)
         (dph, dph_c, dph_s, dth, dthd, dsg, mv, c_mv, s_mv, mv_dpd, dpd_c, dpd_s, one) = reg[15:28]
+        dph_sc, dph_ss = reg[28:30]
         cb, sb = math.cos(beta), math.sin(beta)
-        # the tilt's turn about Rz(theta)^T Rx(beta)^T y: as read, plus the dwell errors'
-        # change and the encoders' lateness, both where (at which spin angle) it moved
+        h = float(x[L["backlash"]][0])
+        ch, sh = math.cos(h), math.sin(h)
+        # the tilt's turn about Rz(theta - h sg)^T Rx(beta)^T y (the plate lags its horn
+        # by the backlash): as read, plus the dwell errors' change and the encoders'
+        # lateness, both where (at which spin angle) it moved
         tilt = np.array(
             [
-                cb * (dph_s + d_dphi * s_mv + t_enc * dpd_s),
-                cb * (dph_c + d_dphi * c_mv + t_enc * dpd_c),
+                cb * (ch * dph_s - sh * dph_sc + d_dphi * s_mv + t_enc * dpd_s),
+                cb * (ch * dph_c + sh * dph_ss + d_dphi * c_mv + t_enc * dpd_c),
                 -sb * (dph + d_dphi * mv + t_enc * mv_dpd),
             ]
         )

@@ -461,6 +461,8 @@ def two_axis_regressors(
                     dpd * c_mv,
                     dpd * s_mv,
                     np.ones_like(span),
+                    np.add.reduceat(dphi * sig * ct, starts),
+                    np.add.reduceat(dphi * sig * st, starts),
                 ]
             )
         ]
