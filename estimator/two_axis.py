@@ -50,11 +50,15 @@ ROTOR_GYRO_REG = tuple(f"span*{p}" for p in PRODUCTS) + (
     "dtheta_dot",  # spin rate change over the span (the encoders' time offset)
     "dsigma",  # change of the spin direction (backlash crossed)
     "moved",  # 1 if the tilt moved in the window
-    "moved*cos(th)",  # the spin angle at which it moved
-    "moved*sin(th)",
-    "moved*dphi_dot",
-    "dphi_dot*cos(th)",
-    "dphi_dot*sin(th)",
+    "moved*cos(th_start)",  # the spin angle where its motion started in the window
+    "moved*sin(th_start)",
+    "moved*cos(th_end)",  # ... and where it ended
+    "moved*sin(th_end)",
+    "tilt_dir*(cos(th_end) - cos(th_start))",  # its play, crossed where it started
+    "tilt_dir*(sin(th_end) - sin(th_start))",
+    "dphi_dot",  # tilt rate change over the span (the encoders' time offset)
+    "[dphi_dot cos(th)] lo..hi",
+    "[dphi_dot sin(th)] lo..hi",
     "1",  # the spin encoder's boundary errors
     "int dphi sg*cos(th)",  # the tilt's turn, where the plate lags its horn (backlash)
     "int dphi sg*sin(th)",
@@ -208,6 +212,7 @@ class TwoAxisGyroModel(GyroModel):
         L = self.L
         L.add("beta", 1)
         L.add("backlash", 1)
+        L.add("tilt_backlash", 1)  # half the tilt's play: its load lags through a move
         L.add("dphi", 1)
 
     def prior(self) -> tuple[np.ndarray, np.ndarray]:
@@ -215,6 +220,7 @@ class TwoAxisGyroModel(GyroModel):
         L = self.L
         P[L["beta"], L["beta"]] = BETA_SIGMA**2
         P[L["backlash"], L["backlash"]] = BACKLASH_SIGMA**2
+        P[L["tilt_backlash"], L["tilt_backlash"]] = BACKLASH_SIGMA**2
         P[L["dphi"], L["dphi"]] = DPHI_SIGMA**2
         return x, P
 
@@ -246,19 +252,24 @@ class TwoAxisGyroModel(GyroModel):
             return v + E @ v + self.bias_value(x, r) * reg[0]
         span = reg[0]
         ct = _mean_ct(reg[:15], beta, float(x[L["backlash"]][0]), dphi)
-        (dph, dph_c, dph_s, dth, dthd, dsg, mv, c_mv, s_mv, mv_dpd, dpd_c, dpd_s, one) = reg[15:28]
-        dph_sc, dph_ss = reg[28:30]
+        (dph, dph_c, dph_s, dth, dthd, dsg, mv, c_s, s_s, c_e, s_e, pl_c, pl_s) = reg[15:28]
+        (dpd, dpd_c, dpd_s, one, dph_sc, dph_ss) = reg[28:34]
         cb, sb = math.cos(beta), math.sin(beta)
         h = float(x[L["backlash"]][0])
+        ht = float(x[L["tilt_backlash"]][0])
         ch, sh = math.cos(h), math.sin(h)
-        # the tilt's turn about Rz(theta - h sg)^T Rx(beta)^T y (the plate lags its horn
-        # by the backlash): as read, plus the dwell errors' change and the encoders'
-        # lateness, both where (at which spin angle) it moved
+        # the tilt turns the plate about u = Rz(theta - h sg)^T Rx(beta)^T y (the plate lags
+        # its horn by the spin backlash): as read; plus its dwell errors, the old one
+        # leaving where the motion starts and the new one joining where it ends; plus its
+        # own play (the load lags through the move, the horn crossed it at the start);
+        # plus the encoders' lateness at the window's edges
         tilt = np.array(
             [
-                cb * (ch * dph_s - sh * dph_sc + d_dphi * s_mv + t_enc * dpd_s),
-                cb * (ch * dph_c + sh * dph_ss + d_dphi * c_mv + t_enc * dpd_c),
-                -sb * (dph + d_dphi * mv + t_enc * mv_dpd),
+                cb * (ch * dph_s - sh * dph_sc + dphi_new * s_e - dphi * s_s + ht * pl_s)
+                + cb * t_enc * dpd_s,
+                cb * (ch * dph_c + sh * dph_ss + dphi_new * c_e - dphi * c_s + ht * pl_c)
+                + cb * t_enc * dpd_c,
+                -sb * (dph + d_dphi * mv + t_enc * dpd),
             ]
         )
         spin = dth + t_enc * dthd - float(x[L["backlash"]][0]) * dsg

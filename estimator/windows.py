@@ -345,6 +345,8 @@ class WindowBuilder:
 #: a tilt reading that changes by more than this within a window (rad: half an encoder
 #: count of 4096 a turn) means the tilt servo moved
 TILT_MOVED = 0.5 * 2 * np.pi / 4096
+#: the tilt turns (its smoothed rate from the encoder, rad/s) where it moves at all
+TILT_MOVING_RATE = 0.005
 
 
 def two_axis_regressors(
@@ -430,15 +432,24 @@ def two_axis_regressors(
     K[:, 2, 1] = w[:, 1] * w[:, 2] + a[:, 0]
     Kbar = np.add.reduceat(K.reshape(-1, 9), starts, axis=0) / n[:, None]
     accel = np.column_stack(prods + [Kbar])
-    # gyro: the spin angle at which the tilt moved (|phi'|-weighted), for its boundary
-    wgt = np.abs(phid)
-    wsum = np.add.reduceat(wgt, starts)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        c_mv = np.where(wsum > 0, np.add.reduceat(wgt * ct, starts) / wsum, 0.0) * m
-        s_mv = np.where(wsum > 0, np.add.reduceat(wgt * st, starts) / wsum, 0.0) * m
+    # gyro: the spin angles where the tilt's motion starts and ends in the window (its
+    # dwell errors leave and join there), the direction it moves in, and the spin angle
+    # at the window's edges (the encoders' lateness acts there)
+    going = np.abs(phid) > TILT_MOVING_RATE
+    idx = np.arange(t.size)
+    first = np.minimum.reduceat(np.where(going, idx, t.size), starts)
+    last = np.maximum.reduceat(np.where(going, idx, -1), starts)
+    has = moved & (last >= 0)
+    first = np.where(has, first, starts)
+    last = np.where(has, last, starts)
+    mm = has.astype(float)
+    c_s, s_s = ct[first] * mm, st[first] * mm
+    c_e, s_e = ct[last] * mm, st[last] * mm
+    tdir = np.sign(phi_hi - phi_lo) * mm
     i_lo = np.clip(np.searchsorted(plate.t, lo_t, side="right") - 1, 0, plate.t.size - 1)
     i_hi = np.clip(np.searchsorted(plate.t, hi_t, side="right") - 1, 0, plate.t.size - 1)
-    dpd = pd_hi - pd_lo
+    th_lo = np.interp(lo_t, plate.t, plate.angle)
+    th_hi = np.interp(hi_t, plate.t, plate.angle)
     # the tilt's turn over each sample's own interval (they add up to phi_hi - phi_lo)
     dphi = np.interp(t + 0.5 * T_ns, tilt.t, tilt.angle) - np.interp(
         t - 0.5 * T_ns, tilt.t, tilt.angle
@@ -454,12 +465,16 @@ def two_axis_regressors(
                     th_hi - th_lo,
                     w_hi - w_lo,
                     dir_reads[i_hi] - dir_reads[i_lo],
-                    m,
-                    c_mv,
-                    s_mv,
-                    m * dpd,
-                    dpd * c_mv,
-                    dpd * s_mv,
+                    mm,
+                    c_s,
+                    s_s,
+                    c_e,
+                    s_e,
+                    tdir * (c_e - c_s),
+                    tdir * (s_e - s_s),
+                    pd_hi - pd_lo,
+                    pd_hi * np.cos(th_hi) - pd_lo * np.cos(th_lo),
+                    pd_hi * np.sin(th_hi) - pd_lo * np.sin(th_lo),
                     np.ones_like(span),
                     np.add.reduceat(dphi * sig * ct, starts),
                     np.add.reduceat(dphi * sig * st, starts),
