@@ -62,6 +62,10 @@ class PlatePlant:
         self._w = [0.0]
         self._a = [0.0]
         self._arrays: tuple[np.ndarray, ...] | None = None
+        # the last arrays built, and how many of their leading segments still hold
+        # (commands only replace the tail: a rebuild converts only what is new)
+        self._built: tuple[np.ndarray, ...] = tuple(np.zeros(0) for _ in range(4))
+        self._built_valid = 0
         #: called before every evaluation, so time-driven servo behaviour (the Bus
         #: Watchdog of an emulator nobody is talking to) catches up with the clock
         self.watchers: list[Callable[[], None]] = []
@@ -79,9 +83,10 @@ class PlatePlant:
 
     def _restart(self, t_s: float) -> tuple[float, float]:
         th, w = self.nominal(t_s)
-        k = int(np.searchsorted(self._t, t_s, side="right"))
+        k = bisect.bisect_right(self._t, t_s)
         del self._t[k:], self._th[k:], self._w[k:], self._a[k:]
         self._arrays = None
+        self._built_valid = min(self._built_valid, k)
         return th, w
 
     def _append(self, t: float, th: float, w: float, a: float) -> tuple[float, float, float]:
@@ -90,6 +95,7 @@ class PlatePlant:
             # replace a segment starting at the same instant
             while self._t and self._t[-1] >= t:
                 self._t.pop(), self._th.pop(), self._w.pop(), self._a.pop()
+            self._built_valid = min(self._built_valid, len(self._t))
         self._t.append(t)
         self._th.append(th)
         self._w.append(w)
@@ -156,10 +162,11 @@ class PlatePlant:
 
     def forget_before(self, t_s: float) -> None:
         """Drop segments that ended before ``t_s`` (bounded memory in long sessions)."""
-        k = int(np.searchsorted(self._t, t_s, side="right")) - 1
+        k = bisect.bisect_right(self._t, t_s) - 1
         if k > 0:
             del self._t[:k], self._th[:k], self._w[:k], self._a[:k]
             self._arrays = None
+            self._built_valid = 0
 
     def at_rest_from(self) -> float:
         """When the last command's motion ends: the start of the final segment if the
@@ -183,7 +190,12 @@ class PlatePlant:
         ever). The same tuple object until the trajectory changes, so a consumer that
         derives something from it (the world's backlash model) can tell when to redo it."""
         if self._arrays is None:
-            self._arrays = tuple(np.asarray(x) for x in (self._t, self._th, self._w, self._a))
+            n = self._built_valid
+            self._arrays = tuple(
+                np.concatenate([old[:n], np.asarray(new[n:], dtype=float)])
+                for old, new in zip(self._built, (self._t, self._th, self._w, self._a), strict=True)
+            )
+            self._built, self._built_valid = self._arrays, len(self._t)
         return self._arrays
 
     # -- evaluation -----------------------------------------------------------------

@@ -13,7 +13,7 @@ from common.config import load_config
 from common.frames import plate_attitude, rot_x, rot_y
 from common.plate import PlatePlant
 from common.profiles import resolve_profile
-from drivers.mock.backlash import Backlash
+from drivers.mock.backlash import ENGAGE_S, Backlash
 from drivers.mock.streams import COUNTS_PER_TURN, simulate_blocks
 from drivers.mock.world import (
     NON_PERPENDICULAR_SIGMA_DEG,
@@ -289,37 +289,68 @@ def test_backlash_does_not_depend_on_who_asks_first():
     play = math.radians(0.05)
     live, whole = PlatePlant(ripple_fraction=0.005), PlatePlant(ripple_fraction=0.005)
     bl = Backlash(live, play, offset0=0.3 * play / 2)
-    got: dict[float, float] = {}
+    got: dict[float, tuple[float, float, float]] = {}
     t_cmd = 0.0
     for k in range(40):
-        # a command, then a few readers asking for scattered recent times
+        # a command, then readers asking for scattered recent times, and a dense block
+        # (so the impacts of re-engaging, 2 ms long, are asked about too)
         goal, rate = rng.uniform(-0.05, 0.05), rng.uniform(-0.02, 0.02)
         for p in (live, whole):
             if k % 3 == 0:
                 p.command_position(t_cmd, goal, 0.05, 0.5)
             else:
                 p.command_velocity(t_cmd, rate, 0.2)
-        for _ in range(3):
-            tt = t_cmd + rng.uniform(-0.2, 0.5, size=rng.integers(1, 50))
+        blocks = [t_cmd + rng.uniform(-0.2, 0.5, size=rng.integers(1, 50)) for _ in range(3)]
+        blocks.insert(int(rng.integers(0, 4)), t_cmd + np.arange(0.0, 0.5, 2.5e-4))
+        for tt in blocks:
             tt = tt[tt >= 0]
-            for ti, li in zip(tt, bl.at(tt)[0], strict=True):
-                got.setdefault(float(ti), float(li))  # the first answer for that time
+            for ti, *li in zip(tt, *bl.at(tt), strict=True):
+                got.setdefault(float(ti), tuple(li))  # the first answer for that time
         t_cmd += 0.5
         if k % 7 == 6:
             live.forget_before(t_cmd - 1.0)
     ts = np.array(sorted(got))
-    first = np.array([got[x] for x in ts])
+    first = np.array([got[x] for x in ts]).T
     # every time asked lay before the next command, so its answer was final: the same
     # as one model of the whole trajectory asked once, and as the operator stepped
-    once = Backlash(whole, play, offset0=0.3 * play / 2).at(ts)[0]
+    once = np.array(Backlash(whole, play, offset0=0.3 * play / 2).at(ts))
     np.testing.assert_array_equal(first, once)
+    assert np.abs(once[2]).max() > 1.0  # impacts were among the answers
     recent = ts >= t_cmd - 1.0  # what the forgetting plant still holds, asked again
-    np.testing.assert_array_equal(bl.at(ts[recent])[0], once[recent])
+    np.testing.assert_array_equal(np.array(bl.at(ts[recent])), once[:, recent])
+    once = once[0]
     grid = np.linspace(0.0, ts.max(), 400_001)
     load0 = whole.state(0.0).angle[0] + 0.3 * play / 2
     ref = play_by_steps(whole.state(grid).angle, play / 2, load0)
     np.testing.assert_allclose(np.interp(ts, grid, ref), once, atol=2e-7)
     assert np.ptp(once) > 10 * play  # it moved, through many reversals
+
+
+def test_backlash_impact_carries_the_load_to_the_horn_rate():
+    """Taken along again after a reversal, the load's rate jumps to the horn's: its
+    acceleration (what a lever arm feels) integrates to that rate change."""
+    p = PlatePlant(ripple_fraction=0.005)
+    play = math.radians(0.05)
+    bl = Backlash(p, play)
+    p.command_velocity(0.0, 0.2, 1.0)
+    p.command_velocity(3.0, -0.2, 1.0)
+    t = np.arange(2.0, 5.0, 1e-5)
+    angle, rate, acc = bl.at(t)
+    # the horn reverses at 3.2 s; crossing the play (2h at 1 rad/s^2) takes sqrt(2 play)
+    jump = int(np.argmax(np.diff(rate) < -0.02))  # the load is taken along at once
+    cross = math.sqrt(2 * play)
+    assert t[jump] == pytest.approx(3.2 + cross, abs=1e-3) and rate[jump] == 0.0
+    assert rate[jump + 1] == pytest.approx(-cross, rel=0.02)  # the horn's rate then
+    smooth = np.ones(t.size - 1, bool)
+    smooth[jump] = False
+    np.testing.assert_allclose(
+        (np.diff(angle) / 1e-5)[smooth], (0.5 * (rate[1:] + rate[:-1]))[smooth], atol=1e-6
+    )
+    # the acceleration integrates to the rate, the jump included (outside the impact)
+    integral = np.cumsum(0.5 * (acc[1:] + acc[:-1])) * 1e-5
+    outside = np.abs(t[1:] - t[jump]) > ENGAGE_S + 1e-4
+    np.testing.assert_allclose(integral[outside], (rate[1:] - rate[0])[outside], atol=2e-5)
+    assert acc[jump + 1] < -0.9 * cross / ENGAGE_S  # the impact is there
 
 
 def test_world_encoder_reads_the_horn_imus_see_the_load():

@@ -28,6 +28,8 @@ real accelerometer's does (a lever arm's tangential term depends on it).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from common.plate import PlatePlant
@@ -56,6 +58,8 @@ class Backlash:
         self._load = np.zeros(0)  # load angle at each stretch start
         self._eng_t = np.zeros(0)  # when the horn takes the load along again
         self._eng_dv = np.zeros(0)  # the load's rate jump then (rad/s)
+        self._eng_t_eval = np.array([-np.inf])
+        self._eng_a_eval = np.zeros(1)
         self._t_eval = np.zeros(0)
 
     # -- stretches and their anchors ----------------------------------------------
@@ -114,35 +118,47 @@ class Backlash:
         self._t = np.concatenate([self._t[:keep], [t_from], starts])
         self._load = np.concatenate([self._load[:keep], [load_from], loads])
         self._segs = segs
-        self._find_engagements()
+        # impacts before t_from stand (the trajectory up to there did not change)
+        self._find_engagements(keep, t_from)
+        # for evaluation: the first stretch reaches back for ever (the plant's first
+        # segment does too), so every time finds one
+        self._t_eval = self._t.copy()
+        self._t_eval[0] = -np.inf
 
-    def _find_engagements(self) -> None:
-        """Where inside a stretch the horn, crossing the play, takes the load along."""
-        t0 = self._t
+    def _find_engagements(self, first: int, t_from: float) -> None:
+        """Where inside stretches ``first``.. (those from ``t_from`` on) the horn,
+        crossing the play, takes the load along; earlier impacts stand."""
+        assert self._segs is not None
+        T, TH, W, A = self._segs
+        t0 = self._t[first:]
         t1 = np.append(t0[1:], t0[-1] + 1e6)
-        gap0 = self._horn(t0) - self._load
-        gap1 = self._horn(np.nextafter(t1, -np.inf)) - self._load
+        load = self._load[first:]
+        gap0 = self._horn(t0) - load
+        gap1 = self._horn(np.nextafter(t1, -np.inf)) - load
         # the load is taken along inside a stretch if by its end the horn leans on the
         # side it moves to (gap1 = +-half), having not at its start (the load rested
         # in the play, or leant on the other side after a reversal)
         side = np.sign(gap1)
         tol = 1e-12
         cand = np.nonzero((np.abs(gap1) >= self.half - tol) & (gap0 * side < self.half - tol))[0]
+        eps, order = self.plant.ripple_fraction, self.plant.ripple_order
         eng_t, eng_dv = [], []
-        for j in cand:  # a few per reversal: bisect the monotonic horn in its stretch
-            lo, hi = float(t0[j]), float(min(t1[j], t0[j] + 1e3))
-            for _ in range(40):
-                mid = 0.5 * (lo + hi)
-                g = (float(self._horn(np.array([mid]))[0]) - self._load[j]) * side[j]
-                lo, hi = (mid, hi) if g < self.half - tol else (lo, mid)
-            eng_t.append(hi)
-            eng_dv.append(float(self.plant.state(np.array([hi])).rate[0]))
-        self._eng_t = np.asarray(eng_t)
-        self._eng_dv = np.asarray(eng_dv)
-        # for evaluation: the first stretch reaches back for ever (the plant's first
-        # segment does too), so every time finds one
-        self._t_eval = self._t.copy()
-        self._t_eval[0] = -np.inf
+        for j in cand:  # a few per reversal
+            t_lo, t_hi = float(t0[j]), float(t1[j])
+            k = max(0, int(np.searchsorted(T, t_lo, side="right")) - 1)  # one segment
+            seg = (float(T[k]), float(TH[k]), float(W[k]), float(A[k]))
+            target = float(load[j]) + float(side[j]) * self.half
+            t_e = _crossing(seg, eps, order, target, t_lo, t_hi)
+            d = t_e - seg[0]
+            th = seg[1] + seg[2] * d + 0.5 * seg[3] * d * d
+            eng_t.append(t_e)
+            eng_dv.append((seg[2] + seg[3] * d) * (1.0 + eps * math.cos(order * th)))
+        kept = self._eng_t < t_from
+        self._eng_t = np.concatenate([self._eng_t[kept], eng_t])
+        self._eng_dv = np.concatenate([self._eng_dv[kept], eng_dv])
+        # evaluation: a sentinel impact at -inf, so every time finds one before it
+        self._eng_t_eval = np.concatenate([[-np.inf], self._eng_t])
+        self._eng_a_eval = np.concatenate([[0.0], self._eng_dv / ENGAGE_S])
 
     # -- evaluation ---------------------------------------------------------------
     def load(
@@ -158,13 +174,50 @@ class Backlash:
         engaged = angle != anchor  # taken along by the horn (else resting in the play)
         acc = np.where(engaged, accel, 0.0)
         if self._eng_t.size:  # the impacts of being taken along again
-            k = np.searchsorted(self._eng_t, t, side="right") - 1
-            since = t - self._eng_t[np.maximum(k, 0)]
-            hit = (k >= 0) & (since < ENGAGE_S)
-            acc = acc + np.where(hit, self._eng_dv[np.maximum(k, 0)] / ENGAGE_S, 0.0)
+            k = np.searchsorted(self._eng_t_eval, t, side="right") - 1
+            hit = t - self._eng_t_eval[k] < ENGAGE_S
+            if hit.any():
+                acc = acc + np.where(hit, self._eng_a_eval[k], 0.0)
         return angle, np.where(engaged, rate, 0.0), acc
 
     def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The load's angle, rate and acceleration at times ``t``."""
         s = self.plant.state(np.asarray(t, dtype=float))
         return self.load(s.t_s, s.angle, s.rate, s.accel)
+
+
+def _crossing(
+    seg: tuple[float, float, float, float],
+    eps: float,
+    order: int,
+    target: float,
+    t_lo: float,
+    t_hi: float,
+) -> float:
+    """When, in ``[t_lo, t_hi)``, the rippled horn angle of one plant segment
+    ``(t, angle, rate, accel)`` reaches ``target``: solved, not searched, so the answer
+    depends only on the segment and the target (never on how far the stretch reached
+    when it was asked, which keeps the model independent of the order of questions)."""
+    tk, thk, wk, ak = seg
+    # the nominal angle at which x + (eps/N) sin(N x) = target (monotonic: eps < 1)
+    x = target
+    for _ in range(50):
+        dx = (x + (eps / order) * math.sin(order * x) - target) / (1.0 + eps * math.cos(order * x))
+        x -= dx
+        if abs(dx) <= 1e-15 * max(1.0, abs(x)):
+            break
+    # thk + wk d + ak d^2 / 2 = x: the earliest root at or after t_lo (stable form)
+    c, a2 = thk - x, 0.5 * ak
+    if a2 == 0.0:
+        roots = [-c / wk] if wk != 0.0 else []
+    else:
+        sq = math.sqrt(max(wk * wk - 4.0 * a2 * c, 0.0))
+        q = -0.5 * (wk + (sq if wk >= 0.0 else -sq))
+        roots = [q / a2] + ([c / q] if q != 0.0 else [])
+    d_lo, d_hi = t_lo - tk, t_hi - tk
+    span = 1e-9 * max(1.0, d_hi - d_lo)
+    inside = [r for r in roots if d_lo - span <= r <= d_hi + span]
+    if not inside:  # round-off at a stretch's edge: the edge nearer the target
+        miss = [abs(c + wk * d + a2 * d * d) for d in (d_lo, d_hi)]
+        return t_lo if miss[0] <= miss[1] else t_hi
+    return tk + min(max(min(inside), d_lo), d_hi)
