@@ -38,6 +38,7 @@ from common.profiles import DryRun, Profile, check_limits, resolve_profile
 from common.specs import CHIP_SPECS, DPH
 from estimator.filter import BiasEstimator, base_model_for
 from estimator.report import EstimateResult, result_from
+from estimator.truth import truth_of
 from recordings.blocks import TruthSamples
 from recordings.schemas import FORMAT_VERSION
 from recordings.writer import SessionRecorder, check_output_path
@@ -224,7 +225,8 @@ def run_session(
             if plan.sim and not plan.realtime
             else "host monotonic (time.monotonic_ns)"
         )
-        for name, data in _metadata(plan, clock_kind, devices.world).items():
+        meta = _metadata(plan, clock_kind, devices.world)
+        for name, data in meta.items():
             recorder.metadata(name, data)
 
         def on_estimate(kind: str, t_ns: int, names: list[str], x, sigma) -> None:
@@ -284,6 +286,8 @@ def run_session(
             try:
                 estimator.finish()
                 truth = truth_at_end(plan.cfg, truth_last)
+                if "truth" in meta:  # simulation: the geometry's truth too
+                    truth = truth_of(estimator, meta["truth"], truth)
                 est_result = result_from(estimator, truth, session=str(plan.out))
                 recorder.metadata("estimate", est_result.to_json())
             except Exception as e:  # the recording is good; say the estimate is not

@@ -161,11 +161,23 @@ def nominal_blocks(
 
 
 def observability_plan(
-    cfg: BenchConfig, profile: Profile, duration_s: float, model: str = "two-sensor"
+    cfg: BenchConfig,
+    profile: Profile,
+    duration_s: float,
+    model: str = "two-sensor",
+    linearize_at: dict[str, np.ndarray] | None = None,
 ) -> Plan:
-    """The sigma every state would reach with this profile on this bench."""
+    """The sigma every state would reach with this profile on this bench.
+
+    Linearised at the prior mean (a nominal bench: level, no geometry errors) unless
+    ``linearize_at`` gives the point (e.g. a finished session's estimate). The model is
+    bilinear, so the point matters where a small error meets an unobservable term: a
+    two-axis stator's bias, for one, is as uncertain as its geometry along the tilt
+    axis (never turned) times gravity's component along that axis (the tilt axis's
+    angle off level), about 12 ug per 0.1 degree.
+    """
     probe = BiasEstimator(cfg, model=model)
-    lin = {k: probe.prior[k][0] for k in probe.prior}
+    lin = linearize_at or {k: probe.prior[k][0] for k in probe.prior}
     est = BiasEstimator(cfg, model=model, linearize_at=lin)
     for b in nominal_blocks(cfg, profile, duration_s):
         est(b)

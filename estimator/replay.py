@@ -15,6 +15,7 @@ from pathlib import Path
 from common.config import BenchConfig, ConfigError, parse_config
 from estimator.filter import DEFAULT_GAP_S, BiasEstimator, base_model_for
 from estimator.report import EstimateResult, result_from
+from estimator.truth import truth_of
 from recordings.reader import NotARecordingError, Recording, iter_blocks, last_truth
 
 
@@ -123,4 +124,12 @@ def replay(
         t = final_truth.get(imu.name)
         if t is not None and t.n:
             truth[imu.role] = {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
+    consts = state.metadata.get("truth")
+    if truth and consts:  # simulation: the geometry's truth too (the last session's world)
+        try:
+            parsed = {k: json.loads(v) for k, v in consts.items()}
+        except (TypeError, ValueError):
+            parsed = None  # a damaged truth entry: report without it
+        if parsed is not None:
+            truth = truth_of(est, parsed, truth)
     return result_from(est, truth, session=", ".join(str(p) for p in files))

@@ -65,7 +65,12 @@ GEOMETRY_MATRICES = {"accel": "accel_scale_misalignment", "gyro": "gyro_scale_mi
 #: the bench's geometry states reported (filter, state, JSON name, SI unit)
 BENCH_STATES = (
     ("accel", "beta", "nonperpendicularity", "rad"),
-    ("accel", "backlash", "spin_backlash_half_play", "rad"),
+    # the gyros see the play where the spin reverses (the plate stands while its horn
+    # crosses it); the accelerometers see the plate's angle behind its encoder while it
+    # turns: the play less the encoders' latency times the rate (one number to them)
+    ("gyro", "backlash", "spin_backlash_half_play", "rad"),
+    ("accel", "backlash", "spin_lag_while_turning", "rad"),
+    ("gyro", "tilt_backlash", "tilt_backlash_half_play", "rad"),
     ("accel", "lever", "lever_arm_xy", "m"),
     ("accel", "lever_z", "lever_arm_z", "m"),
     ("accel", "tilt", "gravity_direction_in_base", "rad"),

@@ -62,6 +62,9 @@ def truth_of(
         if "non_perpendicularity_rad" in bench:
             b["nonperpendicularity"] = bench["non_perpendicularity_rad"]
             b["spin_backlash_half_play"] = bench["spin_lag_rad"]
+            b["tilt_backlash_half_play"] = bench["tilt_lag_rad"]
+            # spin_lag_while_turning has no truth here: the encoders' latency on the
+            # emulated bus is not a parameter of the world (it is how the bytes fall)
         if "tilt" in est.accel.L:
             b["gravity_direction_in_base"] = gravity_tilt(est, consts)
         out["bench"] = b
@@ -83,6 +86,8 @@ def truth_linearization(est: BiasEstimator, consts: dict[str, Any]) -> dict[str,
         if "non_perpendicularity_rad" in bench and "beta" in L:
             x[L["beta"]] = bench["non_perpendicularity_rad"]
             x[L["backlash"]] = bench["spin_lag_rad"]
+            if "tilt_backlash" in L:
+                x[L["tilt_backlash"]] = bench["tilt_lag_rad"]
         if kind == "accel":
             if "tilt" in L:
                 x[L["tilt"]] = gravity_tilt(est, consts)
