@@ -281,6 +281,16 @@ def run_cmd(
                 f"{d.tilt_max_rate * rpm:.2f} rpm (limit {tl.max_rate_rpm:g}), peak acceleration "
                 f"{d.tilt_max_accel * rpm:.1f} rpm/s (limit {tl.max_accel_rpm_s:g}): within limits"
             )
+        if not no_estimate:
+            from estimator.plan import observability_plan
+
+            obs = observability_plan(cfg, plan.profile, plan.duration_s)
+            click.echo("  " + obs.table().replace("\n", "\n  "))
+            if cfg.tilt is not None:
+                click.echo(
+                    "  (a level tilt axis; the stator's accelerometer bias loses about 12 ug "
+                    "per 0.1 degree the tilt axis is off level)"
+                )
         click.echo(f"  would record to {plan.out}; nothing moved")
         return
     click.echo(

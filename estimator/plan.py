@@ -68,10 +68,17 @@ class Plan:
                 s1 = self.sigma[kind][blk.sl]
                 ratio = s1 / np.where(s0 > 0, s0, 1.0)
                 diag = [s1[0], s1[4], s1[8]]
+                left = int((ratio > 0.5).sum())
                 lines.append(
                     f"  {role:6s} {kind:5s} scale factors (ppm): "
                     + "  ".join(f"{d * 1e6:7.0f}" for d in diag)
-                    + f"   worst of 9 terms: {ratio.max():.2f} of its prior"
+                    + (
+                        f"   {left} of 9 terms of (I + E) not resolved (kept above half "
+                        "their prior: never excited)"
+                        if left
+                        else f"   all 9 terms of (I + E) resolved (worst {ratio.max():.2f} "
+                        "of its prior)"
+                    )
                 )
         geo = []
         for kind, name, unit, scale in (

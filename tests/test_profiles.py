@@ -222,6 +222,12 @@ def test_dry_run_prints_the_tilt_check_on_a_two_axis_bench(tmp_path):
     r = cli.invoke(main, ["run", str(bench_file), "--dry-run", "--out", str(tmp_path / "x.mcap")])
     assert r.exit_code == 0, r.output
     assert "tilt: 6 moves, servo angle -90.0 to +180.0 deg (range -185 to 185 deg)" in r.output
+    # the observability plan: what the scheme would calibrate, before anything moves
+    assert "observability plan (600 s" in r.output
+    rows = [ln for ln in r.output.splitlines() if "bias (" in ln]
+    assert len(rows) == 4  # both sensors, accelerometers and gyros
+    assert "rotor  accel scale factors (ppm)" in r.output and "all 9 terms" in r.output
+    assert "3 of 9 terms of (I + E) not resolved" in r.output  # the stator's, along y
     assert "peak rate 5.00 rpm (limit 5)" in r.output and "nothing moved" in r.output
     r = cli.invoke(main, ["run", "--sim", "--dry-run", "--profile", "two-axis"])
     assert r.exit_code == 2 and "the bench has no [tilt] servo" in r.output
