@@ -15,6 +15,7 @@ SECTIONS = [
     ("turntable driver", "perf.turntable", "main"),
     ("sessions", "perf.session", "main"),
     ("estimator", "perf.estimator", "main"),
+    ("two-axis bench", "perf.two_axis", "main"),
 ]
 
 
