@@ -92,6 +92,8 @@ class EstimateResult:
     sensor_geometry: dict[str, dict[str, Quantity]] = field(default_factory=dict)
     #: name -> Quantity (the bench's geometry: two-axis benches)
     bench_geometry: dict[str, Quantity] = field(default_factory=dict)
+    #: what limits a result and what the technician can do about it
+    notes: list[str] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -116,6 +118,8 @@ class EstimateResult:
                 out["sensors"][role][name] = q.to_json()
         if self.bench_geometry:
             out["geometry"] = {k: q.to_json() for k, q in self.bench_geometry.items()}
+        if self.notes:
+            out["notes"] = list(self.notes)
         out["unobservable"] = list(self.unobservable)
         if self.truth:
             out["truth"] = {
@@ -178,6 +182,9 @@ class EstimateResult:
                     )
                 )
                 lines.append(f"  {name:28s} {vals} {unit}")
+        if self.notes:
+            lines.append("")
+            lines += [f"note: {n}" for n in self.notes]
         if self.unobservable:
             lines.append("")
             which = "this session" if self.sessions == 1 else f"these {self.sessions} sessions"
@@ -397,6 +404,7 @@ def result_from(
                 unit,
                 None if t is None else np.atleast_1d(np.asarray(t, dtype=float)),
             )
+    notes = _stator_level_note(est) if est.cfg.tilt is not None else []
     return EstimateResult(
         model=est.model_name,
         base=est.base,
@@ -408,4 +416,35 @@ def result_from(
         session=session,
         sensor_geometry=sensor_geometry,
         bench_geometry=bench_geometry,
+        notes=notes,
     )
+
+
+def _stator_level_note(est: BiasEstimator) -> list[str]:
+    """On a two-axis bench the stator turns about the tilt axis only: its response to a
+    force along that axis (E_s[:, y]) is never excited, and gravity's small component
+    along a tilt axis off level makes that a bias. Say so when it costs much."""
+    if est.model_name != "two-sensor" or "tilt" not in est.accel.L:
+        return []
+    L = est.accel.L
+    kf = est.kf["accel"]
+    G = est.bias_selector("stator", "accel")
+    ycol = np.arange(L["E_s"].start, L["E_s"].stop)[[1, 4, 7]]
+    Pbb = G @ kf.P @ G.T
+    PbE = G @ kf.P[:, ycol]
+    PEE = kf.P[np.ix_(ycol, ycol)]
+    known = Pbb - PbE @ np.linalg.solve(PEE, PbE.T)
+    s_now = math.sqrt(float(np.max(np.diag(Pbb))))
+    s_known = math.sqrt(max(float(np.max(np.diag(known))), 0.0))
+    if s_now < 1.5 * s_known:
+        return []
+    f = est.accel.specific_force(kf.x)
+    elev = math.degrees(math.asin(float(f[1] / np.linalg.norm(f))))
+    ug = 1e-6 * G0
+    return [
+        f"the stator's accelerometer bias is limited to {s_now / ug:.0f} ug (it would be "
+        f"{s_known / ug:.0f} ug) by its response along the tilt axis, which the tilt never "
+        f"excites, times gravity's component along that axis: the tilt axis is "
+        f"{abs(elev):.2f} deg off level; level it (shim the tilt servo's bracket) to "
+        "better than 0.1 deg"
+    ]

@@ -184,3 +184,11 @@ def test_observability_plan_is_what_the_session_reaches(runs):
                 assert np.all(ratio > 0.9), ratio
             else:
                 assert np.all(np.abs(ratio - 1) < 0.15), (role, kind, ratio)
+
+
+def test_a_tilt_axis_off_level_is_named_as_what_limits_the_stator(runs):
+    est, _, consts, biases = runs[0]  # seed 1: the tilt axis drawn 0.37 degrees off level
+    elev = math.degrees(consts["bench"]["tilt_axis_tilt_rad"])
+    res = result_from(est, truth_of(est, consts, biases))
+    assert len(res.notes) == 1 and f"{abs(elev):.2f} deg off level" in res.notes[0]
+    assert "notes" in res.to_json()
