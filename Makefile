@@ -27,7 +27,7 @@ demo: $(STAMP)
 	$(BIN)/bench info $(DEMO_OUT)
 
 test: $(STAMP) $(NODE_TOOLS)
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n 2 --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
