@@ -126,8 +126,10 @@ def _window(
     acc: float = 0.0,
     span: float = 1.0,
     dtheta: float = 0.0,
+    reg: np.ndarray | None = None,
 ) -> SensorWindow:
-    """A synthetic window with the given regressors (for basis terms)."""
+    """A synthetic window with the given regressors (for basis terms); ``reg`` gives
+    a two-axis model's regressor vector (accelerometer and gyro alike)."""
     return SensorWindow(
         n=1,
         t_mid_ns=0,
@@ -140,6 +142,8 @@ def _window(
         rate2_mean=r2,
         accel_mean_plate=acc,
         dtheta=dtheta,
+        accel_reg=reg,
+        gyro_reg=reg,
     )
 
 

@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from common.config import BenchConfig
-from estimator.models import LEVER_SIGMA, AccelModel, GyroModel
+from estimator.models import LEVER_SIGMA, AccelModel, GyroModel, _window
 from estimator.windows import SensorWindow, Window
 
 #: the regressors' meaning, in the order ``two_axis_regressors`` gives them
@@ -120,25 +120,11 @@ def _mean_ft(reg: np.ndarray, dphi: float) -> np.ndarray:
     return reg[0] * vs[0] + reg[1] * vs[1] + reg[2] * vs[2]
 
 
-def _unit(i: int, size: int, span: float = 1.0) -> SensorWindow:
+def _unit(i: int, size: int) -> SensorWindow:
     """A synthetic window whose regressors are the i-th unit vector (basis terms)."""
     reg = np.zeros(size)
     reg[i] = 1.0
-    return SensorWindow(
-        n=1,
-        t_mid_ns=0,
-        span_s=span,
-        accel_mean=np.zeros(3),
-        gyro_integral=np.zeros(3),
-        temperature=25.0,
-        cos_mean=0.0,
-        sin_mean=0.0,
-        rate2_mean=0.0,
-        accel_mean_plate=0.0,
-        dtheta=0.0,
-        accel_reg=reg,
-        gyro_reg=reg,
-    )
+    return _window(reg=reg)
 
 
 def _tilt_moved(win: Window) -> bool:
