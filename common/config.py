@@ -171,8 +171,25 @@ class BaseConfig:
     tilt_period_s: float
 
 
+class _ServoLimits:
+    """A servo axis's rate and acceleration limits in rad/s and rad/s^2."""
+
+    max_rate_rpm: float
+    max_accel_rpm_s: float
+
+    @property
+    def max_rate(self) -> float:
+        """rad/s"""
+        return self.max_rate_rpm * 2 * math.pi / 60
+
+    @property
+    def max_accel(self) -> float:
+        """rad/s^2"""
+        return self.max_accel_rpm_s * 2 * math.pi / 60
+
+
 @dataclass(frozen=True)
-class TurntableConfig:
+class TurntableConfig(_ServoLimits):
     port: str
     baud: int
     servo_id: int
@@ -187,19 +204,9 @@ class TurntableConfig:
     def simulated(self) -> bool:
         return self.port == "sim"
 
-    @property
-    def max_rate(self) -> float:
-        """rad/s"""
-        return self.max_rate_rpm * 2 * math.pi / 60
-
-    @property
-    def max_accel(self) -> float:
-        """rad/s^2"""
-        return self.max_accel_rpm_s * 2 * math.pi / 60
-
 
 @dataclass(frozen=True)
-class TiltConfig:
+class TiltConfig(_ServoLimits):
     """The optional second axis: a servo on the turntable's bus that tilts the spin axis.
 
     The tilt turns the spin axis about ``y_B``; ``tilt_angle(reading)`` is the angle
@@ -215,16 +222,6 @@ class TiltConfig:
     continuous: bool
     cable_wrap_turns: float
     level_deg: float
-
-    @property
-    def max_rate(self) -> float:
-        """rad/s"""
-        return self.max_rate_rpm * 2 * math.pi / 60
-
-    @property
-    def max_accel(self) -> float:
-        """rad/s^2"""
-        return self.max_accel_rpm_s * 2 * math.pi / 60
 
     @property
     def level(self) -> float:
