@@ -156,6 +156,14 @@ class ServoEmulator:
             item.name: (item.address, block_struct(item.address, [item]))
             for item in self._items.values()
         }
+        # one-byte unsigned items read at every packet: straight from memory
+        self._id_at = self._byte_item("ID")
+        self._baud_at = self._byte_item("Baud Rate")
+        self._torque_at = self._byte_item("Torque Enable")
+        self._level_at = self._byte_item("Status Return Level")
+        self._delay_at = self._byte_item("Return Delay Time")
+        self._watchdog_at = self._items["Bus Watchdog"].address
+        self._hw_error_at = self._byte_item("Hardware Error Status")
         self._has_current = "Present Current" in self._items
         load = "Present Current" if self._has_current else "Present Load"
         self._present_names = tuple(load if n == "load" else n for n in _PRESENT_ITEMS)
@@ -188,18 +196,23 @@ class ServoEmulator:
         self._set("Firmware Version", firmware)
         self._reset_to_one_turn()
 
+    def _byte_item(self, name: str) -> int:
+        item = self._items[name]
+        assert item.size == 1 and not item.signed, f"{name} is not a one-byte unsigned item"
+        return item.address
+
     # -- identity -----------------------------------------------------------------
     @property
     def servo_id(self) -> int:
-        return self._get("ID")
+        return self._mem[self._id_at]
 
     @property
     def baud(self) -> int:
-        return BAUD_RATES[self._get("Baud Rate")]
+        return BAUD_RATES[self._mem[self._baud_at]]
 
     @property
     def torque(self) -> bool:
-        return self._get("Torque Enable") == 1
+        return self._mem[self._torque_at] == 1
 
     @property
     def mode(self) -> int:
@@ -279,13 +292,21 @@ class ServoEmulator:
     # -- the wire ---------------------------------------------------------------------
     def receive(self, data: bytes, baud: int | None = None) -> list[Reply]:
         """Bytes arriving on the bus at ``baud``; returns this servo's status packets."""
-        now = self.clock.now_ns()
         if baud is not None and baud != self.baud:
             # a UART at the wrong speed sees framing errors, not packets
             self._reader.clear()
             return []
+        return self.receive_packets(list(self._reader.feed(bytes(data))))
+
+    def receive_packets(self, packets: list[sp.Packet], baud: int | None = None) -> list[Reply]:
+        """Whole packets framed from the bus (by a :class:`ServoBus` for all its servos
+        at once, when none of them holds a partial packet: what each would have framed)."""
+        if baud is not None and baud != self.baud:
+            self._reader.clear()
+            return []
+        now = self.clock.now_ns()
         out: list[Reply] = []
-        for packet in self._reader.feed(bytes(data)):
+        for packet in packets:
             # a late status packet lands while the next instruction is on the line
             out.extend(self._held)
             self._held.clear()
@@ -371,13 +392,14 @@ class ServoEmulator:
         return reply
 
     def _status(self, error: int, params: bytes, kind: str) -> Reply | None:
-        level = self._get("Status Return Level")
+        mem = self._mem
+        level = mem[self._level_at]
         if (kind == "other" and level < 2) or (kind == "read" and level < 1):
             return None
         if self.hardware_error_bits:
             error |= sp.ERR_ALERT
-        delay = self._get("Return Delay Time") * RETURN_DELAY_S
-        return Reply(sp.status_packet(self.servo_id, error, params), delay)
+        delay = mem[self._delay_at] * RETURN_DELAY_S
+        return Reply(sp.status_packet(mem[self._id_at], error, params), delay)
 
     def _ping_params(self) -> bytes:
         n = self.table.model_number
@@ -398,6 +420,8 @@ class ServoEmulator:
         if length == 0 or end > self.table.size:
             return None
         self._refresh(now)
+        if end <= _INDIRECT_DATA[0][0]:  # (the state block: nothing indirect in it)
+            return bytes(self._mem[addr:end])
         data = bytearray(self._mem[addr:end])
         for lo, hi in _INDIRECT_DATA:  # only there can _indirect_target find one
             for i in range(max(addr, lo), min(end, hi + 1)):
@@ -678,6 +702,8 @@ class ServoEmulator:
 
     # -- the watchdog ---------------------------------------------------------------
     def _check_watchdog(self, now: int) -> None:
+        if not self._mem[self._watchdog_at]:
+            return  # disarmed (the trip's -1 is 0xFF)
         wd = self._get("Bus Watchdog")
         if wd <= 0 or not self.torque:
             return
@@ -755,7 +781,7 @@ class ServoEmulator:
                 self._set(name, value)
         else:
             self._mem[self._present_at : self._present_at + len(packed)] = packed
-        self._set("Hardware Error Status", self.hardware_error_bits)
+        self._mem[self._hw_error_at] = self.hardware_error_bits
 
 
 _POSITION_MODES = frozenset(
@@ -788,9 +814,19 @@ class ServoBus:
 
     def receive(self, data: bytes, baud: int | None = None) -> list[Reply]:
         replies: list[Reply] = []
+        if all(servo._reader.idle for servo in self.servos):
+            # every servo frames the same bytes the same way: frame them once
+            reader = sp.PacketReader()
+            packets = list(reader.feed(bytes(data)))
+            if reader.idle:
+                for servo in self.servos:
+                    replies.extend(servo.receive_packets(packets, baud))
+                if len(replies) < 2:
+                    return replies
+                return sorted(replies, key=_slot)  # stable: held ones first
         for servo in self.servos:
             replies.extend(servo.receive(data, baud))
-        return sorted(replies, key=lambda r: r.slot)  # stable: held replies stay first
+        return sorted(replies, key=_slot)
 
     def update(self) -> None:
         for servo in self.servos:
@@ -809,6 +845,10 @@ class ServoBus:
             if s.servo_id == servo_id:
                 return s
         raise KeyError(f"no emulated servo with id {servo_id}")
+
+
+def _slot(reply: Reply) -> int:
+    return reply.slot
 
 
 def as_bus(target: ServoEmulator | ServoBus) -> ServoBus:

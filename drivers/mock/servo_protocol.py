@@ -15,6 +15,7 @@ expected bytes; the driver itself uses dynamixel-sdk's packet handler.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
@@ -69,11 +70,30 @@ def _crc_table(poly: int = 0x8005) -> tuple[int, ...]:
 CRC_TABLE = _crc_table()
 
 
+_WORD_TABLE: list[int] = []
+
+
+def _word_table() -> list[int]:
+    """The CRC of every 16-bit word from register 0: a 16-bit register shifted through
+    a whole word is ``table[register ^ word]`` (built at first use, 16 ms)."""
+    if not _WORD_TABLE:
+        table = CRC_TABLE
+        for word in range(65536):
+            crc = table[word >> 8]  # the first byte, from register 0
+            _WORD_TABLE.append(((crc << 8) ^ table[((crc >> 8) ^ word) & 0xFF]) & 0xFFFF)
+    return _WORD_TABLE
+
+
 def crc16(data: bytes | Sequence[int], crc: int = 0) -> int:
-    """The Dynamixel Protocol 2.0 CRC of ``data``."""
-    table = CRC_TABLE
-    for b in data:
-        crc = ((crc << 8) ^ table[((crc >> 8) ^ b) & 0xFF]) & 0xFFFF
+    """The Dynamixel Protocol 2.0 CRC of ``data`` (two bytes a step)."""
+    if not isinstance(data, bytes | bytearray):
+        data = bytes(data)
+    n = len(data)
+    words = _word_table()
+    for word in struct.unpack_from(f">{n // 2}H", data):
+        crc = words[crc ^ word]
+    if n & 1:
+        crc = ((crc << 8) ^ CRC_TABLE[((crc >> 8) ^ data[-1]) & 0xFF]) & 0xFFFF
     return crc
 
 
@@ -119,11 +139,16 @@ def unstuff(body: bytes) -> bytes:
 
 def build_packet(packet_id: int, instruction: int, params: bytes | Sequence[int] = b"") -> bytes:
     """A complete, stuffed packet with its CRC."""
-    body = stuff(bytes([instruction]) + bytes(params))
+    body = bytes((instruction,)) + bytes(params)
+    if _STUFFED in body:
+        body = stuff(body)
     length = len(body) + 2
-    head = HEADER + bytes([packet_id, length & 0xFF, length >> 8])
-    crc = crc16(head + body)
-    return head + body + bytes([crc & 0xFF, crc >> 8])
+    packet = bytearray(HEADER)
+    packet += bytes((packet_id, length & 0xFF, length >> 8))
+    packet += body
+    crc = crc16(packet)
+    packet += bytes((crc & 0xFF, crc >> 8))
+    return bytes(packet)
 
 
 def instruction_packet(
@@ -133,7 +158,7 @@ def instruction_packet(
 
 
 def status_packet(packet_id: int, error: int, params: bytes | Sequence[int] = b"") -> bytes:
-    return build_packet(packet_id, STATUS, bytes([error]) + bytes(params))
+    return build_packet(packet_id, STATUS, bytes((error,)) + bytes(params))
 
 
 @dataclass(frozen=True)
@@ -170,6 +195,11 @@ class PacketReader:
 
     def clear(self) -> None:
         self._buf.clear()
+
+    @property
+    def idle(self) -> bool:
+        """No partial packet waiting for more bytes."""
+        return not self._buf
 
     def feed(self, data: bytes) -> Iterator[Packet]:
         self._buf.extend(data)

@@ -179,6 +179,14 @@ class Turntable:
         self._rebase_pending = False
         self._jump_seen: tuple[int, int] | None = None
         self._validated: tuple[list[int], dict[str, int]] | None = None
+        # SI scales of the state block's items (take_state_reply runs 100 times a second)
+        by_name = self.table.by_name
+        self._current_scale = (
+            by_name["Present Current"].scale if "Present Current" in by_name else None
+        )
+        self._load_scale = by_name["Present Load"].scale if "Present Load" in by_name else None
+        self._pwm_scale = by_name["Present PWM"].scale
+        self._volt_scale = by_name["Present Input Voltage"].scale
 
     # -- context manager ----------------------------------------------------------------
     def __enter__(self) -> Turntable:
@@ -479,7 +487,7 @@ class Turntable:
             return None
         raw = block["Present Position"]
         dt_s = max(t_after - last.t_before_ns, 0) * 1e-9
-        max_rate = 1.5 * max(self.velocity_limit_rad_s, 1.0) + 2.0
+        max_rate = 1.5 * max(self._velocity_limit_raw * VELOCITY_RAD_S, 1.0) + 2.0
         allowed = max_rate * dt_s / POSITION_RAD + 8
         jump = _wrap32(raw - last.position_counts)
         if abs(jump) <= allowed:
@@ -542,9 +550,8 @@ class Turntable:
             )
             self._turn_offset = unwrapped - raw
         self._rebase_pending = False
-        current = block.get("Present Current")
-        load = block.get("Present Load")
-        item = self.table.by_name
+        current = self._current_scale
+        load = self._load_scale
         state = TurntableState(
             t_ns=(t_before + t_after) // 2,
             t_before_ns=t_before,
@@ -552,10 +559,10 @@ class Turntable:
             position_counts=raw,
             angle_rad=unwrapped * POSITION_RAD,
             velocity_rad_s=block["Present Velocity"] * VELOCITY_RAD_S,
-            current_a=None if current is None else item["Present Current"].to_si(current),
-            load_percent=None if load is None else item["Present Load"].to_si(load),
-            pwm_percent=item["Present PWM"].to_si(block["Present PWM"]),
-            input_voltage_v=item["Present Input Voltage"].to_si(block["Present Input Voltage"]),
+            current_a=None if current is None else block["Present Current"] * current,
+            load_percent=None if load is None else block["Present Load"] * load,
+            pwm_percent=block["Present PWM"] * self._pwm_scale,
+            input_voltage_v=block["Present Input Voltage"] * self._volt_scale,
             temperature_c=float(block["Present Temperature"]),
             moving=bool(block["Moving"]),
             moving_status=block["Moving Status"],

@@ -101,6 +101,9 @@ class TurntableGroup:
         self.ph = servos[0].ph
         self.clock = servos[0].clock
         self._by_id = {tt.servo_id: tt for tt in servos}
+        self._check_state: dict[int, Validate | None] = {
+            tt.servo_id: tt.check_state_reply for tt in servos
+        }
         self._state_read = GroupSyncRead(self.port, self.ph, STATE_START, STATE_END - STATE_START)
         for tt in self.servos:
             self._state_read.addParam(tt.servo_id)
@@ -199,9 +202,8 @@ class TurntableGroup:
         READ of addresses 120..146; a servo whose reply failed is read on its own."""
         for tt in self.servos:
             tt.state_read_begins()
-        validate = {tt.servo_id: tt.check_state_reply for tt in self.servos}
         t_before, replies, problems = self._sync_read(
-            self._state_read, STATE_END - STATE_START, validate, "read state"
+            self._state_read, STATE_END - STATE_START, self._check_state, "read state"
         )
         failures = self._missing(self.servos, replies, problems, "read state")
         out = []
