@@ -138,6 +138,47 @@ def calibrate_once(loop: float) -> None:
         print(f"  bench replay of that recording: {rt:.1f} s wall = {rt / loop:.0f} loops")
 
 
+def one_axis_calibrate(loop: float) -> None:
+    """bench calibrate on the one-axis bench: two 10-minute sessions, turned over."""
+    import json
+
+    from click.testing import CliRunner
+
+    from bench.cli import main
+    from estimator.replay import replay
+
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "cal1"
+        t0 = time.perf_counter()
+        r = CliRunner().invoke(main, ["calibrate", "--sim", "--out", str(out), "-q", "--json"])
+        wall = time.perf_counter() - t0
+        if r.exit_code != 0:
+            print(f"  bench calibrate (one-axis) failed: {r.output[-300:]}")
+            return
+        res = json.loads(r.stdout)
+        files = sorted(out.glob("*.mcap"))
+        same = replay(files).to_json()["sensors"] == res["sensors"]
+        worst = max(max(s["accel_bias_sigma"]) for s in res["sensors"].values()) / UG
+        errs = max(
+            max(
+                abs(b - t) / sg
+                for b, t, sg in zip(
+                    s["accel_bias"],
+                    res["truth"][role]["accel_bias"],
+                    s["accel_bias_sigma"],
+                    strict=True,
+                )
+            )
+            for role, s in res["sensors"].items()
+        )
+        print(
+            f"  bench calibrate --sim on the one-axis bench (two 10-minute sessions, turned over "
+            f"between, sensors drifting through the pause): {wall:.1f} s = {wall / loop:.0f} loops;"
+            f" every accelerometer axis of both sensors at {worst:.0f} ug or better, errors within"
+            f" {errs:.1f} sigma; the same numbers as bench replay of its two files: {same}"
+        )
+
+
 def session_walls(loop: float) -> None:
     from bench.run import plan_session, run_session
 
@@ -237,6 +278,7 @@ def main() -> None:
     print(f"  (the loop now: {loop:.3f} s)")
     schemes()
     calibrate_once(loop)
+    one_axis_calibrate(loop)
     session_walls(loop)
     nees()
 
