@@ -19,14 +19,16 @@ SECTIONS = [
 ]
 
 
+#: the reference loop of DEVELOPERS.md, run as written: at module level (globals)
+LOOP_CODE = compile("s = 0\nfor i in range(10_000_000):\n    s += i\n", "<the loop>", "exec")
+
+
 def the_loop() -> float:
     """Best of three runs of the reference loop (DEVELOPERS.md), seconds."""
     best = float("inf")
     for _ in range(3):
         t0 = time.perf_counter()
-        s = 0
-        for i in range(10_000_000):
-            s += i
+        exec(LOOP_CODE, {})
         best = min(best, time.perf_counter() - t0)
     return best
 
