@@ -105,13 +105,14 @@ def test_nees_of_every_bias_and_geometry_state_over_seeds(runs):
         f"NEES {total:.0f} for {dof} dof outside [{lo:.0f}, {hi:.0f}]: {detail}"
     )
     # and no group is far off on its own: each within the upper 99 % bound of its own
-    # dof, but for the gyros' two backlash states, which come out about 2 sigma off on
-    # average (NEES ~4 per dimension over these seeds: a small model error where the
-    # plate or the tilt crosses its play, not yet found); their looser bound still
-    # fails a wrong sign or a missing term (those gave hundreds)
+    # dof, but for the gyros' two backlash states (NEES ~2 per dimension over these
+    # seeds): the encoders' rounding at the window edges repeats slowly at a steady
+    # rate (4.096 counts a read at 6 rpm), correlated from window to window, and the
+    # filter takes it as new each window; the tilt's pattern is the same in every seed.
+    # Their looser bound still fails a wrong sign or a missing term (those gave hundreds)
     for name, t in per.items():
         k = sum(k for _, k in t)
-        limit = 6.0 if "backlash" in name else chi2_bounds(k)[1] / k
+        limit = 4.0 if "backlash" in name else chi2_bounds(k)[1] / k
         assert mean[name] <= limit, f"{name}: NEES per dimension {mean[name]:.2f}: {detail}"
 
 

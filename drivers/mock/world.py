@@ -95,6 +95,9 @@ class BenchErrors:
     tilt_play: float
     spin_offset0: float  # where the load starts inside the play, relative to the horn
     tilt_offset0: float
+    #: where the spin servo's horn starts (its encoder's angle): a real bench's plate
+    #: starts wherever it was left, so the encoder's rounding pattern differs by seed
+    spin_start: float = 0.0
 
     @property
     def base_rotation(self) -> np.ndarray:
@@ -112,9 +115,10 @@ class BenchErrors:
         )
         plays = np.radians(rng.uniform(*PLAY_DEG, size=2))
         offs = rng.uniform(-0.5, 0.5, size=2) * plays
+        start = rng.uniform(0.0, 2 * np.pi)
         on = 1.0 if realistic else 0.0
         return BenchErrors(
-            *(on * float(x) for x in (ex, ey, beta, plays[0], plays[1], offs[0], offs[1]))
+            *(on * float(x) for x in (ex, ey, beta, plays[0], plays[1], offs[0], offs[1], start))
         )
 
 
@@ -321,7 +325,14 @@ class World:
         )
         level = config.simulation.error_model
         ripple = 0.005 if level == "realistic" else 0.0
-        self.plate = PlatePlant(ripple_fraction=ripple, t0_s=self.t_start_s)
+        if config.tilt is not None:
+            self.bench: BenchErrors | None = BenchErrors.draw(
+                np.random.default_rng(bench_seed), level == "realistic"
+            )
+        else:
+            self.bench = None  # a one-axis bench has none of its own errors
+        spin_start = self.bench.spin_start if self.bench is not None else 0.0
+        self.plate = PlatePlant(angle0=spin_start, ripple_fraction=ripple, t0_s=self.t_start_s)
         #: the tilt servo's plant on a two-axis bench (its angle: the servo's own angle,
         #: starting at the level position)
         self.tilt = (
@@ -329,13 +340,10 @@ class World:
             if config.tilt is not None
             else None
         )
-        #: a two-axis bench's own errors (None on a one-axis bench: it has none)
-        self.bench: BenchErrors | None = None
         self._base_rot: np.ndarray | None = None
         self._frames: dict[tuple[float, bool], np.ndarray] = {}
         self._rest: tuple[object, int, float] = (None, -1, 0.0)  # tilt_at_rest's last answer
-        if config.tilt is not None:
-            self.bench = BenchErrors.draw(np.random.default_rng(bench_seed), level == "realistic")
+        if self.bench is not None:
             rot = self.bench.base_rotation
             self._base_rot = None if np.array_equal(rot, np.eye(3)) else rot
             self.spin_backlash = Backlash(self.plate, self.bench.spin_play, self.bench.spin_offset0)
@@ -460,6 +468,7 @@ def describe_truth_constants(world: World) -> dict[str, object]:
             "spin_play_rad": b.spin_play,
             "spin_lag_rad": 0.5 * b.spin_play,
             "spin_offset0_rad": b.spin_offset0,
+            "spin_start_rad": b.spin_start,
             "tilt_play_rad": b.tilt_play,
             "tilt_lag_rad": 0.5 * b.tilt_play,
             "tilt_offset0_rad": b.tilt_offset0,
