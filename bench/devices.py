@@ -85,6 +85,12 @@ class BenchDevices:
             tilt.set_mode(OperatingMode.EXTENDED_POSITION)
             tilt.set_torque(True)  # holds where it is
 
+    def tilt_angle(self) -> float:
+        """The tilt servo's present angle (rad), read now."""
+        if self.tilt is None:
+            raise RuntimeError("this bench has no tilt servo")
+        return self.tilt.read_state().angle_rad
+
     def _enter(self, mode: str) -> None:
         """Change the operating mode (torque must be off for that: stop first)."""
         if self._mode == mode:

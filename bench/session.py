@@ -34,7 +34,9 @@ import numpy as np
 
 from bench.devices import BenchDevices
 from bench.timebase import SampleClock
-from common.profiles import Command, Profile
+from common.config import TiltConfig
+from common.plate import PlatePlant
+from common.profiles import TILT_SETTLE_S, Command, Profile
 from recordings.blocks import ImuSamples, TruthSamples
 
 Subscriber = Callable[[Any], None]
@@ -72,6 +74,27 @@ def hold_signals() -> HeldSignals:
 def restore_signals(held: dict[int, Any]) -> None:
     for sig, handler in held.items():
         signal.signal(sig, handler)
+
+
+#: a tilt within this of its level angle (rad, a quarter count) is left where it is
+LEVEL_TOLERANCE = 0.25 * 2 * math.pi / 4096
+
+
+def level_move(tilt: TiltConfig, angle: float) -> tuple[Command | None, float]:
+    """The command that brings the tilt from ``angle`` to its level position at its
+    limits, and how long that takes with its settling (None, 0 if it is there)."""
+    if abs(angle - tilt.level) <= LEVEL_TOLERANCE:
+        return None, 0.0
+    if not tilt.allows(angle, tilt.level):
+        raise ValueError(
+            f"the tilt servo reads {math.degrees(angle):.1f} deg, outside [tilt] range_deg "
+            f"{list(tilt.range_deg)}: move it back by hand (bench turntable --id "
+            f"{tilt.servo_id} goto ...) before a session"
+        )
+    plant = PlatePlant(angle0=angle, ripple_fraction=0.0)
+    plant.command_position(0.0, tilt.level, tilt.max_rate, tilt.max_accel)
+    c = Command(0.0, "position", tilt.max_rate, tilt.level, tilt.max_accel, axis="tilt")
+    return c, plant.at_rest_from() + TILT_SETTLE_S
 
 
 class SessionInterruptedError(Exception):
@@ -277,12 +300,21 @@ class Session:
         end = t_start + int(s.duration_s * 1e9)
         settle = min(s.settle_s, 0.1 * s.duration_s)
         tilt = self.dev.cfg.tilt
+        first: list[Command] = []
+        if tilt is not None:
+            # profiles start from the level position: bring the tilt there first (a real
+            # bench's tilt is wherever the last session or a hand left it), during the
+            # settling time, lengthened by the move
+            to_level, t_move = level_move(tilt, self.dev.tilt_angle())
+            if to_level is not None:
+                first.append(to_level)
+                settle = min(settle + t_move, 0.5 * s.duration_s)
         timeline = (
             s.profile.commands(s.duration_s - settle, self.dev.max_accel)
             if tilt is None
             else s.profile.commands(s.duration_s - settle, self.dev.max_accel, tilt)
         )
-        cmds: list[Command] = sorted(  # (stable: commands of one instant keep their order)
+        cmds: list[Command] = first + sorted(  # (stable: one instant's commands keep order)
             (replace(c, t_s=c.t_s + settle) for c in timeline), key=lambda c: c.t_s
         )
         ci = 0
