@@ -48,8 +48,10 @@ def test_the_tilt_goes_to_level_before_the_profile(tmp_path, monkeypatch):
     tilt = np.degrees(rec.tilt.angle)
     assert tilt[0] == pytest.approx(60.0, abs=0.1)
     _, t_move = level_move(load_config(two_axis=True).tilt, math.radians(60.0))
-    at_level = t[np.argmax(np.abs(tilt) < 0.05)]
-    assert at_level < t_move + 0.2
+    level = np.abs(tilt) < 0.05
+    assert level[: np.searchsorted(t, 5.0)].any(), "the tilt never came to level"
+    at_level = t[np.argmax(level)]
+    assert 0.5 * t_move < at_level < t_move + 0.2
     # the spin waits for the tilt: it starts turning only once the tilt is level
     spin = rec.turntable
     ts = (spin.t_ns - spin.t_ns[0]) * 1e-9
