@@ -3,6 +3,8 @@
 * wall-clock rate of ``Turntable.read_state()`` through the real dynamixel-sdk against
   the in-process emulator (the Python stack's own ceiling), and how much of each read
   the emulator itself costs;
+* a two-axis bench's tick: both servos' states in one SYNC READ
+  (``TurntableGroup.read_states``) against two emulated servos on one bus;
 * the same through the stock PortHandler on a pseudo-terminal (adds the kernel tty,
   a server thread and the SDK's busy-poll);
 * the bytes one read puts on the wire, and the rate the bus physically allows at
@@ -18,10 +20,11 @@ from dynamixel_sdk import PortHandler
 from common.clock import VirtualClock, WallClock
 from common.plate import PlatePlant
 from drivers.mock import servo_protocol as sp
-from drivers.mock.servo_emulator import ServoEmulator
-from drivers.mock.servo_port import simulated_turntable_port
+from drivers.mock.servo_emulator import ServoBus, ServoEmulator
+from drivers.mock.servo_port import EmulatedPortHandler, simulated_turntable_port
 from drivers.mock.servo_pty import PtyServoServer
 from drivers.turntable.driver import STATE_END, STATE_START, Turntable
+from drivers.turntable.group import TurntableGroup
 
 STATE_BYTES = STATE_END - STATE_START
 INSTRUCTION_BYTES = 14  # header 4, id, length 2, instruction, address 2, length 2, CRC 2
@@ -42,6 +45,29 @@ def _in_process(baud: int, n: int) -> tuple[float, float]:
     virtual = (clock.now_ns() - v0) * 1e-9
     tt.close()
     return n / wall, n / virtual
+
+
+def _group_in_process(n: int) -> float:
+    """Seconds per SYNC READ of two servos' state blocks (1 Mbps, virtual clock)."""
+    clock = VirtualClock()
+    servos = [
+        ServoEmulator(PlatePlant(angle0=a), clock, "XM430-W350", i, 1_000_000)
+        for i, a in ((1, 0.0), (2, 0.3))
+    ]
+    port = EmulatedPortHandler(ServoBus(servos), "sim", clock)
+    spin, tilt = (Turntable(port, i, "XM430-W350", clock=clock) for i in (1, 2))
+    spin.connect(1_000_000)
+    tilt.connect(1_000_000)
+    spin.spin(1.0, 5.0)
+    tilt.goto(2.0, 0.3, 1.0)
+    group = TurntableGroup([spin, tilt])
+    t0 = time.perf_counter()
+    for _ in range(n):
+        clock.sleep(0.01)  # (a tick apart, as a session reads)
+        group.read_states()
+    wall = time.perf_counter() - t0
+    group.stop()
+    return wall / n
 
 
 def _emulator_alone(n: int) -> float:
@@ -80,6 +106,11 @@ def main() -> None:
     print(f"    {rate_1m:8,.0f} reads/s wall at 1 Mbps  ({1e6 / rate_1m:.0f} us each)")
     print(f"    {rate_4m:8,.0f} reads/s wall at 4 Mbps")
     print(f"    of which the emulator: {emu_us:.0f} us a read")
+    group_us = _group_in_process(n) * 1e6
+    print(
+        f"  two servos in one SYNC READ (a two-axis tick, 1 Mbps): {group_us:.0f} us each "
+        f"({group_us * rate_1m / 1e6:.2f} single reads)"
+    )
     pty_rate, pty_retries = _pty(1.0)
     print(
         f"  read_state() on a pty (stock PortHandler, server thread): {pty_rate:,.0f} reads/s "
