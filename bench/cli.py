@@ -308,6 +308,7 @@ def run_cmd(
     click.echo(
         f"  turntable: {result.turntable_reads} reads, {result.commands} commands, "
         f"{result.comm_retries} retries; final angle {result.final_angle_deg:.1f} deg"
+        + (f"; tilt: {result.tilt_reads} reads" if cfg.tilt is not None else "")
     )
     click.echo(f"  duration {result.elapsed_s:.2f} s of session time in {result.wall_s:.2f} s")
     click.echo(f"  file: {plan.out}")
