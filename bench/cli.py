@@ -286,7 +286,7 @@ def run_cmd(
 
             obs = observability_plan(cfg, plan.profile, plan.duration_s)
             click.echo("  " + obs.table().replace("\n", "\n  "))
-            if cfg.tilt is not None:
+            if cfg.tilt is not None and cfg.stator is not None:
                 click.echo(
                     "  (a level tilt axis; the stator's accelerometer bias loses about 12 ug "
                     "per 0.1 degree the tilt axis is off level)"

@@ -390,6 +390,8 @@ class _Checker:
             or any(isinstance(x, bool) or not isinstance(x, int | float) for x in v)
         ):
             raise self.fail(key, f"expected a list of {n} numbers, found {v!r}")
+        if not all(math.isfinite(x) for x in v):
+            raise self.fail(key, f"{v!r}: expected finite numbers")
         if any(abs(x) > limit for x in v):
             raise self.fail(key, f"{v!r} is out of range; each value within +/-{limit}")
         return tuple(float(x) for x in v)

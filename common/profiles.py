@@ -432,6 +432,8 @@ def _segment(raw: dict[str, Any], where: str) -> Segment:
                 raise ConfigError(
                     f"{where}.{key}: {v!r} is out of range; allowed: {lo} to {hi} {unit}"
                 )
+            if unit == "0/1" and v not in (0, 1):
+                raise ConfigError(f"{where}.{key}: {v!r}: allowed: 0 or 1")
         params[key] = [float(v) for v in val] if isinstance(default, list) else float(val)
     for key, (default, *_rest) in KINDS[kind].items():
         params.setdefault(key, default)

@@ -17,6 +17,7 @@ from estimator.filter import DEFAULT_GAP_S, BiasEstimator, base_model_for
 from estimator.report import EstimateResult, result_from
 from estimator.truth import truth_of
 from recordings.reader import NotARecordingError, Recording, iter_blocks, last_truth
+from recordings.schemas import TOPIC_TILT
 
 
 def config_of(rec_meta: dict[str, dict[str, str]], path: Path) -> BenchConfig:
@@ -116,6 +117,11 @@ def replay(
         if not any(t.startswith("/imu/") for t in state.message_counts):
             why = f" ({state.error})" if state.error else ""
             raise NotARecordingError(f"{p}: no IMU samples to estimate from{why}")
+        if cfg.tilt is not None and not state.message_counts.get(TOPIC_TILT):
+            raise NotARecordingError(
+                f"{p}: a two-axis recording (its bench has [tilt]) without tilt reads "
+                f"({TOPIC_TILT}): nothing tells where the plate was"
+            )
         prev = state
     est.finish()
     final_truth = last_truth(state)

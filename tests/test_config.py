@@ -136,3 +136,20 @@ def test_config_vocabulary_matches_the_driver_tables():
 
     assert set(TURNTABLE_MODELS) == set(CONTROL_TABLES)
     assert set(BAUDS) == set(BAUD_CODES)
+
+
+@pytest.mark.parametrize(
+    "table,key,value",
+    [("tilt", "range_deg", "[nan, nan]"), ("base", "tilt_deg", "[nan, 0.0]")],
+)
+def test_non_finite_list_entries_are_refused(tmp_path, table, key, value):
+    from common.config import default_bench_toml
+
+    text = default_bench_toml(two_axis=True)
+    lines = [
+        f"{key} = {value}" if ln.split("=")[0].strip() == key else ln for ln in text.splitlines()
+    ]
+    p = tmp_path / "b.toml"
+    p.write_text("\n".join(lines))
+    with pytest.raises(ConfigError, match=f"{table}.{key}: .*finite"):
+        load_config(p)

@@ -64,3 +64,49 @@ def test_a_tilt_outside_its_range_is_refused():
     with pytest.raises(ValueError, match="outside \\[tilt\\] range_deg"):
         level_move(tilt, math.radians(200.0))
     assert level_move(tilt, tilt.level) == (None, 0.0)
+
+
+def test_replay_refuses_a_two_axis_recording_without_tilt_reads(tmp_path):
+    """A two-axis file whose tilt channel is gone: one line, exit 2 (not a traceback)."""
+    from click.testing import CliRunner
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    from bench.cli import main
+    from recordings.schemas import TOPIC_TILT
+
+    src, dst = tmp_path / "s.mcap", tmp_path / "no-tilt.mcap"
+    cfg = load_config(two_axis=True)
+    plan = plan_session(
+        cfg,
+        profile=None,
+        duration_s=8.0,
+        out=src,
+        seed=None,
+        sim=True,
+        realtime=False,
+        force=False,
+    )
+    assert run_session(plan, estimate=False)[0].ok
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        r, w = make_reader(f), Writer(g)
+        w.start(profile="", library="test")
+        summary = r.get_summary()
+        schemas = {
+            i: w.register_schema(s.name, s.encoding, s.data) for i, s in summary.schemas.items()
+        }
+        chans = {
+            i: w.register_channel(
+                c.topic, c.message_encoding, schemas.get(c.schema_id, 0), c.metadata
+            )
+            for i, c in summary.channels.items()
+        }
+        for md in r.iter_metadata():
+            w.add_metadata(md.name, md.metadata)
+        for _, c, m in r.iter_messages(log_time_order=False):
+            if c.topic != TOPIC_TILT:
+                w.add_message(chans[c.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+    res = CliRunner().invoke(main, ["replay", str(dst)])
+    assert res.exit_code == 2, res.output
+    assert "without tilt reads" in res.output and "Traceback" not in res.output
