@@ -203,6 +203,8 @@ class EstimateResult:
             f'base = "{self.base}"',
             "unobservable = [" + ", ".join(_q(u) for u in self.unobservable) + "]",
         ]
+        if self.notes:
+            out.append("notes = [" + ", ".join(_q(n) for n in self.notes) + "]")
         for role, s in self.sensors.items():
             out.append("")
             out.append(f"[{role}]")
@@ -212,6 +214,23 @@ class EstimateResult:
             out.append(f"gyro_bias_sigma_rad_s = {_vec(s.sigma('gyro'))}")
             if s.temperature_c is not None:
                 out.append(f"temperature_c = {s.temperature_c:.3f}")
+            geo = self.sensor_geometry.get(role, {})
+            if geo:
+                out.append(
+                    "# scale factor and cross-axis/misalignment E (rows: sensor axes): the "
+                    "sensor reads z = (I + E) M^T v + bias for v in its mount frame, so"
+                )
+                out.append("# v = M (I + E)^-1 (z - bias); a term kept at its prior has its sigma")
+            for name, q in geo.items():
+                out.append(f"{name} = {_mat(q.value)}")
+                out.append(f"{name}_sigma = {_mat(q.sigma)}")
+        if self.bench_geometry:
+            out.append("")
+            out.append("[geometry]  # the bench's own, as this session found it")
+            for name, q in self.bench_geometry.items():
+                unit = {"rad": "rad", "m": "m", "s": "s"}.get(q.unit, q.unit)
+                out.append(f"{name}_{unit} = {_vec(np.atleast_1d(q.value))}")
+                out.append(f"{name}_sigma_{unit} = {_vec(np.atleast_1d(q.sigma))}")
         return "\n".join(out) + "\n"
 
 
@@ -223,6 +242,10 @@ def _display_unit(si: str, name: str) -> tuple[float, str]:
     if si == "s":
         return 1e-3, "ms"
     return 1.0, si
+
+
+def _mat(m: np.ndarray) -> str:
+    return "[" + ", ".join(_vec(row) for row in np.asarray(m)) + "]"
 
 
 def _vec(v: np.ndarray) -> str:

@@ -193,3 +193,20 @@ def test_a_tilt_axis_off_level_is_named_as_what_limits_the_stator(runs):
     res = result_from(est, truth_of(est, consts, biases))
     assert len(res.notes) == 1 and f"{abs(elev):.2f} deg off level" in res.notes[0]
     assert "notes" in res.to_json()
+
+
+def test_the_calibration_file_carries_the_geometry(runs):
+    import tomllib
+
+    est, _, consts, biases = runs[0]
+    res = result_from(est, truth_of(est, consts, biases))
+    cal = tomllib.loads(res.calibration_toml())
+    for role in ("rotor", "stator"):
+        for name in ("accel_scale_misalignment", "gyro_scale_misalignment"):
+            q = res.sensor_geometry[role][name]
+            np.testing.assert_allclose(cal[role][name], q.value, rtol=1e-8, atol=1e-15)
+            np.testing.assert_allclose(cal[role][f"{name}_sigma"], q.sigma, rtol=1e-8)
+    assert cal["geometry"]["nonperpendicularity_rad"][0] == pytest.approx(
+        float(res.bench_geometry["nonperpendicularity"].value[0]), rel=1e-8
+    )
+    assert cal["notes"] == res.notes
