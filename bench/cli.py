@@ -299,6 +299,8 @@ def run_cmd(
     live = _Live(quiet)
     result, est = run_session(plan, estimate=not no_estimate, on_status=live)
     live.done()
+    if result.refused:
+        raise UserError(f"{result.refused} (nothing moved; {plan.out} records the refusal)")
     click.echo(f"stop: {result.stop_reason}; turntable: {result.stop_report}")
     for name, st in result.imu.items():
         click.echo(

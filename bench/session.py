@@ -86,7 +86,7 @@ def level_move(tilt: TiltConfig, angle: float) -> tuple[Command | None, float]:
     if abs(angle - tilt.level) <= LEVEL_TOLERANCE:
         return None, 0.0
     if not tilt.allows(angle, tilt.level):
-        raise ValueError(
+        raise SessionRefusedError(
             f"the tilt servo reads {math.degrees(angle):.1f} deg, outside [tilt] range_deg "
             f"{list(tilt.range_deg)}: move it back by hand (bench turntable --id "
             f"{tilt.servo_id} goto ...) before a session"
@@ -95,6 +95,11 @@ def level_move(tilt: TiltConfig, angle: float) -> tuple[Command | None, float]:
     plant.command_position(0.0, tilt.level, tilt.max_rate, tilt.max_accel)
     c = Command(0.0, "position", tilt.max_rate, tilt.level, tilt.max_accel, axis="tilt")
     return c, plant.at_rest_from() + TILT_SETTLE_S
+
+
+class SessionRefusedError(ValueError):
+    """The bench is not as a session needs it (found after connecting, before anything
+    moved): the session is refused, the plate stopped, the file says why."""
 
 
 class SessionInterruptedError(Exception):
@@ -154,6 +159,7 @@ class SessionResult:
     comm_retries: int = 0
     final_angle_deg: float = 0.0
     fault: str | None = None
+    refused: str | None = None  # the session was refused after connecting (nothing moved)
     plate_stopped: bool = False  # the servo confirmed torque off at the end
     stop_report: str = ""
     estimate_error: str | None = None  # the session ran, its estimate failed
@@ -235,7 +241,7 @@ class Session:
         for sig in (signal.SIGTERM, signal.SIGHUP):
             with contextlib.suppress(ValueError):  # not the main thread: caller's job
                 old_handlers[sig] = signal.signal(sig, self._on_signal)
-        reason, fault, ok = "completed", None, True
+        reason, fault, ok, refused = "completed", None, True, None
         t_start = self.clock.now_ns()
         try:
             t_start = self._start()
@@ -243,6 +249,9 @@ class Session:
         except (KeyboardInterrupt, SessionInterruptedError) as e:
             name = str(e) or "SIGINT"
             reason, ok = f"interrupted ({name if name != 'SIGINT' else 'Ctrl-C'})", False
+        except SessionRefusedError as e:
+            reason, ok, refused = f"refused: {e}", False, str(e)
+            self._event("refused", str(e), {})
         except Exception as e:  # a device or the code failed: stop safely, say why
             reason, ok, fault = f"fault: {e}", False, f"{type(e).__name__}: {e}"
             self._event("fault", str(e), {"type": type(e).__name__})
@@ -277,6 +286,7 @@ class Session:
             comm_retries=self.dev.comm_retries(),
             final_angle_deg=math.degrees(self._last_angle),
             fault=fault,
+            refused=refused,
             plate_stopped=stopped,
             stop_report=stop_said,
             held=held if keep_holding else None,

@@ -110,3 +110,31 @@ def test_replay_refuses_a_two_axis_recording_without_tilt_reads(tmp_path):
     res = CliRunner().invoke(main, ["replay", str(dst)])
     assert res.exit_code == 2, res.output
     assert "without tilt reads" in res.output and "Traceback" not in res.output
+
+
+def test_a_session_finding_the_tilt_outside_its_range_is_refused(tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    from bench.cli import main
+    from common.config import default_bench_toml
+
+    bench = tmp_path / "b2.toml"
+    bench.write_text(default_bench_toml(two_axis=True))
+    opened = run_module.open_bench
+
+    def left_outside(*a, **k):
+        dev = opened(*a, **k)
+        w = dev.world
+        w.tilt.command_position(w.t_start_s, math.radians(200.0), 50.0, 500.0)
+        dev.clock.advance_ns(int(0.5e9))
+        return dev
+
+    monkeypatch.setattr(run_module, "open_bench", left_outside)
+    out = tmp_path / "s.mcap"
+    r = CliRunner().invoke(
+        main, ["run", str(bench), "--sim", "--duration", "20s", "--out", str(out)]
+    )
+    assert r.exit_code == 2, r.output
+    assert "outside [tilt] range_deg" in r.output and "Traceback" not in r.output
+    rec = read_recording(out)
+    assert any(e.get("kind") == "refused" for e in rec.events), rec.events
