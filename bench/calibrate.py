@@ -168,7 +168,30 @@ class CalibrationPlan:
             lines.append(f"  {s.index}. {what} -> {s.file}{state}")
         est = "the sessions estimated together" if n > 1 else "the estimate"
         lines.append(f"  then {est} -> {CALIBRATION_FILE}, {SUMMARY_FILE}")
+        if self.two_axis:
+            lines += self._two_axis_plan()
         return lines
+
+    def _two_axis_plan(self) -> list[str]:
+        """What one session of the scheme can calibrate (the observability plan), and a
+        warning when the session is too short to visit all of the scheme's tilts."""
+        from estimator.plan import observability_plan
+
+        profile = resolve_profile(self.cfg.session.profile)
+        out = []
+        seg = profile.segments[0]
+        if seg.kind == "two-axis":
+            tilts, dwell = seg.params["tilts_deg"], seg.params["dwell_s"]
+            visited = min(len(tilts), math.ceil(self.duration_s / dwell))
+            if visited < len(set(tilts)):
+                out.append(
+                    f"  warning: {self.duration_s:g} s reach {visited} of the scheme's "
+                    f"{len(tilts)} tilts ({dwell:g} s each): the accelerometers need every "
+                    f"one; give --duration {len(tilts) * dwell:g}s or more"
+                )
+        plan = observability_plan(self.cfg, profile, self.duration_s)
+        out += ["  " + ln for ln in plan.table().splitlines()]
+        return out
 
 
 def flipped(cfg: BenchConfig) -> BenchConfig:
