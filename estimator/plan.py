@@ -27,6 +27,9 @@ from recordings.blocks import ImuSamples, TurntableSamples
 UG = 1e-6 * G0
 #: encoder read rate assumed by the plan (the session's turntable_hz)
 PLAN_ENCODER_HZ = 100.0
+#: the plan covers at most this much of a session (its cost grows with the samples; a
+#: bias's sigma has long settled by then, tracking the chip's own wander)
+PLAN_MAX_S = 3600.0
 
 
 @dataclass
@@ -37,8 +40,9 @@ class Plan:
     prior_sigma: dict[str, np.ndarray]
     sigma: dict[str, np.ndarray]
     bias_sigma: dict[str, dict[str, np.ndarray]]  # role -> kind -> (3,) SI
-    duration_s: float
+    duration_s: float  # what the plan covers
     estimator: BiasEstimator
+    session_s: float = 0.0  # the session's length (longer when the plan covers its start)
 
     def state_sigma(self, kind: str, name: str) -> np.ndarray:
         L = self.estimator._models[kind].L
@@ -46,7 +50,10 @@ class Plan:
 
     def table(self) -> str:
         """The plan as a technician reads it: per sensor and axis, prior -> planned."""
-        lines = [f"observability plan ({self.duration_s:g} s, datasheet noise, nominal bench):"]
+        span = f"{self.duration_s:g} s"
+        if self.session_s > self.duration_s:
+            span = f"the first {self.duration_s:g} s of {self.session_s:g} s"
+        lines = [f"observability plan ({span}, datasheet noise, nominal bench):"]
         est = self.estimator
         for role in est.roles():
             for kind, unit, scale in (("accel", "ug", UG), ("gyro", "deg/h", DPH)):
@@ -183,6 +190,8 @@ def observability_plan(
     axis (never turned) times gravity's component along that axis (the tilt axis's
     angle off level), about 12 ug per 0.1 degree.
     """
+    session_s = duration_s
+    duration_s = min(duration_s, PLAN_MAX_S)
     probe = BiasEstimator(cfg, model=model)
     lin = linearize_at or {k: probe.prior[k][0] for k in probe.prior}
     est = BiasEstimator(cfg, model=model, linearize_at=lin)
@@ -202,4 +211,5 @@ def observability_plan(
         bias_sigma=bias,
         duration_s=duration_s,
         estimator=est,
+        session_s=session_s,
     )
