@@ -87,6 +87,17 @@ def config_check(config: Path | None) -> None:
         f"  turntable: {t.model} id {t.servo_id} on {t.port} at {t.baud} baud, "
         f"<= {t.max_rate_rpm} rpm, <= {t.max_accel_rpm_s} rpm/s, {wrap}"
     )
+    if cfg.tilt is not None:
+        tl = cfg.tilt
+        span = (
+            f"cable wrap +/-{tl.cable_wrap_turns} turns"
+            if tl.continuous
+            else f"range {tl.range_deg[0]:g} to {tl.range_deg[1]:g} deg"
+        )
+        click.echo(
+            f"  tilt: {tl.model} id {tl.servo_id} on the same bus, <= {tl.max_rate_rpm} rpm, "
+            f"<= {tl.max_accel_rpm_s} rpm/s, {span}, level at {tl.level_deg:g} deg"
+        )
     for imu in cfg.imus:
         click.echo(
             f"  imu {imu.name} ({imu.role}): {imu.chip} at 0x{imu.address:02x} on bus {imu.bus}, "
