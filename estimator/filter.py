@@ -15,7 +15,7 @@ import numpy as np
 
 from common.config import BenchConfig
 from estimator.kalman import ExtendedKalmanFilter, numerical_jacobian
-from estimator.models import ENCODER_SIGMA, AccelModel, GyroModel
+from estimator.models import AccelModel, GyroModel
 from estimator.two_axis import TwoAxisAccelModel, TwoAxisGyroModel
 from estimator.windows import Window, WindowBuilder
 
@@ -271,7 +271,7 @@ class BiasEstimator:
         # accelerometers
         kf = self.kf["accel"]
         kf.predict(self.accel.process_noise(dt), self.accel.transition(dt))
-        for name in getattr(self.accel, "renewed", lambda _w: ())(win):
+        for name in self.accel.renewed(win):
             self._restart_state(kf, "accel", name)
         rows = self.accel.rows(win)
         if rows:
@@ -286,7 +286,7 @@ class BiasEstimator:
             if rw is None or not win.contiguous.get(rotor, False):
                 # a gap: the boundary error of the previous window is not this one's
                 self._restart_state(kf, "gyro", "e")
-            self._update_with_new_boundary(kf, rows, self._renewed_boundaries(win))
+            self._update_with_new_boundary(kf, rows, self.gyro.boundaries_renewed(win))
         self.windows += 1
         self.last_t_ns = win.t1_ns
         if self.on_estimate and live:
@@ -305,18 +305,6 @@ class BiasEstimator:
         kf.P[:, sl] = 0.0
         kf.P[sl, sl] = P0[sl, sl]
 
-    def _boundaries(self) -> tuple[tuple[str, ...], tuple[float, ...]]:
-        """The gyro model's boundary states and the sigma of a new value of each."""
-        g = self.gyro
-        names = getattr(g, "BOUNDARIES", ("e",))
-        sigmas = g.boundary_sigmas() if hasattr(g, "boundary_sigmas") else (ENCODER_SIGMA,)
-        return names, sigmas
-
-    def _renewed_boundaries(self, win: Window) -> tuple[bool, ...]:
-        if hasattr(self.gyro, "renewed"):
-            return self.gyro.renewed(win)
-        return (True,)
-
     def _basis(self, kind: str, r: str, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Value and Jacobian terms of one sensor's model at the linearisation point.
 
@@ -331,7 +319,7 @@ class BiasEstimator:
         x_lin = self._lin[kind]
         sd = np.sqrt(np.diag(self.prior[kind][1]))
         if kind == "gyro":  # augmented with the far boundaries' encoder errors
-            names, sigmas = self._boundaries()
+            names, sigmas = model.BOUNDARIES, model.boundary_sigmas()
             nb = len(names)
             x_lin = np.concatenate([x_lin, np.zeros(nb)])
             for name in names:  # the boundary errors: linearise them at zero
@@ -374,7 +362,7 @@ class BiasEstimator:
         self, kf: ExtendedKalmanFilter, rows, renewed: tuple[bool, ...]
     ) -> None:
         n = kf.x.size
-        names, sigmas = self._boundaries()
+        names, sigmas = self.gyro.BOUNDARIES, self.gyro.boundary_sigmas()
         nb = len(names)
         idx = [self.gyro.L[name].start for name in names]
         # augment: x' = [x, new values at the far boundary]

@@ -355,9 +355,17 @@ class AccelModel(_Model):
     def observation(self, w: SensorWindow) -> np.ndarray:
         return w.accel_mean
 
+    def renewed(self, win: Window) -> tuple[str, ...]:
+        """States that start afresh in this window (none on one axis)."""
+        return ()
+
 
 class GyroModel(_Model):
     kind = "gyro"
+
+    #: states whose value at a window's far boundary joins the state vector per window
+    #: (the spin encoder's angle error there: consecutive windows share it)
+    BOUNDARIES: tuple[str, ...] = ("e",)
 
     def __init__(self, cfg: BenchConfig, base: str = "still", single_sensor: bool = False) -> None:
         super().__init__(cfg, base, single_sensor)
@@ -446,3 +454,11 @@ class GyroModel(_Model):
 
     def observation(self, w: SensorWindow) -> np.ndarray:
         return w.gyro_integral
+
+    def boundary_sigmas(self) -> tuple[float, ...]:
+        """The prior sigma of a new far-boundary value of each of BOUNDARIES."""
+        return (ENCODER_SIGMA,)
+
+    def boundaries_renewed(self, win: Window) -> tuple[bool, ...]:
+        """Per boundary state: is its far value in this window a new one?"""
+        return (True,)

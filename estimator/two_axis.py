@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from common.config import BenchConfig
-from estimator.models import LEVER_SIGMA, AccelModel, GyroModel, _window
+from estimator.models import ENCODER_SIGMA, LEVER_SIGMA, AccelModel, GyroModel, _window
 from estimator.windows import SensorWindow, Window
 
 #: the regressors' meaning, in the order ``two_axis_regressors`` gives them
@@ -188,8 +188,7 @@ class TwoAxisAccelModel(AccelModel):
 class TwoAxisGyroModel(GyroModel):
     """Gyros of a two-axis bench."""
 
-    #: states whose value at a window's far boundary joins the state vector per window
-    BOUNDARIES = ("e", "dphi")
+    BOUNDARIES = ("e", "dphi")  # the tilt's dwell error is a boundary state too
 
     def __init__(self, cfg: BenchConfig, base: str = "still", single_sensor: bool = False) -> None:
         if cfg.tilt is None:
@@ -211,11 +210,9 @@ class TwoAxisGyroModel(GyroModel):
         return x, P
 
     def boundary_sigmas(self) -> tuple[float, ...]:
-        from estimator.models import ENCODER_SIGMA
-
         return (ENCODER_SIGMA, DPHI_SIGMA)
 
-    def renewed(self, win: Window) -> tuple[bool, ...]:
+    def boundaries_renewed(self, win: Window) -> tuple[bool, ...]:
         """Per boundary: is its far value a new one? The spin's always (it turns or its
         reading's error is taken as new), the tilt's only after the tilt moved."""
         return (True, _tilt_moved(win))
