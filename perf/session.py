@@ -20,9 +20,10 @@ from common.config import load_config
 from recordings.reader import read_recording
 
 
-def _session(out: Path, duration: float, estimate: bool) -> float:
+def _session(out: Path, duration: float, estimate: bool, cfg=None) -> float:
+    """Wall seconds of one simulated session of ``cfg`` (the built-in bench)."""
     plan = plan_session(
-        load_config(),
+        cfg if cfg is not None else load_config(),
         profile=None,
         duration_s=duration,
         out=out,

@@ -180,27 +180,16 @@ def one_axis_calibrate(loop: float) -> None:
 
 
 def session_walls(loop: float) -> None:
-    from bench.run import plan_session, run_session
+    from perf.session import _session
 
     with tempfile.TemporaryDirectory() as d:
-        walls = {}
-        for label, cfg in (
-            ("one-axis", load_config()),
-            ("two-axis", load_config(two_axis=True)),
-        ):
-            plan = plan_session(
-                cfg,
-                profile=None,
-                duration_s=600.0,
-                out=Path(d) / f"{label}.mcap",
-                seed=None,
-                sim=True,
-                realtime=False,
-                force=True,
+        walls = {
+            label: _session(Path(d) / f"{label}.mcap", 600.0, True, cfg)
+            for label, cfg in (
+                ("one-axis", load_config()),
+                ("two-axis", load_config(two_axis=True)),
             )
-            t0 = time.perf_counter()
-            result, _ = run_session(plan, estimate=True)
-            walls[label] = time.perf_counter() - t0
+        }
         print(
             "  10-minute simulated session with the live estimator, whole driver stack: "
             + ", ".join(f"{k} {w:.1f} s = {w / loop:.0f} loops" for k, w in walls.items())
