@@ -24,10 +24,11 @@ from common.config import load_config
 from common.profiles import resolve_profile
 from common.specs import DPH, G0
 from drivers.mock.streams import simulate_blocks
-from drivers.mock.world import World
+from drivers.mock.world import World, describe_truth_constants
 from estimator.filter import BiasEstimator
 from estimator.replay import replay
 from estimator.report import result_from
+from estimator.truth import truth_linearization
 from estimator.windows import SensorWindow
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
 from recordings.writer import SessionRecorder
@@ -35,33 +36,11 @@ from recordings.writer import SessionRecorder
 UG = 1e-6 * G0
 
 
-def truth_linearization(est: BiasEstimator, world: World) -> dict[str, np.ndarray]:
-    """Both filters' linearisation points at the simulator's true parameters."""
-    out = {}
-    for kind, model in (("accel", est.accel), ("gyro", est.gyro)):
-        x = est.prior[kind][0].copy()
-        L = model.L
-        for r, imu_cfg in model.sensors():
-            p = world.imus[imu_cfg.name].params
-            scale = p.accel_scale if kind == "accel" else p.gyro_scale
-            x[L[f"E_{r}"]] = (scale @ p.misalignment.T - np.eye(3)).ravel()
-        if kind == "accel":
-            if "tilt" in L:
-                x[L["tilt"]] = 0.0
-                x[L["g"]] = world.gravity
-            x[L["lever"]] = est.cfg.rotor.lever_arm_m[:2]
-        else:
-            x[L["w"]] = world.base.w0
-        out[kind] = x
-    return out
-
-
-def accuracy(duration: float = 600.0) -> None:
-    cfg = load_config()
-    blocks = list(simulate_blocks(cfg, resolve_profile("carousel"), duration))
-    world = World(cfg)  # same seed: the same drawn errors as the session's world
+def estimate_with_bound(cfg, blocks, consts) -> tuple[BiasEstimator, BiasEstimator, dict]:
+    """The estimator and its Cramer-Rao bound (the same filter linearised once at the
+    simulator's truth, ``consts``) fed the same blocks; and the last truth per IMU."""
     est = BiasEstimator(cfg)
-    crb = BiasEstimator(cfg, linearize_at=truth_linearization(est, world))
+    crb = BiasEstimator(cfg, linearize_at=truth_linearization(est, consts))
     last: dict[str, TruthSamples] = {}
     for b in blocks:
         if isinstance(b, TruthSamples):
@@ -71,6 +50,14 @@ def accuracy(duration: float = 600.0) -> None:
             crb(b)
     est.finish()
     crb.finish()
+    return est, crb, last
+
+
+def accuracy(duration: float = 600.0) -> None:
+    cfg = load_config()
+    world = World(cfg)
+    blocks = simulate_blocks(cfg, resolve_profile("carousel"), duration, world=world)
+    est, crb, last = estimate_with_bound(cfg, blocks, describe_truth_constants(world))
     truth = {
         cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
         for n, t in last.items()

@@ -199,9 +199,8 @@ def session_walls(loop: float) -> None:
 def nees(seeds: range = range(1, 9), duration: float = 600.0) -> None:
     from drivers.mock.streams import simulate_blocks
     from drivers.mock.world import World, describe_truth_constants
-    from estimator.filter import BiasEstimator
     from estimator.truth import truth_linearization
-    from recordings.blocks import TruthSamples
+    from perf.estimator import estimate_with_bound
 
     groups = {
         "accel": ("E_r", "E_s", "beta", "lever", "tilt"),
@@ -215,17 +214,8 @@ def nees(seeds: range = range(1, 9), duration: float = 600.0) -> None:
         cfg = replace(cfg, simulation=replace(cfg.simulation, seed=seed))
         world = World(cfg)
         consts = describe_truth_constants(world)
-        est = BiasEstimator(cfg)
-        crb = BiasEstimator(cfg, linearize_at=truth_linearization(est, consts))
-        last = {}
-        for b in simulate_blocks(cfg, resolve_profile("two-axis"), duration, world=world):
-            if isinstance(b, TruthSamples):
-                last[b.name] = b
-            else:
-                est(b)
-                crb(b)
-        est.finish()
-        crb.finish()
+        blocks = simulate_blocks(cfg, resolve_profile("two-axis"), duration, world=world)
+        est, crb, last = estimate_with_bound(cfg, blocks, consts)
         xt = truth_linearization(est, consts)
         for kind in ("accel", "gyro"):
             kf = est.kf[kind]
