@@ -530,7 +530,17 @@ def _register_optional() -> None:
     main.add_command(turntable_cli.devices)
 
 
+def _register_calibration() -> None:
+    from bench import calibration_cli
+
+    for name in ("apply_cmd", "export_cmd", "report_cmd", "history_cmd"):
+        cmd = getattr(calibration_cli, name, None)
+        if cmd is not None:
+            main.add_command(cmd)
+
+
 _register_optional()
+_register_calibration()
 
 
 def run() -> None:  # pragma: no cover - console entry point helper

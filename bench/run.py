@@ -185,6 +185,7 @@ def _metadata(plan: RunPlan, clock_kind: str, world: Any) -> dict[str, dict[str,
                 "gyro_range_dps": imu.gyro_range_dps,
                 "mount": imu.mount,
                 "lever_arm_m": imu.lever_arm_m,
+                "serial": imu.serial,
                 "spec": CHIP_SPECS[imu.chip].__dict__,
             }
             for imu in cfg.imus

@@ -13,6 +13,7 @@ axis; ``T`` the plate. A sensor's ``mount`` gives its axes in ``B`` (stator) or
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -62,6 +63,7 @@ accel_range_g = 4
 gyro_range_dps = 500
 mount = "identity"
 lever_arm_m = [0.0, 0.0, 0.0]
+# serial = "SN-0001"         # the sensor's serial or label: recorded, keys the calibration history
 
 [[imu]]
 name = "rotor"
@@ -248,6 +250,8 @@ class ImuConfig:
     gyro_range_dps: float
     mount: tuple[tuple[float, float, float], ...]  # 3x3 rows, sensor axes in B or T
     lever_arm_m: tuple[float, float, float]
+    #: the sensor's identity (a serial number or a label): recorded, keys the history
+    serial: str | None = None
 
     @property
     def mount_matrix(self) -> np.ndarray:
@@ -443,6 +447,24 @@ def _mount(c: _Checker, default: str) -> tuple[tuple[float, float, float], ...]:
     return tuple(tuple(float(x) for x in row) for row in m)
 
 
+#: what a serial or label may hold: it names files and keys the calibration history
+SERIAL_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._:/+-]{0,63}")
+
+
+def _serial(c: _Checker) -> str | None:
+    if "serial" not in c.table:
+        c.used.add("serial")
+        return None
+    v = c.string("serial")
+    if not SERIAL_RE.fullmatch(v):
+        raise c.fail(
+            "serial",
+            f"{v!r} is not allowed; allowed: 1 to 64 letters, digits and . _ : / + - "
+            "(starting with a letter or digit)",
+        )
+    return v
+
+
 def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
     """Validate a parsed TOML document; raise ConfigError naming source and key."""
     top = _Checker(source, doc, "")
@@ -535,6 +557,7 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
                 gyro_range_dps=c.number("gyro_range_dps", 500, allowed=GYRO_RANGES_DPS),
                 mount=_mount(c, "identity"),
                 lever_arm_m=c.vector("lever_arm_m", [0.0, 0.0, 0.0], 3, limit=0.5),  # type: ignore[arg-type]
+                serial=_serial(c),
             )
         )
         c.done()

@@ -32,12 +32,112 @@ class SensorResult:
     gyro_bias: np.ndarray
     gyro_cov: np.ndarray
     temperature_c: float | None
+    #: the sensor's identity and nominal mount (sensor axes in the bench frame: rows)
+    name: str = ""
+    serial: str | None = None
+    chip: str = ""
+    mount: np.ndarray = field(default_factory=lambda: np.eye(3))
+    #: the biases' prior covariance, and the directions (unit rows, sensor axes) the
+    #: session left prior-limited (see ``prior_limited_directions``)
+    accel_prior_cov: np.ndarray | None = None
+    gyro_prior_cov: np.ndarray | None = None
+    accel_unresolved: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    gyro_unresolved: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def sigma(self, kind: str) -> np.ndarray:
-        return np.sqrt(np.diag(self.accel_cov if kind == "accel" else self.gyro_cov))
+        return np.sqrt(np.diag(self.cov(kind)))
 
     def bias(self, kind: str) -> np.ndarray:
         return self.accel_bias if kind == "accel" else self.gyro_bias
+
+    def cov(self, kind: str) -> np.ndarray:
+        return self.accel_cov if kind == "accel" else self.gyro_cov
+
+    def prior_cov(self, kind: str) -> np.ndarray:
+        p = self.accel_prior_cov if kind == "accel" else self.gyro_prior_cov
+        return self.cov(kind) if p is None else p
+
+    def unresolved(self, kind: str) -> np.ndarray:
+        return self.accel_unresolved if kind == "accel" else self.gyro_unresolved
+
+    def resolution(self, kind: str, frame: str = "sensor") -> Resolution:
+        """What the session measured of this bias, in the sensor's or the bench's axes."""
+        return resolution_of(
+            self.bias(kind),
+            self.cov(kind),
+            self.prior_cov(kind),
+            self.unresolved(kind),
+            self.mount if frame == "bench" else None,
+        )
+
+
+#: an axis whose bias sigma the session shrank to less than this fraction of its
+#: prior's, and that no prior-limited direction leans on, is resolved
+RESOLVED_RATIO = 0.5
+#: ... a prior-limited direction leans on an axis when its component there is above
+LEANS = 0.3
+
+
+@dataclass
+class Resolution:
+    """A bias split into what the session measured and what its priors held.
+
+    ``applied`` is the measured part (zero along each prior-limited direction): what a
+    calibration file carries and ``bench apply`` subtracts. ``estimate`` is the
+    filter's whole estimate, prior-pulled directions included (not a measurement).
+    ``sigma``/``cov`` are those of the error left after applying ``applied``: the
+    posterior's where resolved, the prior's along the prior-limited directions.
+    ``ratio`` is posterior over prior sigma per axis; ``status`` per axis is
+    "resolved" or "prior-limited". ``directions`` are the prior-limited unit
+    directions in the same axes.
+    """
+
+    estimate: np.ndarray
+    applied: np.ndarray
+    cov: np.ndarray
+    ratio: np.ndarray
+    status: tuple[str, ...]
+    directions: np.ndarray
+
+    @property
+    def sigma(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.cov))
+
+
+def resolution_of(
+    b: np.ndarray,
+    P: np.ndarray,
+    P0: np.ndarray,
+    U: np.ndarray,
+    mount: np.ndarray | None = None,
+) -> Resolution:
+    """Split bias ``b`` (posterior P, prior P0, prior-limited rows U, sensor axes);
+    with ``mount`` (rows: sensor axes in the bench frame) in the bench's axes."""
+    U = np.asarray(U, dtype=float).reshape(-1, 3)
+    if mount is not None:
+        M = np.asarray(mount, dtype=float)
+        b, P, P0 = M @ b, M @ P @ M.T, M @ P0 @ M.T
+        U = U @ M.T
+    Pi = np.eye(3) - U.T @ U  # projector on the resolved subspace (U orthonormal rows)
+    Pi[np.abs(Pi) < 1e-12] = 0.0  # all directions unresolved: exactly nothing applied
+    UU = U.T @ U
+    applied = Pi @ b
+    cov = Pi @ P @ Pi + UU @ P0 @ UU
+    ratio = np.sqrt(np.diag(P) / np.diag(P0))
+    lean = np.sqrt(np.sum(U**2, axis=0)) if len(U) else np.zeros(3)
+    status = tuple(
+        "resolved" if r < RESOLVED_RATIO and w < LEANS else "prior-limited"
+        for r, w in zip(ratio, lean, strict=True)
+    )
+    return Resolution(np.asarray(b).copy(), applied, cov, ratio, status, U)
+
+
+def display_unit(kind: str, magnitude: float) -> tuple[float, str]:
+    """The unit people read a bias in, by its size: micro-g below 1 mg, else mg; deg/h
+    below 5 deg/s (18000 deg/h), else deg/s (the MPU-6050's large offsets)."""
+    if kind == "accel":
+        return (1e-6 * G0, "ug") if magnitude < 1e-3 * G0 else (1e-3 * G0, "mg")
+    return (DPH, "deg/h") if magnitude < 5 * math.pi / 180 else (math.pi / 180, "deg/s")
 
 
 @dataclass
@@ -113,7 +213,11 @@ class EstimateResult:
                 "accel_bias_cov": s.accel_cov.tolist(),
                 "gyro_bias_cov": s.gyro_cov.tolist(),
                 "temperature_c": s.temperature_c,
+                "name": s.name,
+                "serial": s.serial,
+                "chip": s.chip,
             }
+            out["sensors"][role].update(_resolution_json(s))
             for name, q in self.sensor_geometry.get(role, {}).items():
                 out["sensors"][role][name] = q.to_json()
         if self.bench_geometry:
@@ -133,22 +237,29 @@ class EstimateResult:
         """The human table: bias and 1-sigma in mg and deg/h, truth when known."""
         lines = []
         has_truth = bool(self.truth)
-        head = f"{'sensor':7s} {'quantity':14s} {'axis':4s} {'bias':>10s} {'1-sigma':>9s}"
+        head = (
+            f"{'sensor':7s} {'quantity':14s} {'axis':4s} {'bias':>10s} {'1-sigma':>9s}"
+            f" {'status':13s} {'post/prior':>10s}"
+        )
         if has_truth:
             head += f" {'true':>10s} {'error/sigma':>11s}"
         lines.append(head)
         for role, s in self.sensors.items():
             for kind in KINDS:
-                scale, unit = UNITS[kind]
-                b, sg = s.bias(kind) / scale, s.sigma(kind) / scale
-                label = f"{kind} ({unit})"
-                for i, ax in enumerate("xyz"):
-                    row = f"{role:7s} {label:14s} {ax:4s} {b[i]:10.3f} {sg[i]:9.3f}"
-                    t = self.truth.get(role, {}).get(f"{kind}_bias")
-                    if t is not None:
-                        tt = np.asarray(t)[i] / scale
-                        row += f" {tt:10.3f} {(b[i] - tt) / sg[i]:11.2f}"
-                    lines.append(row)
+                lines += self._bias_rows(role, s, kind, "sensor")
+                if _needs_bench_rows(s, kind):
+                    lines += self._bias_rows(role, s, kind, "bench")
+        lines.append(
+            "(status: resolved by the session, or prior-limited: held by the datasheet "
+            "prior, not measured, and not applied by a calibration file; post/prior: the "
+            "sigma's ratio to the prior's"
+            + (
+                "; axes x_T.., x_B..: the bench's frame"
+                if any(_needs_bench_rows(s, k) for s in self.sensors.values() for k in KINDS)
+                else ""
+            )
+            + ")"
+        )
         if self.sensor_geometry:
             lines.append("")
             lines.append(
@@ -192,13 +303,46 @@ class EstimateResult:
             lines += [f"  - {u}" for u in self.unobservable]
         return "\n".join(lines)
 
+    def _bias_rows(self, role: str, s: SensorResult, kind: str, frame: str) -> list[str]:
+        r = s.resolution(kind, frame)
+        sg = np.sqrt(
+            np.diag(s.cov(kind) if frame == "sensor" else s.mount @ s.cov(kind) @ s.mount.T)
+        )
+        scale, unit = display_unit(kind, float(np.max(np.abs(np.r_[r.estimate, sg]))))
+        t = self.truth.get(role, {}).get(f"{kind}_bias")
+        if t is not None and frame == "bench":
+            t = s.mount @ np.asarray(t)
+        label = f"{kind} ({unit})"
+        names = "xyz" if frame == "sensor" else _bench_axes(role)
+        rows = []
+        for i, ax in enumerate(names):
+            row = (
+                f"{role:7s} {label:14s} {ax:4s} {r.estimate[i] / scale:10.3f} "
+                f"{sg[i] / scale:9.3f} {r.status[i]:13s} {r.ratio[i]:10.3f}"
+            )
+            if t is not None:
+                tt = np.asarray(t)[i]
+                row += f" {tt / scale:10.3f} {(r.estimate[i] - tt) / sg[i]:11.2f}"
+            rows.append(row)
+        return rows
+
     def calibration_toml(self) -> str:
-        """A calibration file: biases, sigmas, temperature, session, time (SI units)."""
+        """The calibration file (docs/calibration.md, format 2): SI units in key names;
+        per sensor its identity, the measured biases (a prior-limited direction is not
+        written as measured: ``*_bias_*`` hold the resolved part, the filter's whole
+        estimate is beside them as ``*_bias_estimate_*``), sigmas, covariance, status,
+        and on a two-axis bench the scale/misalignment matrices."""
         now = datetime.now(UTC).isoformat(timespec="seconds")
+        sessions = [p.strip() for p in self.session.split(",") if p.strip()]
         out = [
-            "# modbench calibration (SI units: m/s^2, rad/s; each sensor's own axes)",
+            "# modbench calibration (docs/calibration.md): SI units in the key names;",
+            "# each sensor's own (nominal) axes; correct a sample z (raw counts x LSB) with",
+            "# v = (I + E)^-1 (z - bias), E the scale/misalignment matrix (zero if absent)",
+            f"format = {CALIBRATION_FORMAT}",
+            f'software = "modbench {_software_version()}"',
             f'created_utc = "{now}"',
             f'session = "{self.session}"',
+            "sessions = [" + ", ".join(_q(p) for p in sessions) + "]",
             f'model = "{self.model}"',
             f'base = "{self.base}"',
             "unobservable = [" + ", ".join(_q(u) for u in self.unobservable) + "]",
@@ -208,10 +352,30 @@ class EstimateResult:
         for role, s in self.sensors.items():
             out.append("")
             out.append(f"[{role}]")
-            out.append(f"accel_bias_mps2 = {_vec(s.accel_bias)}")
-            out.append(f"accel_bias_sigma_mps2 = {_vec(s.sigma('accel'))}")
-            out.append(f"gyro_bias_rad_s = {_vec(s.gyro_bias)}")
-            out.append(f"gyro_bias_sigma_rad_s = {_vec(s.sigma('gyro'))}")
+            out.append(f"name = {_q(s.name or role)}")
+            if s.serial:
+                out.append(f"serial = {_q(s.serial)}")
+            if s.chip:
+                out.append(f"chip = {_q(s.chip)}")
+            out.append(
+                "frame = \"sensor\"  # the sensor's nominal axes; mount: rows in the bench's"
+            )
+            out.append(f"mount = {_mat(s.mount)}")
+            for kind, unit in (("accel", "mps2"), ("gyro", "rad_s")):
+                r = s.resolution(kind)
+                out.append(f"{kind}_bias_{unit} = {_vec(r.applied)}")
+                out.append(f"{kind}_bias_sigma_{unit} = {_vec(r.sigma)}")
+                out.append(f"{kind}_bias_cov_{unit}_sq = {_mat(r.cov)}")
+                out.append(f"{kind}_bias_status = [" + ", ".join(_q(x) for x in r.status) + "]")
+                out.append(f"{kind}_bias_sigma_ratio = {_vec(r.ratio)}")
+                if len(r.directions):
+                    out.append(
+                        f"# prior-limited: not measured, not in {kind}_bias_{unit}; the "
+                        "filter's estimate, prior-pulled, for the record:"
+                    )
+                    out.append(f"{kind}_bias_unresolved_directions = {_mat(r.directions)}")
+                    out.append(f"{kind}_bias_estimate_{unit} = {_vec(r.estimate)}")
+                    out.append(f"{kind}_bias_estimate_sigma_{unit} = {_vec(s.sigma(kind))}")
             if s.temperature_c is not None:
                 out.append(f"temperature_c = {s.temperature_c:.3f}")
             geo = self.sensor_geometry.get(role, {})
@@ -232,6 +396,57 @@ class EstimateResult:
                 out.append(f"{name}_{unit} = {_vec(np.atleast_1d(q.value))}")
                 out.append(f"{name}_sigma_{unit} = {_vec(np.atleast_1d(q.sigma))}")
         return "\n".join(out) + "\n"
+
+
+#: the calibration file's format number (docs/calibration.md); files without one are 1
+CALIBRATION_FORMAT = 2
+
+
+def _software_version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("modbench")
+    except metadata.PackageNotFoundError:  # pragma: no cover - run from a source tree
+        return "unknown"
+
+
+def _resolution_json(s: SensorResult) -> dict[str, Any]:
+    """Per bias: status and posterior/prior ratio per axis, the prior-limited directions
+    (sensor and bench axes), and the measured part a calibration applies (SI)."""
+    out: dict[str, Any] = {}
+    for kind in KINDS:
+        r, rb = s.resolution(kind), s.resolution(kind, "bench")
+        out[f"{kind}_bias_status"] = list(r.status)
+        out[f"{kind}_bias_sigma_ratio"] = r.ratio.tolist()
+        out[f"{kind}_bias_applied"] = r.applied.tolist()
+        out[f"{kind}_bias_applied_sigma"] = r.sigma.tolist()
+        out[f"{kind}_bias_unresolved_directions"] = r.directions.tolist()
+        out[f"{kind}_bias_bench"] = {
+            "axes": list(_bench_axes(s.role)),
+            "value": rb.estimate.tolist(),
+            "sigma": np.sqrt(np.diag(s.mount @ s.cov(kind) @ s.mount.T)).tolist(),
+            "status": list(rb.status),
+            "sigma_ratio": rb.ratio.tolist(),
+            "unresolved_directions": rb.directions.tolist(),
+        }
+    return out
+
+
+def _bench_axes(role: str) -> tuple[str, str, str]:
+    """The axes of the frame a sensor is mounted in: the plate's (T) or the base's (B)."""
+    f = "T" if role == "rotor" else "B"
+    return (f"x_{f}", f"y_{f}", f"z_{f}")
+
+
+def _needs_bench_rows(s: SensorResult, kind: str) -> bool:
+    """A prior-limited direction that is not a sensor axis smears over every sensor axis;
+    in the bench's axes it is one row, and the resolved ones show."""
+    U = s.unresolved(kind)
+    if not 0 < len(U) < 3:  # none, or all directions: the sensor's axes say it all
+        return False
+    along_sensor_axis = all(np.max(np.abs(u)) > 0.99 for u in U)
+    return not along_sensor_axis
 
 
 def _display_unit(si: str, name: str) -> tuple[float, str]:
@@ -295,6 +510,36 @@ def _loosened(est: BiasEstimator, kind: str) -> tuple[np.ndarray, np.ndarray]:
     return Pn * np.outer(d, d), Pl * np.outer(d, d)
 
 
+def prior_limited_directions(
+    est: BiasEstimator, kind: str, role: str
+) -> list[tuple[float, np.ndarray]]:
+    """The bias directions (sensor axes) of one sensor that its priors, not the
+    session, determined: (growth of the variance had the priors been looser, direction)."""
+    model = est.accel if kind == "accel" else est.gyro
+    P, Pl = _loosened(est, kind)
+    G = model.bias_selector(role)
+    Pb, Plb = G @ P @ G.T, G @ Pl @ G.T
+    P0b = G @ est.prior[kind][1] @ G.T
+    Lc = np.linalg.cholesky(Pb)
+    Li = np.linalg.inv(Lc)
+    lam, U = np.linalg.eigh(Li @ Plb @ Li.T)
+    dirs = []
+    for i in range(3):
+        v = Lc @ U[:, i]
+        shrink = math.sqrt(float(v @ P0b @ v) / float(v @ Pb @ v))
+        if lam[i] > PRIOR_LIMITED_GROWTH**2 and shrink < RESOLVED_SHRINK:
+            dirs.append((float(lam[i]), v))
+    return dirs
+
+
+def _orthonormal(dirs: list[tuple[float, np.ndarray]]) -> np.ndarray:
+    """The prior-limited directions as orthonormal rows (the subspace they span)."""
+    if not dirs:
+        return np.zeros((0, 3))
+    Q, _ = np.linalg.qr(np.array([v / np.linalg.norm(v) for _, v in dirs]).T)
+    return Q.T.copy()
+
+
 def unobservable_directions(est: BiasEstimator) -> list[str]:
     """Name each bias direction the session could not pin down beyond its priors.
 
@@ -308,21 +553,12 @@ def unobservable_directions(est: BiasEstimator) -> list[str]:
     gravity_along_axis = est.cfg.tilt is None and all(abs(d[2]) > 0.9 for d in est.gravity_dirs)
     for kind in KINDS:
         model = est.accel if kind == "accel" else est.gyro
-        P, Pl = _loosened(est, kind)
+        P = _loosened(est, kind)[0]
         for role in est.roles():
             axis = _axis_in_sensor(est, role)
             G = model.bias_selector(role)
-            Pb, Plb = G @ P @ G.T, G @ Pl @ G.T
-            P0b = G @ est.prior[kind][1] @ G.T
-            Lc = np.linalg.cholesky(Pb)
-            Li = np.linalg.inv(Lc)
-            lam, U = np.linalg.eigh(Li @ Plb @ Li.T)
-            dirs = []
-            for i in range(3):
-                v = Lc @ U[:, i]
-                shrink = math.sqrt(float(v @ P0b @ v) / float(v @ Pb @ v))
-                if lam[i] > PRIOR_LIMITED_GROWTH**2 and shrink < RESOLVED_SHRINK:
-                    dirs.append((lam[i], v))
+            Pb = G @ P @ G.T
+            dirs = prior_limited_directions(est, kind, role)
             if not dirs:
                 continue
             scale, unit = UNITS[kind]
@@ -398,7 +634,27 @@ def result_from(
     for role in est.roles():
         ab, aP = est.bias(role, "accel")
         gb, gP = est.bias(role, "gyro")
-        sensors[role] = SensorResult(role, ab, aP, gb, gP, est.temperature(role))
+        imu = est.cfg.imu(role)
+        priors = {}
+        for kind in KINDS:
+            G = (est.accel if kind == "accel" else est.gyro).bias_selector(role)
+            priors[kind] = G @ est.prior[kind][1] @ G.T
+        sensors[role] = SensorResult(
+            role,
+            ab,
+            aP,
+            gb,
+            gP,
+            est.temperature(role),
+            name=imu.name,
+            serial=imu.serial,
+            chip=imu.chip,
+            mount=imu.mount_matrix,
+            accel_prior_cov=priors["accel"],
+            gyro_prior_cov=priors["gyro"],
+            accel_unresolved=_orthonormal(prior_limited_directions(est, "accel", role)),
+            gyro_unresolved=_orthonormal(prior_limited_directions(est, "gyro", role)),
+        )
     truth = truth or {}
     sensor_geometry: dict[str, dict[str, Quantity]] = {}
     bench_geometry: dict[str, Quantity] = {}

@@ -119,3 +119,20 @@ def topic_truth(name: str) -> str:
 
 def json_schema_bytes(schema: dict) -> bytes:
     return json.dumps(schema, separators=(",", ":")).encode()
+
+
+#: `bench apply`: one IMU's samples corrected by a calibration (docs/calibration.md)
+IMU_CORRECTED_BLOCK = MessageDef.parse(
+    "modbench/msg/ImuCorrectedBlock",
+    """\
+# A block of one IMU's samples corrected by a calibration: v = (I + E)^-1 (z - bias).
+int64[] t_ns            # sample times, ns, the recording's clock
+float64[] accel         # n x 3 row-major, m/s^2, the frame named in the file's metadata
+float64[] gyro          # n x 3 row-major, rad/s
+float32[] temperature   # degC per sample
+""",
+)
+
+
+def topic_corrected(name: str) -> str:
+    return f"/corrected/{name}"
