@@ -59,6 +59,7 @@ class SensorCalibration:
     name: str
     serial: str | None
     chip: str | None
+    odr_hz: float | None
     mount: np.ndarray
     accel: TriadCalibration
     gyro: TriadCalibration
@@ -146,8 +147,10 @@ def load_calibration(path: str | Path) -> Calibration:
         doc = tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise CalibrationError(f"{p}: no such calibration file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise CalibrationError(f"{p}: cannot be read ({e})") from None
+    except UnicodeDecodeError:
+        raise CalibrationError(f"{p}: not a calibration file (not UTF-8 text)") from None
+    except OSError as e:
+        raise CalibrationError(f"{p}: cannot be read ({e.strerror or e})") from None
     except tomllib.TOMLDecodeError as e:
         raise CalibrationError(f"{p}: not a calibration file (TOML: {e})") from None
     return parse_calibration(doc, str(p))
@@ -238,6 +241,7 @@ def _sensor(role: str, t: dict[str, Any], source: str) -> SensorCalibration:
         name=str(t.get("name", role)),
         serial=str(t["serial"]) if "serial" in t else None,
         chip=str(t["chip"]) if "chip" in t else None,
+        odr_hz=float(t["odr_hz"]) if isinstance(t.get("odr_hz"), int | float) else None,
         mount=mount,
         accel=triads["accel"],
         gyro=triads["gyro"],

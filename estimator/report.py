@@ -36,6 +36,7 @@ class SensorResult:
     name: str = ""
     serial: str | None = None
     chip: str = ""
+    odr_hz: float | None = None
     mount: np.ndarray = field(default_factory=lambda: np.eye(3))
     #: the biases' prior covariance, and the directions (unit rows, sensor axes) the
     #: session left prior-limited (see ``prior_limited_directions``)
@@ -357,6 +358,8 @@ class EstimateResult:
                 out.append(f"serial = {_q(s.serial)}")
             if s.chip:
                 out.append(f"chip = {_q(s.chip)}")
+            if s.odr_hz:
+                out.append(f"odr_hz = {s.odr_hz:g}")
             out.append(
                 "frame = \"sensor\"  # the sensor's nominal axes; mount: rows in the bench's"
             )
@@ -649,6 +652,7 @@ def result_from(
             name=imu.name,
             serial=imu.serial,
             chip=imu.chip,
+            odr_hz=float(imu.odr_hz),
             mount=imu.mount_matrix,
             accel_prior_cov=priors["accel"],
             gyro_prior_cov=priors["gyro"],
