@@ -55,10 +55,12 @@ def noise_figures(cal: Calibration, s: SensorCalibration) -> dict[str, NoiseFigu
                 f"{cal.source}: [{s.role}] chip: {s.chip!r} has no datasheet figures and the "
                 f"file no noise; allowed chips: {', '.join(CHIP_SPECS)}"
             )
-        assumed = "assumed" if "random_walk" in ours else "datasheet"
-        out[ours] = NoiseFigure(
-            spec.si()[ours], f"datasheet default ({spec.name}; {assumed} figure, common/specs.py)"
-        )
+        if "random_walk" in ours:  # K: the bias's sigma grows as K sqrt(t), as Kalibr's
+            value, how = spec.si()[ours], "assumed figure"
+        else:  # the datasheet's one-sided density ND: Kalibr's continuous-time sigma is
+            # ND / sqrt(2) (one sample's sigma ND sqrt(ODR / 2); the Allan deviation at 1 s)
+            value, how = spec.si()[ours] / math.sqrt(2), "datasheet ND / sqrt(2)"
+        out[ours] = NoiseFigure(value, f"datasheet default ({spec.name}; {how}, common/specs.py)")
     return out
 
 
@@ -284,12 +286,13 @@ def export_ros2(
                     f"allowed: {', '.join(CHIP_SPECS)}"
                 )
             si = spec.si()
-            gnd, and_ = si["gyro_noise_density"], si["accel_noise_density"]
-            src = f"datasheet default ({spec.name})"
+            gnd = si["gyro_noise_density"] / math.sqrt(2)
+            and_ = si["accel_noise_density"] / math.sqrt(2)
+            src = f"datasheet default ({spec.name}; ND / sqrt(2))"
         res.noise_source[name] = src
-        # white noise flat to Nyquist: one sample's variance is ND^2 * ODR / 2
-        gcov = np.eye(3).reshape(9) * gnd**2 * odr / 2
-        acov = np.eye(3).reshape(9) * and_**2 * odr / 2
+        # one sample's variance: the continuous-time density squared times the rate
+        gcov = np.eye(3).reshape(9) * gnd**2 * odr
+        acov = np.eye(3).reshape(9) * and_**2 * odr
         per[name] = (s, gcov, acov)
         return per[name]
 

@@ -91,7 +91,9 @@ def test_kalibr_yaml_has_the_noise_in_kalibr_units_and_says_where_from(tmp_path)
     si = CHIP_SPECS["MPU-6050"].si()
     assert doc["update_rate"] == 500 and doc["rostopic"] == "/rotor/imu/data_raw"
     assert doc["gyroscope_noise_density"] == pytest.approx(1.1e-4, rel=1e-5)  # measured
-    assert doc["accelerometer_noise_density"] == pytest.approx(si["accel_noise_density"], rel=1e-5)
+    # Kalibr's continuous-time density is the datasheet's one-sided ND / sqrt(2)
+    nd = si["accel_noise_density"] / math.sqrt(2)
+    assert doc["accelerometer_noise_density"] == pytest.approx(nd, rel=1e-5)
     assert doc["accelerometer_random_walk"] == pytest.approx(si["accel_random_walk"], rel=1e-5)
     assert doc["gyroscope_random_walk"] == pytest.approx(si["gyro_random_walk"], rel=1e-5)
     lines = {ln.split(":")[0]: ln for ln in text.splitlines() if not ln.startswith("#")}
