@@ -103,3 +103,40 @@ def export_cmd(source: Path, fmt, ros2, sensor, topic, calibration, out, force) 
         return
     write_atomically(out, text)
     click.echo(f"wrote {out} ({fmt}, {s.name}{', serial ' + s.serial if s.serial else ''})")
+
+
+@click.command("report")
+@click.argument("files", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "--out", type=click.Path(path_type=Path), help="the HTML file (default: beside the first)"
+)
+@click.option(
+    "--spec", type=click.Path(path_type=Path), help="a tolerance file: pass/fail per sensor"
+)
+@click.option("--force", is_flag=True, help="replace an existing report")
+@click.option("--quiet", "-q", is_flag=True, help="no progress line")
+def report_cmd(files, out, spec, force, quiet) -> None:
+    """One self-contained HTML report of a calibration's recordings (FILES of the same
+    sensors, estimated together as `bench replay` does): facts, pass/fail, the
+    result, the observability in words, and the figures."""
+    from bench.cli import check_writable_file
+    from bench.progress import Progress
+    from bench.report_html import ReportError, make_report
+
+    paths = [Path(f) for f in files]
+    if out is None:
+        out = paths[0].with_suffix(".html")
+    check_writable_file(out, force, "--out", not_one_of=[*paths, *([spec] if spec else [])])
+    prog = Progress("report", quiet=quiet)
+    try:
+        rep = make_report(paths, out, spec_path=spec, force=force, progress=prog)
+    except ReportError as e:
+        raise _user_error(str(e)) from None
+    finally:
+        prog.done()
+    failed = sorted({c.sensor for c in rep.checks if not c.ok})
+    click.echo(f"wrote {rep.out} ({len(rep.figures)} figures)")
+    if rep.checks:
+        click.echo(
+            "pass/fail: " + ("FAIL " + ", ".join(failed) if failed else "every sensor passes")
+        )

@@ -205,6 +205,32 @@ def profiles_cmd() -> None:
             click.echo(f"    {key:16s} {meaning}; default {d}; {lo:g} to {hi:g} {unit}")
 
 
+#: `bench run` and `bench calibrate` write the HTML report unless told not to
+NO_REPORT = click.option(
+    "--no-report",
+    is_flag=True,
+    envvar="MODBENCH_NO_REPORT",
+    help="no HTML report beside the recording (also MODBENCH_NO_REPORT=1)",
+)
+
+
+def _write_report(files: list[Path], out: Path, result, quiet: bool, say=click.echo) -> None:
+    """The report after a session; a report that cannot be made is a note, not a fault
+    (the recording and the calibration are what count)."""
+    from bench.progress import Progress
+    from bench.report_html import ReportError, make_report
+
+    prog = Progress("report", quiet=quiet)
+    try:
+        rep = make_report(files, out, result=result, force=True, progress=prog)
+    except (ReportError, OSError, ValueError) as e:
+        prog.done()
+        click.echo(f"note: no report ({e}); bench report {' '.join(map(str, files))}", err=True)
+        return
+    prog.done()
+    say(f"report: {rep.out}")
+
+
 @main.command("run")
 @click.argument("config", type=click.Path(path_type=Path), required=False)
 @click.option("--sim", is_flag=True, help="run on the simulated bench (no hardware)")
@@ -218,6 +244,7 @@ def profiles_cmd() -> None:
 @click.option("--no-estimate", is_flag=True, help="record only, no live estimator")
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
 @click.option("--dry-run", is_flag=True, help="check and print the plan; move nothing")
+@NO_REPORT
 def run_cmd(
     config,
     sim,
@@ -231,6 +258,7 @@ def run_cmd(
     no_estimate,
     quiet,
     dry_run,
+    no_report,
 ) -> None:
     """Run a calibration session: turn the plate through a profile, record to MCAP.
 
@@ -263,6 +291,10 @@ def run_cmd(
         if no_estimate:
             raise UserError("--calibration needs the estimator; drop --no-estimate")
         check_writable_file(calibration, force, "--calibration", not_one_of=[plan.out, *inputs])
+    report = None if no_report or no_estimate or dry_run else plan.out.with_suffix(".html")
+    if report is not None:
+        others = [plan.out, *inputs, *([calibration] if calibration is not None else [])]
+        check_writable_file(report, force, "the report", not_one_of=others)
     where = "simulated bench" if plan.sim else f"{cfg.turntable.port}"
     if dry_run:
         d = plan.dry_run
@@ -331,6 +363,8 @@ def run_cmd(
         if calibration is not None:
             calibration.write_text(est.calibration_toml(), encoding="utf-8")
             click.echo(f"calibration: {calibration}")
+        if report is not None and result.ok and not result.late_signal:
+            _write_report([plan.out], report, est, quiet)
     if result.late_signal:
         click.echo(
             f"Error: {result.late_signal} came while the session was finishing; the "
@@ -412,7 +446,10 @@ def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) 
 )
 @click.option("--force", is_flag=True, help="replace the files of an existing --out folder")
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
-def calibrate_cmd(config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet):
+@NO_REPORT
+def calibrate_cmd(
+    config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet, no_report
+):
     """A complete calibration: every session the bench needs, then the estimate.
 
     A two-axis bench ([tilt]) runs one session of its scheme. A one-axis bench runs
@@ -516,6 +553,9 @@ def calibrate_cmd(config, sim, two_axis, duration, out, seed, as_json, resume, f
         click.echo(outcome.estimate.table())
     say(f"calibration: {outcome.calibration}")
     say(f"summary: {outcome.summary}")
+    if not no_report:
+        files = [plan.folder / s.file for s in plan.steps if s.done]
+        _write_report(files, plan.folder / "report.html", outcome.estimate, quiet, say)
 
 
 def _register_optional() -> None:

@@ -9,6 +9,8 @@ Tests that need real hardware live in ``*_with_device.py`` files, carry the
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 
@@ -34,3 +36,8 @@ def dxl_port(request: pytest.FixtureRequest) -> tuple[str, int, int]:
     if port is None:
         pytest.skip("no real Dynamixel port named (use --dxl-port PATH)")
     return port, request.config.getoption("--dxl-baud"), request.config.getoption("--dxl-id")
+
+
+# `bench run` and `bench calibrate` write an HTML report by default; the tests that are
+# not about the report skip it (each costs seconds of matplotlib); test_report.py asks
+os.environ.setdefault("MODBENCH_NO_REPORT", "1")

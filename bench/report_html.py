@@ -1,0 +1,572 @@
+"""`bench report`: one self-contained HTML file a technician can mail.
+
+Everything is inside the file: CSS inline, figures as base64 PNG (matplotlib, the
+Agg backend: no display, no network). Sections: the session facts; pass/fail per
+sensor against a tolerance file (``bench.spec``); the result table with what is
+resolved and what is prior-limited, and the observability in words; per sensor
+and triad the bias and its 1-sigma over time (the live filter's track, with the
+truth in simulation); residuals (the estimate's error in sigmas, in simulation;
+the calibrated stator's |f| - g and |w| - |Earth rate|, always); the plate's angle
+and rate (and the tilt's); temperatures; the still sensor's Allan deviation.
+
+matplotlib because it renders static images headless, which is what a mailed
+file needs (an interactive library would need its script inline, megabytes of it).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.site import earth_rate_enu, normal_gravity
+from estimator.report import KINDS, EstimateResult, display_unit
+from recordings.reader import Recording, read_recording
+
+#: the filter's state-name prefixes of a sensor's bias (constant + wander): accel d, gyro b
+BIAS_PREFIX = {"accel": "d", "gyro": "b"}
+
+
+class ReportError(ValueError):
+    """The report cannot be made (matplotlib missing, nothing to show)."""
+
+
+@dataclass
+class Figure:
+    id: str
+    title: str
+    caption: str
+    png: bytes
+
+
+@dataclass
+class Report:
+    out: Path
+    figures: list[Figure] = field(default_factory=list)
+    checks: list[Any] = field(default_factory=list)
+
+
+def _plt():
+    try:
+        import matplotlib
+    except ImportError:
+        raise ReportError("bench report needs matplotlib: pip install 'modbench[report]'") from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams["figure.constrained_layout.use"] = True
+
+    return plt
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=72)  # constrained layout: no second "tight" pass
+    fig.clf()
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return buf.getvalue()
+
+
+@dataclass
+class _Session:
+    path: Path
+    rec: Recording
+    t0_ns: int  # the session's first sample
+    offset_s: float  # where it starts on the report's time axis
+
+
+def _sessions(files: list[Path]) -> list[_Session]:
+    out: list[_Session] = []
+    offset = 0.0
+    for p in files:
+        rec = read_recording(p)
+        starts = [int(i.t_ns[0]) for i in rec.imu.values() if i.n]
+        if not starts:
+            raise ReportError(f"{p}: no IMU samples to report on")
+        t0 = min(starts)
+        ends = [int(i.t_ns[-1]) for i in rec.imu.values() if i.n]
+        out.append(_Session(p, rec, t0, offset))
+        offset += (max(ends) - t0) * 1e-9 + 1.0
+    return out
+
+
+def _t(s: _Session, t_ns: np.ndarray) -> np.ndarray:
+    return (np.asarray(t_ns) - s.t0_ns) * 1e-9 + s.offset_s
+
+
+def _mark_sessions(ax, sessions: list[_Session]) -> None:
+    for s in sessions[1:]:
+        ax.axvline(s.offset_s, color="0.5", lw=0.8, ls="--")
+
+
+def _config(rec: Recording) -> dict[str, Any]:
+    try:
+        return json.loads(rec.metadata["session"]["config"])
+    except (KeyError, ValueError):
+        return {}
+
+
+def _role_of(rec: Recording, name: str) -> str:
+    try:
+        return json.loads(rec.metadata["sensors"][name]).get("role", name)
+    except (KeyError, ValueError, TypeError):
+        return name
+
+
+def convergence_figures(plt, sessions: list[_Session], result: EstimateResult) -> list[Figure]:
+    figs = []
+    for role, sres in result.sensors.items():
+        for kind in KINDS:
+            final = sres.bias(kind)
+            scale, unit = display_unit(kind, float(np.max(np.abs(final))))
+            fig, axes = plt.subplots(3, 1, figsize=(8, 5.2), sharex=True)
+            p = BIAS_PREFIX[kind]
+            drawn = False
+            for s in sessions:
+                tr = s.rec.estimates.get(kind)
+                if tr is None:
+                    continue
+                t = _t(s, tr.t_ns)
+                for i, ax in enumerate(axes):
+                    names = (f"{p}_{role[0]}[{i}]", f"{p}w_{role[0]}[{i}]")
+                    if not all(n in tr.names for n in names):
+                        continue
+                    j, k = (tr.names.index(n) for n in names)
+                    v = (tr.x[:, j] + tr.x[:, k]) / scale
+                    sg = np.hypot(tr.sigma[:, j], tr.sigma[:, k]) / scale
+                    ax.plot(
+                        t, v, color="C0", lw=1.2, label="estimate" if s is sessions[0] else None
+                    )
+                    ax.fill_between(t, v - sg, v + sg, color="C0", alpha=0.25, lw=0)
+                    drawn = True
+                name = _name_of(s.rec, role)
+                truth = s.rec.truth.get(name)
+                if truth is not None and truth.n:
+                    tt = _t(s, truth.t_ns)
+                    b = getattr(truth, f"{kind}_bias") / scale
+                    for i, ax in enumerate(axes):
+                        ax.plot(
+                            tt,
+                            b[:, i],
+                            color="C3",
+                            lw=1,
+                            label="truth" if s is sessions[0] else None,
+                        )
+            for i, ax in enumerate(axes):
+                ax.axhline(final[i] / scale, color="k", lw=0.6, ls=":")
+                ax.set_ylabel(f"{'xyz'[i]} ({unit})")
+                ax.grid(alpha=0.3)
+                _mark_sessions(ax, sessions)
+            axes[0].legend(loc="upper right", fontsize=8)
+            axes[-1].set_xlabel("session time (s)")
+            what = "accelerometer" if kind == "accel" else "gyro"
+            fig.suptitle(f"{role}: {what} bias and 1-sigma over time")
+            cap = (
+                "The live filter's estimate after each window, with a 1-sigma band (the "
+                "constant and wander states' sigmas combined as if independent); dotted: "
+                "the final estimate"
+                + ("; red: the simulation's truth" if result.truth else "")
+                + ("" if drawn else ". (No live track in the file: recorded with --no-estimate.)")
+            )
+            figs.append(
+                Figure(f"fig-convergence-{role}-{kind}", fig._suptitle.get_text(), cap, _png(fig))
+            )
+    return figs
+
+
+def _name_of(rec: Recording, role: str) -> str:
+    for name in rec.imu:
+        if _role_of(rec, name) == role:
+            return name
+    return role
+
+
+def residual_figures(
+    plt, sessions: list[_Session], result: EstimateResult, cal_apply: Callable | None
+) -> list[Figure]:
+    figs = []
+    if result.truth:
+        fig, axes = plt.subplots(len(result.sensors), 2, figsize=(8, 2.6 * len(result.sensors)),
+                                 squeeze=False)  # fmt: skip
+        for r, (role, _s) in enumerate(result.sensors.items()):
+            for c, kind in enumerate(KINDS):
+                ax = axes[r, c]
+                p = BIAS_PREFIX[kind]
+                for s in sessions:
+                    tr = s.rec.estimates.get(kind)
+                    truth = s.rec.truth.get(_name_of(s.rec, role))
+                    if tr is None or truth is None or not truth.n:
+                        continue
+                    t = _t(s, tr.t_ns)
+                    b = getattr(truth, f"{kind}_bias")
+                    for i in range(3):
+                        names = (f"{p}_{role[0]}[{i}]", f"{p}w_{role[0]}[{i}]")
+                        if not all(n in tr.names for n in names):
+                            continue
+                        j, k = (tr.names.index(n) for n in names)
+                        true_i = np.interp(tr.t_ns, truth.t_ns, b[:, i])
+                        sg = np.hypot(tr.sigma[:, j], tr.sigma[:, k])
+                        err = (tr.x[:, j] + tr.x[:, k] - true_i) / sg
+                        ax.plot(
+                            t,
+                            err,
+                            lw=0.9,
+                            color=f"C{i}",
+                            label="xyz"[i] if s is sessions[0] else None,
+                        )
+                ax.axhspan(-2, 2, color="0.85", zorder=0)
+                ax.set_ylim(-5, 5)
+                ax.set_title(f"{role} {kind}: (estimate - truth) / sigma", fontsize=9)
+                ax.grid(alpha=0.3)
+                _mark_sessions(ax, sessions)
+        axes[0, 0].legend(fontsize=7, loc="upper right")
+        fig.suptitle("Residuals: the estimate's error in its own sigmas (simulation)")
+        figs.append(
+            Figure(
+                "fig-residual-truth",
+                fig._suptitle.get_text(),
+                "Grey: +-2 sigma. An honest filter keeps its error mostly inside.",
+                _png(fig),
+            )
+        )
+    if cal_apply is not None:
+        fig, axes = plt.subplots(2, 1, figsize=(8, 4), sharex=True)
+        drawn = False
+        for s in sessions:
+            name = _name_of(s.rec, "stator")
+            imu = s.rec.imu.get(name)
+            if imu is None or not imu.n or "stator" not in result.sensors:
+                continue
+            cfg = _config(s.rec)
+            site = cfg.get("site", {})
+            g = site.get("gravity_mps2") or normal_gravity(
+                float(site.get("latitude_deg", 0.0)), float(site.get("height_m", 0.0))
+            )
+            we = float(np.linalg.norm(earth_rate_enu(float(site.get("latitude_deg", 0.0)))))
+            a, w = cal_apply("stator", imu.accel, imu.gyro)
+            n = max(1, int(round(1e9 / max(np.median(np.diff(imu.t_ns)), 1))))
+            m = imu.n // n
+            if m < 1:
+                continue
+            fa = np.linalg.norm(a[: m * n].reshape(m, n, 3).mean(axis=1), axis=1) - g
+            fw = np.linalg.norm(w[: m * n].reshape(m, n, 3).mean(axis=1), axis=1) - we
+            t = _t(s, imu.t_ns[: m * n : n])
+            axes[0].plot(t, fa / (1e-6 * 9.80665), lw=0.8, color="C0")
+            axes[1].plot(t, fw / (math.pi / 180 / 3600), lw=0.8, color="C1")
+            drawn = True
+        axes[0].set_ylabel("|f| - g (ug)")
+        axes[1].set_ylabel("|w| - Earth (deg/h)")
+        axes[1].set_xlabel("session time (s)")
+        for ax in axes:
+            ax.grid(alpha=0.3)
+            _mark_sessions(ax, sessions)
+        fig.suptitle("Residuals: the calibrated stator, 1-s means")
+        if drawn:
+            figs.append(
+                Figure(
+                    "fig-residual-stator",
+                    fig._suptitle.get_text(),
+                    "The stator corrected by this calibration: its specific force less the "
+                    "site's gravity and its rate less Earth rate (the bench is still). A "
+                    "prior-limited bias direction shows here as an offset.",
+                    _png(fig),
+                )
+            )
+        else:
+            import matplotlib.pyplot as plt2
+
+            plt2.close(fig)
+    return figs
+
+
+def plate_figure(plt, sessions: list[_Session]) -> Figure:
+    tilt = any(s.rec.tilt is not None for s in sessions)
+    fig, axes = plt.subplots(3 if tilt else 2, 1, figsize=(8, 5.5 if tilt else 4), sharex=True)
+    for s in sessions:
+        tt = s.rec.turntable
+        if tt is not None and len(tt.t_ns):
+            t = _t(s, tt.t_ns)
+            axes[0].plot(t, tt.angle / (2 * math.pi), lw=0.8, color="C0")
+            axes[1].plot(t, tt.velocity * 60 / (2 * math.pi), lw=0.8, color="C1")
+        if tilt and s.rec.tilt is not None and len(s.rec.tilt.t_ns):
+            axes[2].plot(_t(s, s.rec.tilt.t_ns), np.degrees(s.rec.tilt.angle), lw=0.8, color="C2")
+    axes[0].set_ylabel("plate (turns)")
+    axes[1].set_ylabel("rate (rpm)")
+    if tilt:
+        axes[2].set_ylabel("tilt (deg)")
+    axes[-1].set_xlabel("session time (s)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        _mark_sessions(ax, sessions)
+    fig.suptitle("The plate's angle and rate" + (" and the tilt" if tilt else ""))
+    return Figure(
+        "fig-plate",
+        fig._suptitle.get_text(),
+        "From the servos' encoders (the turntable's state reads).",
+        _png(fig),
+    )
+
+
+def temperature_figure(plt, sessions: list[_Session]) -> Figure:
+    fig, ax = plt.subplots(figsize=(8, 2.6))
+    names = []
+    for s in sessions:
+        for k, (name, imu) in enumerate(s.rec.imu.items()):
+            if imu.n:
+                step = max(1, imu.n // 2000)
+                ax.plot(_t(s, imu.t_ns[::step]), imu.temperature[::step], lw=0.9, color=f"C{k}",
+                        label=name if name not in names else None)  # fmt: skip
+                names.append(name)
+    ax.set_ylabel("degC")
+    ax.set_xlabel("session time (s)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    _mark_sessions(ax, sessions)
+    fig.suptitle("Temperature")
+    return Figure("fig-temperature", "Temperature", "Each chip's own sensor.", _png(fig))
+
+
+def allan_deviation(x: np.ndarray, rate_hz: float, taus_s: np.ndarray) -> np.ndarray:
+    """Overlapping Allan deviation of rate samples x (n, k) at averaging times taus."""
+    x = np.asarray(x, dtype=float)
+    theta = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)]) / rate_hz
+    out = np.full((len(taus_s), x.shape[1]), np.nan)
+    n = x.shape[0]
+    for i, tau in enumerate(taus_s):
+        m = int(round(tau * rate_hz))
+        if m < 1 or 2 * m >= n:
+            continue
+        d = theta[2 * m :] - 2 * theta[m:-m] + theta[: -2 * m]
+        out[i] = np.sqrt(np.mean(d**2, axis=0) / (2 * (m / rate_hz) ** 2))
+    return out
+
+
+def allan_figure(plt, sessions: list[_Session]) -> Figure | None:
+    from common.specs import CHIP_SPECS
+
+    s = sessions[0]
+    name = _name_of(s.rec, "stator")
+    imu = s.rec.imu.get(name)
+    if imu is None or imu.n < 2000:
+        return None
+    rate = (imu.n - 1) / ((imu.t_ns[-1] - imu.t_ns[0]) * 1e-9)
+    dur = imu.n / rate
+    taus = np.logspace(math.log10(2 / rate), math.log10(dur / 4), 30)
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
+    try:
+        chip = json.loads(s.rec.metadata["sensors"][name]).get("chip", "")
+    except (KeyError, ValueError):
+        chip = ""
+    spec = CHIP_SPECS.get(chip)
+    for ax, kind, data, scale, unit in (
+        (axes[0], "accel", imu.accel, 1e-6 * 9.80665, "ug"),
+        (axes[1], "gyro", imu.gyro, math.pi / 180 / 3600, "deg/h"),
+    ):
+        ad = allan_deviation(data, rate, taus)
+        for i in range(3):
+            ax.loglog(taus, ad[:, i] / scale, lw=1, label="xyz"[i])
+        if spec is not None:
+            n = spec.si()[f"{kind}_noise_density"] / math.sqrt(2)  # one-sided ND -> N
+            ax.loglog(taus, n / np.sqrt(taus) / scale, "k--", lw=0.8, label="datasheet N")
+        ax.set_xlabel("tau (s)")
+        ax.set_ylabel(f"Allan deviation ({unit})")
+        ax.grid(alpha=0.3, which="both")
+        ax.set_title(f"{name} {kind}", fontsize=9)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"Allan deviation of the still sensor ({name}), first session")
+    return Figure(
+        "fig-allan",
+        fig._suptitle.get_text(),
+        "Overlapping Allan deviation of the raw samples; dashed: the datasheet's white "
+        "noise, N / sqrt(tau) with N = ND / sqrt(2) (ND the datasheet's one-sided "
+        "density). No fitted terms here: `bench noise` fits them where built.",
+        _png(fig),
+    )
+
+
+CSS = """
+body{font-family:sans-serif;max-width:60em;margin:1em auto;padding:0 1em;color:#222}
+h1{font-size:1.5em}h2{font-size:1.2em;border-bottom:1px solid #ccc;margin-top:1.6em}
+table{border-collapse:collapse;font-size:0.9em}td,th{border:1px solid #ccc;padding:2px 6px;
+text-align:left}pre{font-size:0.75em;overflow-x:auto;background:#f6f6f6;padding:0.5em}
+.pass{color:#070;font-weight:bold}.fail{color:#b00;font-weight:bold}
+figure{margin:1em 0}figcaption{font-size:0.85em;color:#555}img{max-width:100%}
+"""
+
+
+def _facts(sessions: list[_Session], result: EstimateResult) -> list[tuple[str, str]]:
+    rows = []
+    first = sessions[0].rec.metadata.get("session", {})
+    rows.append(("software", first.get("software", "?")))
+    for k, s in enumerate(sessions, 1):
+        m = s.rec.metadata.get("session", {})
+        end = s.rec.metadata.get("session_end", {})
+        sim = json.loads(m.get("simulated", "false"))
+        rows.append(
+            (
+                f"session {k}",
+                f"{s.path.name}: {m.get('started_utc', '?')}, profile {m.get('profile', '?')}, "
+                f"{float(json.loads(end.get('elapsed_s', m.get('duration_s', '0')) or 0)):.0f} s, "
+                f"stop: {end.get('stop_reason', 'not finished')}"
+                + (f", simulated (seed {m.get('seed')})" if sim else f", host {m.get('host', '?')}")
+                + ("" if s.rec.complete else " (file not finished)"),
+            )
+        )
+    cfg = _config(sessions[0].rec)
+    site = cfg.get("site", {})
+    base = cfg.get("base", {})
+    rows.append(
+        (
+            "bench",
+            f"{first.get('config_source', '?')}; site {site.get('name', '?')}, latitude "
+            f"{site.get('latitude_deg', '?')} deg; axis {base.get('axis', 'up')}"
+            + ("; two-axis (tilt)" if "tilt" in cfg else ""),
+        )
+    )
+    for role, s in result.sensors.items():
+        rows.append(
+            (
+                f"sensor {role}",
+                f"{s.name}, {s.chip}"
+                + (f", serial {s.serial}" if s.serial else ", no serial")
+                + (f", {s.temperature_c:.1f} degC at the end" if s.temperature_c else ""),
+            )
+        )
+    rows.append(("estimate", f"{result.model}, base {result.base}, {result.windows} windows"))
+    return rows
+
+
+def render_html(
+    title: str,
+    facts: list[tuple[str, str]],
+    checks: list[Any] | None,
+    result: EstimateResult,
+    figures: list[Figure],
+) -> str:
+    e = html.escape
+    out = [
+        "<!DOCTYPE html>",
+        '<html lang="en">',
+        "<head>",
+        '<meta charset="utf-8">',
+        f"<title>{e(title)}</title>",
+        f"<style>{CSS}</style>",
+        "</head>",
+        "<body>",
+        f"<h1>{e(title)}</h1>",
+        f"<p>Made {e(datetime.now(UTC).isoformat(timespec='seconds'))} by modbench; "
+        "everything is inside this file.</p>",
+        '<h2 id="facts">Session</h2>',
+        "<table>",
+    ]
+    out += [f"<tr><th>{e(k)}</th><td>{e(v)}</td></tr>" for k, v in facts]
+    out.append("</table>")
+    out.append('<h2 id="pass-fail">Pass / fail</h2>')
+    if checks is None:
+        out.append("<p>No tolerance file given (<code>--spec FILE</code>).</p>")
+    else:
+        sensors = sorted({c.sensor for c in checks})
+        out.append("<table><tr><th>sensor</th><th>result</th><th>checks</th></tr>")
+        for sname in sensors:
+            cs = [c for c in checks if c.sensor == sname]
+            ok = all(c.ok for c in cs)
+            detail = "; ".join(f"{c.what}: {'ok' if c.ok else 'FAIL'} ({c.detail})" for c in cs)
+            cls = "pass" if ok else "fail"
+            out.append(
+                f'<tr><td>{e(sname)}</td><td class="{cls}">{"PASS" if ok else "FAIL"}</td>'
+                f"<td>{e(detail)}</td></tr>"
+            )
+        out.append("</table>")
+    out.append('<h2 id="result">Result</h2>')
+    out.append(f"<pre>{e(result.table())}</pre>")
+    out.append('<h2 id="observability">What the sessions could and could not see</h2>')
+    if result.unobservable:
+        out.append("<ul>" + "".join(f"<li>{e(u)}</li>" for u in result.unobservable) + "</ul>")
+    else:
+        out.append("<p>Every bias direction of every sensor was resolved by the sessions.</p>")
+    if result.notes:
+        out.append("<ul>" + "".join(f"<li>{e(n)}</li>" for n in result.notes) + "</ul>")
+    out.append('<h2 id="figures">Figures</h2>')
+    for f in figures:
+        data = base64.b64encode(f.png).decode("ascii")
+        out.append(
+            f'<figure id="{e(f.id)}"><img alt="{e(f.title)}" src="data:image/png;base64,{data}">'
+            f"<figcaption>{e(f.title)}. {e(f.caption)}</figcaption></figure>"
+        )
+    out += ["</body>", "</html>", ""]
+    return "\n".join(out)
+
+
+def make_report(
+    files: list[str | Path],
+    out: str | Path,
+    *,
+    result: EstimateResult | None = None,
+    spec_path: str | Path | None = None,
+    force: bool = False,
+    progress: Callable[[str, float], None] | None = None,
+) -> Report:
+    """Write the HTML report of one calibration's recordings to ``out``."""
+    from bench.spec import evaluate, load_spec
+    from recordings.writer import check_output_path
+
+    out = check_output_path(out, force)
+    spec = load_spec(spec_path) if spec_path is not None else None
+    plt = _plt()
+    paths = [Path(p) for p in files]
+    say = progress or (lambda what, frac: None)
+    say("reading the recordings", 0.0)
+    sessions = _sessions(paths)
+    if result is None:
+        from estimator.replay import replay
+
+        say("estimating (replay)", 0.1)
+        result = replay(paths)
+    rep = Report(Path(out))
+    checks = evaluate(spec, result) if spec is not None else None
+    rep.checks = checks or []
+
+    def apply(role: str, a: np.ndarray, g: np.ndarray):
+        r = result.sensors[role]
+        ra, rg = r.resolution("accel"), r.resolution("gyro")
+        E = {k: q.value for k, q in result.sensor_geometry.get(role, {}).items()}
+        Ea = E.get("accel_scale_misalignment", np.zeros((3, 3)))
+        Eg = E.get("gyro_scale_misalignment", np.zeros((3, 3)))
+        return (
+            np.linalg.solve(np.eye(3) + Ea, (a - ra.applied).T).T,
+            np.linalg.solve(np.eye(3) + Eg, (g - rg.applied).T).T,
+        )
+
+    steps: list[Callable[[], list[Figure]]] = [
+        lambda: convergence_figures(plt, sessions, result),
+        lambda: residual_figures(plt, sessions, result, apply),
+        lambda: [plate_figure(plt, sessions)],
+        lambda: [temperature_figure(plt, sessions)],
+        lambda: [f for f in [allan_figure(plt, sessions)] if f is not None],
+    ]
+    for k, step in enumerate(steps):
+        say("drawing the figures", 0.3 + 0.65 * k / len(steps))
+        rep.figures += step()
+    title = "modbench calibration report: " + ", ".join(p.name for p in paths)
+    text = render_html(title, _facts(sessions, result), checks, result, rep.figures)
+    tmp = rep.out.with_name(f".{rep.out.name}.{os.getpid()}.part")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, rep.out)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    say("done", 1.0)
+    return rep

@@ -1,0 +1,188 @@
+"""The HTML report: self-contained, every figure present and a real PNG, pass/fail
+against a tolerance file; opened in headless Chromium where the machine has it."""
+
+from __future__ import annotations
+
+import base64
+import math
+import os
+import shutil
+import struct
+import subprocess
+import sys
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("matplotlib")
+
+ROOT = Path(__file__).resolve().parents[1]
+VOID = {"meta", "img", "br", "hr", "link", "input"}
+#: what a one-axis simulated session's report holds (the residual against the truth
+#: only in simulation; the tilt only on a two-axis bench)
+FIGURES = {
+    "fig-convergence-rotor-accel",
+    "fig-convergence-rotor-gyro",
+    "fig-convergence-stator-accel",
+    "fig-convergence-stator-gyro",
+    "fig-residual-truth",
+    "fig-residual-stator",
+    "fig-plate",
+    "fig-temperature",
+    "fig-allan",
+}
+
+
+def bench(*args: str, cwd: Path, report: bool = False) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MODBENCH_NO_REPORT="0" if report else "1")
+    return subprocess.run(
+        [sys.executable, "-m", "bench", *args],
+        cwd=cwd, capture_output=True, text=True, env=env, timeout=180,
+    )  # fmt: skip
+
+
+class Checker(HTMLParser):
+    """Well-formed (every tag closed in order), and what the report holds."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stack: list[str] = []
+        self.errors: list[str] = []
+        self.figures: dict[str, bytes] = {}
+        self.ids: set[str] = set()
+        self.external: list[str] = []
+        self._figure: str | None = None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if "id" in a:
+            self.ids.add(a["id"])
+        for key in ("src", "href"):
+            v = a.get(key) or ""
+            if v and not v.startswith(("data:", "#")):
+                self.external.append(v)
+        if tag == "figure":
+            self._figure = a.get("id")
+        if tag == "img" and self._figure:
+            src = a.get("src", "")
+            assert src.startswith("data:image/png;base64,"), src[:40]
+            self.figures[self._figure] = base64.b64decode(src.split(",", 1)[1], validate=True)
+        if tag not in VOID:
+            self.stack.append(tag)
+
+    def handle_endtag(self, tag):
+        if tag in VOID:
+            return
+        if not self.stack or self.stack[-1] != tag:
+            self.errors.append(f"</{tag}> closes {self.stack[-1:] or 'nothing'}")
+        else:
+            self.stack.pop()
+        if tag == "figure":
+            self._figure = None
+
+
+def check_html(text: str) -> Checker:
+    c = Checker()
+    c.feed(text)
+    c.close()
+    assert text.startswith("<!DOCTYPE html>")
+    assert not c.errors and not c.stack, (c.errors, c.stack)
+    assert not c.external, c.external  # nothing fetched from anywhere: it can be mailed
+    for fid, png in c.figures.items():
+        assert png[:8] == b"\x89PNG\r\n\x1a\n", fid
+        w, h = struct.unpack(">II", png[16:24])  # IHDR
+        assert w > 200 and h > 100, (fid, w, h)
+    return c
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("report")
+    r = bench("run", "--sim", "--duration", "20", "--out", "s.mcap", "-q", cwd=d, report=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"report: {Path('s.html')}" in r.stdout
+    return d
+
+
+def test_bench_run_writes_a_self_contained_report_with_every_figure(session):
+    text = (session / "s.html").read_text()
+    c = check_html(text)
+    assert set(c.figures) == FIGURES
+    assert {"facts", "pass-fail", "result", "observability", "figures"} <= c.ids
+    assert "prior-limited" in text and "s.mcap" in text and "simulated (seed 1)" in text
+
+
+def test_bench_report_with_a_tolerance_file_says_pass_or_fail(session):
+    d = session
+    (d / "strict.toml").write_text(
+        "[default]\ngyro_sigma_max_dph = 100\n[rotor]\nrequire_resolved = true\n"
+    )
+    r = bench("report", "s.mcap", "--spec", "strict.toml", "--out", "b.html", cwd=d)
+    assert r.returncode == 0, r.stderr
+    assert "FAIL rotor" in r.stdout  # the rotor's accelerometers are prior-limited
+    text = (d / "b.html").read_text()
+    check_html(text)
+    assert 'class="fail">FAIL' in text and "prior-limited: accel x" in text
+    assert 'class="pass">PASS' in text  # the stator: only the loose gyro limit
+    # not a terminal: progress in plain lines, no carriage returns
+    lines = r.stderr.splitlines()
+    assert "\r" not in r.stderr and any("% (" in ln for ln in lines) and "done 100%" in lines[-1]
+
+
+def test_tolerances_are_checked_per_sensor_and_axis(session):
+    from bench.spec import Spec, evaluate
+    from estimator.replay import replay
+
+    res = replay(session / "s.mcap")
+    sg = max(res.sensors["rotor"].resolution("gyro").sigma) / (math.pi / 180 / 3600)
+    tight = Spec("t", {"default": {"gyro_sigma_max_dph": 0.9 * sg}})
+    loose = Spec("l", {"default": {"gyro_sigma_max_dph": 1.1 * sg}, "stator": {}})
+    rotor = [c for c in evaluate(tight, res) if c.sensor == "rotor"]
+    assert [c.ok for c in rotor] == [False]
+    assert all(c.ok for c in evaluate(loose, res) if c.sensor == "rotor")
+    by_role = Spec("s", {"rotor": {"accel_bias_max_mg": 1e-3}})
+    assert [c.ok for c in evaluate(by_role, res)] == [False]
+
+
+@pytest.mark.parametrize(
+    "spec, words",
+    [
+        ("[default]\ngyro_sigma_max = 3\n", "default.gyro_sigma_max: unknown key; allowed:"),
+        ("[default]\ngyro_sigma_max_dph = -1\n", "expected a number above 0"),
+        ("[rotor]\nrequire_resolved = 1\n", "rotor.require_resolved: expected true or false"),
+        ("not toml = = ", "not a tolerance file"),
+    ],
+)
+def test_bad_tolerance_files_are_refused_in_one_line(session, spec, words):
+    (session / "bad.toml").write_text(spec)
+    r = bench("report", "s.mcap", "--spec", "bad.toml", "--out", "c.html", cwd=session)
+    assert r.returncode == 2 and words in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert "bad.toml" in r.stderr and not (session / "c.html").exists()
+
+
+def test_an_existing_report_is_not_replaced_without_force(session):
+    r = bench("report", "s.mcap", "--out", "s.html", cwd=session)
+    assert r.returncode == 2 and "already exists" in r.stderr
+
+
+CHROMIUM = next(
+    (shutil.which(n) for n in ("chromium", "chromium-browser") if shutil.which(n)), None
+)
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no headless Chromium on this machine")
+def test_the_report_renders_in_headless_chromium(session, tmp_path):
+    url = (session / "s.html").resolve().as_uri()
+    args = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+            f"--user-data-dir={tmp_path / 'profile'}"]  # fmt: skip
+    r = subprocess.run([*args, "--dump-dom", url], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    for fid in FIGURES:
+        assert f'id="{fid}"' in r.stdout
+    shot = tmp_path / "shot.png"
+    r = subprocess.run(
+        [*args, f"--screenshot={shot}", "--window-size=1000,2000", url],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 0 and shot.stat().st_size > 10_000, r.stderr[-2000:]
