@@ -140,3 +140,76 @@ def report_cmd(files, out, spec, force, quiet) -> None:
         click.echo(
             "pass/fail: " + ("FAIL " + ", ".join(failed) if failed else "every sensor passes")
         )
+
+
+@click.command("history")
+@click.argument("sensor", required=False)
+@click.option("--json", "as_json", is_flag=True, help="machine-readable output (SI units)")
+@click.option("--db", type=click.Path(path_type=Path), help="the store (default: see below)")
+@click.option(
+    "--config", type=click.Path(path_type=Path), help="a bench file: its [session] history"
+)
+@click.option(
+    "--stale-days",
+    type=click.FloatRange(min=0.01),
+    help="stale after (default 180, or the config's)",
+)
+@click.option(
+    "--family-sigma",
+    type=click.FloatRange(min=0.1),
+    default=5.0,
+    show_default=True,
+    help="out of family: a change beyond this many combined sigmas",
+)
+def history_cmd(sensor, as_json, db, config, stale_days, family_sigma) -> None:
+    """A sensor's calibrations over time (SENSOR: a serial, or an [[imu]] name; none:
+    every sensor), the change between them in sigmas, and flags: stale (the latest older
+    than --stale-days), out of family (a change far beyond both sigmas).
+
+    The store: --db, else $MODBENCH_HISTORY, else the bench file's [session] history,
+    else ~/.local/share/modbench/calibrations.sqlite.
+    """
+    import json
+
+    from bench.history import HistoryError, bias_text, default_path, entries, stale
+    from common.config import load_config
+
+    configured, days = "", 180.0
+    if config is not None:
+        cfg = load_config(config)
+        configured, days = cfg.session.history, cfg.session.stale_days
+    days = stale_days if stale_days is not None else days
+    path = db if db is not None else default_path(configured)
+    try:
+        es = entries(path, sensor, family_sigma)
+    except HistoryError as e:
+        raise _user_error(str(e)) from None
+    if sensor is not None and not es:
+        raise _user_error(f"{path}: no calibration of sensor {sensor!r} in the history")
+    keys: dict[str, list] = {}
+    for e in es:
+        keys.setdefault(e.key, []).append(e)
+    if as_json:
+        out = {
+            "store": str(path),
+            "stale_days": days,
+            "family_sigma": family_sigma,
+            "sensors": {
+                k: {"stale": stale(v[-1], days), "calibrations": [e.to_json() for e in v]}
+                for k, v in keys.items()
+            },
+        }
+        click.echo(json.dumps(out, indent=2))
+        return
+    click.echo(f"{path}: {len(es)} calibrations of {len(keys)} sensors")
+    for k, v in keys.items():
+        flag = f"  STALE: the latest is older than {days:g} days" if stale(v[-1], days) else ""
+        click.echo(f"\n{k} ({v[-1].role}, {v[-1].chip}){flag}")
+        for e in v:
+            ch = ", ".join(
+                f"{kind} {'-' if z is None else f'{z:.1f}'}" for kind, z in e.change_sigma.items()
+            )
+            mark = "  OUT OF FAMILY" if e.out_of_family else ""
+            sim = " (sim)" if e.simulated else ""
+            click.echo(f"  {e.created_utc}{sim} {e.calibration_file or ''}{mark}")
+            click.echo(f"    change in sigmas: {ch}; {bias_text(e)}")

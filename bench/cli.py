@@ -231,6 +231,18 @@ def _write_report(files: list[Path], out: Path, result, quiet: bool, say=click.e
     say(f"report: {rep.out}")
 
 
+def _record_history(result, calibration: Path | None, configured: str = "") -> None:
+    """Every calibration goes into the history store; a store that cannot be written
+    is a note (the calibration file was written)."""
+    from bench.history import HistoryError, default_path, record
+
+    path = default_path(configured)
+    try:
+        record(path, result, calibration_file=calibration, simulated=bool(result.truth))
+    except (HistoryError, OSError) as e:
+        click.echo(f"note: not recorded in the calibration history: {e}", err=True)
+
+
 @main.command("run")
 @click.argument("config", type=click.Path(path_type=Path), required=False)
 @click.option("--sim", is_flag=True, help="run on the simulated bench (no hardware)")
@@ -363,6 +375,7 @@ def run_cmd(
         if calibration is not None:
             calibration.write_text(est.calibration_toml(), encoding="utf-8")
             click.echo(f"calibration: {calibration}")
+            _record_history(est, calibration, cfg.session.history)
         if report is not None and result.ok and not result.late_signal:
             _write_report([plan.out], report, est, quiet)
     if result.late_signal:
@@ -427,6 +440,7 @@ def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) 
         calibration.write_text(res.calibration_toml(), encoding="utf-8")
         if not as_json:
             click.echo(f"calibration: {calibration}")
+        _record_history(res, calibration)
 
 
 @main.command("calibrate")
@@ -553,6 +567,7 @@ def calibrate_cmd(
         click.echo(outcome.estimate.table())
     say(f"calibration: {outcome.calibration}")
     say(f"summary: {outcome.summary}")
+    _record_history(outcome.estimate, outcome.calibration, plan.cfg.session.history)
     if not no_report:
         files = [plan.folder / s.file for s in plan.steps if s.done]
         _write_report(files, plan.folder / "report.html", outcome.estimate, quiet, say)

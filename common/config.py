@@ -81,6 +81,8 @@ lever_arm_m = [0.02, 0.0, 0.0]
 profile = "carousel"
 duration_s = 600.0
 output_dir = "sessions"
+# history = "calibrations.sqlite"  # the calibration history (default ~/.local/share/modbench/)
+# stale_days = 180               # `bench history` flags an older last calibration as stale
 
 [simulation]
 seed = 1
@@ -263,6 +265,10 @@ class SessionConfig:
     profile: str
     duration_s: float
     output_dir: str
+    #: the calibration history (SQLite); "" = the default (see bench/history.py)
+    history: str = ""
+    #: a sensor's last calibration older than this is stale (`bench history`)
+    stale_days: float = 180.0
 
 
 @dataclass(frozen=True)
@@ -584,6 +590,8 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         profile=c.string("profile", "carousel"),
         duration_s=c.number("duration_s", 600.0, lo=0.1, hi=7 * 86400),
         output_dir=c.string("output_dir", "sessions"),
+        history=c.string("history", ""),
+        stale_days=c.number("stale_days", 180.0, lo=1, hi=36500),
     )
     c.done()
 

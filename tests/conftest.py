@@ -10,6 +10,7 @@ Tests that need real hardware live in ``*_with_device.py`` files, carry the
 from __future__ import annotations
 
 import os
+import tempfile
 
 import pytest
 
@@ -41,3 +42,7 @@ def dxl_port(request: pytest.FixtureRequest) -> tuple[str, int, int]:
 # `bench run` and `bench calibrate` write an HTML report by default; the tests that are
 # not about the report skip it (each costs seconds of matplotlib); test_report.py asks
 os.environ.setdefault("MODBENCH_NO_REPORT", "1")
+# every calibration goes into the history store: the tests' into a temporary one
+os.environ.setdefault(
+    "MODBENCH_HISTORY", os.path.join(tempfile.mkdtemp(prefix="modbench-history-"), "h.sqlite")
+)
