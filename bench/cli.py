@@ -147,6 +147,12 @@ def check_writable_file(path: Path, force: bool, what: str, *, not_one_of: list[
         raise UserError(f"{what} {path}: folder {p.parent} is not writable")
 
 
+def _clock(seconds: float) -> str:
+    m, sec = divmod(int(seconds + 0.5), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
+
+
 class _Live:
     """The live line: elapsed, samples, drops, plate angle; a bar when on a terminal."""
 
@@ -158,6 +164,7 @@ class _Live:
         self.last_wall = 0.0
         self.last_pct = -10
         self._time = time.monotonic
+        self.t0 = time.monotonic()
 
     def __call__(self, st) -> None:
         if self.quiet:
@@ -171,6 +178,9 @@ class _Live:
             f"  samples: {samples}  drops {st.drops}  plate {st.angle_deg:9.1f} deg"
             f" {st.rate_rpm:+6.2f} rpm" + (f"  {st.note}" if st.note else "")
         )
+        wall = now - self.t0
+        if 2.0 <= pct < 100.0 and wall > 1.0:  # the time left, at this session's pace
+            line += f"  ETA {_clock(wall * (100.0 - pct) / pct)}"
         if self.tty:
             if now - self.last_wall >= 0.2:
                 click.echo("\r" + line, nl=False, err=True)
@@ -434,7 +444,13 @@ def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) 
 
     if calibration is not None:
         check_writable_file(calibration, force, "--calibration", not_one_of=list(files))
-    res = replay(list(files), model=model, base=base)
+    from bench.progress import Progress
+
+    prog = Progress("replay", quiet=not sys.stderr.isatty())  # a CI log: the result only
+    try:
+        res = replay(list(files), model=model, base=base, progress=prog)
+    finally:
+        prog.done()
     click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table())
     if calibration is not None:
         calibration.write_text(res.calibration_toml(), encoding="utf-8")

@@ -9,7 +9,7 @@ carry from one session to the next (see ``BiasEstimator.next_session``).
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from common.config import BenchConfig, ConfigError, parse_config
@@ -80,10 +80,36 @@ def _check_same_world(opened: list) -> None:
         )
 
 
+def _progress_of(progress, path: Path, state: Recording, index: int, count: int):
+    """A per-block callback telling ``progress`` the fraction done, by session time."""
+    if progress is None:
+        return None
+    try:
+        total_ns = float(json.loads(state.metadata["session"]["duration_s"])) * 1e9
+    except (KeyError, ValueError, TypeError):
+        return None
+    t0: list[int] = []
+
+    def tick(b: object) -> None:
+        t = getattr(b, "t_ns", None)
+        if t is None or not len(t):
+            return
+        if not t0:
+            t0.append(int(t[0]))
+        frac = min(max((int(t[-1]) - t0[0]) / total_ns, 0.0), 1.0) if total_ns > 0 else 0.0
+        progress(f"{path.name}", (index + frac) / count)
+
+    return tick
+
+
 def replay(
-    paths: str | Path | list[str | Path], model: str = "two-sensor", base: str | None = None
+    paths: str | Path | list[str | Path],
+    model: str = "two-sensor",
+    base: str | None = None,
+    progress: Callable[[str, float], None] | None = None,
 ) -> EstimateResult:
-    """Estimate from one recording, or several of the same sensors in order."""
+    """Estimate from one recording, or several of the same sensors in order;
+    ``progress(what, fraction)`` is told how far it is (by session time)."""
     files = [Path(p) for p in (paths if isinstance(paths, list) else [paths])]
     if not files:
         raise ValueError("no recording given")
@@ -112,8 +138,12 @@ def replay(
             raise ConfigError(f"{p}: {e}") from None
         for b in first:
             est(b)
-        for b in blocks:
+        tick = _progress_of(progress, p, state, opened.index((p, state, cfg, blocks, first)),
+                            len(opened))  # fmt: skip
+        for k, b in enumerate(blocks):
             est(b)
+            if tick is not None and k % 500 == 0:
+                tick(b)
         if not any(t.startswith("/imu/") for t in state.message_counts):
             why = f" ({state.error})" if state.error else ""
             raise NotARecordingError(f"{p}: no IMU samples to estimate from{why}")
