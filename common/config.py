@@ -81,6 +81,7 @@ duration_s = 600.0
 output_dir = "sessions"
 
 [simulation]
+bias_drift = "gauss-markov"  # gauss-markov | flicker | both: the bias drift's shape
 seed = 1
 error_model = "realistic"    # realistic | noise-only | ideal
 """
@@ -115,6 +116,7 @@ ROLES = ("stator", "rotor")
 AXES = ("up", "down", "north", "south", "east", "west")
 BASE_MOTIONS = ("still", "vibrating", "tilting")
 ERROR_MODELS = ("realistic", "noise-only", "ideal")
+BIAS_DRIFTS = ("gauss-markov", "flicker", "both")
 # what the turntable driver has control tables and baud codes for (the driver's own
 # tables must agree: tests/test_config.py checks them against drivers.turntable)
 TURNTABLE_MODELS = ("XM430-W350", "XM430-W210", "XL430-W250")
@@ -135,6 +137,8 @@ ERROR_OVERRIDES: dict[str, tuple[str, float, float]] = {
     "accel_random_walk_ug_rts": ("ug/sqrt(s)", 0.0, 10_000.0),
     "gyro_random_walk_dph_rts": ("(deg/h)/sqrt(s)", 0.0, 1_000.0),
     "bias_correlation_s": ("s", 1.0, 1e6),
+    "accel_flicker_ug": ("ug (IEEE B: Allan floor / 0.664)", 0.0, 100_000.0),
+    "gyro_flicker_dph": ("deg/h (IEEE B: Allan floor / 0.664)", 0.0, 10_000.0),
     "accel_tempco_mg_per_c": ("mg/degC", 0.0, 10.0),
     "gyro_tempco_dps_per_c": ("dps/degC", 0.0, 10.0),
     "scale_error_pct": ("%", 0.0, 20.0),
@@ -266,6 +270,12 @@ class SimulationConfig:
     seed: int
     error_model: str
     overrides: Mapping[str, Mapping[str, float]] = field(default_factory=dict)  # by IMU name
+    #: the bias drift's shape (``BIAS_DRIFTS``): "gauss-markov" (the bias-instability
+    #: figure as one Gauss-Markov wander), "flicker" (as 1/f flicker noise of
+    #: coefficient B, the chip's flicker figure), "both"
+    bias_drift: str = "gauss-markov"
+    #: multiplies every drift figure (Gauss-Markov, flicker, random walk)
+    drift_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -568,6 +578,8 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
     c = _Checker(source, sim_t, "simulation")
     seed = c.number("seed", 1, lo=0, hi=2**63 - 1, integer=True)
     error_model = c.string("error_model", "realistic", allowed=ERROR_MODELS)
+    bias_drift = c.string("bias_drift", "gauss-markov", allowed=BIAS_DRIFTS)
+    drift_scale = c.number("drift_scale", 1.0, lo=0.0, hi=1000.0)
     c.used.add("imu")
     c.done()
     overrides_t = sim_t.get("imu", {})
@@ -588,7 +600,13 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         overrides[name] = {
             k: oc.number(k, None, lo=ERROR_OVERRIDES[k][1], hi=ERROR_OVERRIDES[k][2]) for k in t
         }
-    simulation = SimulationConfig(seed=seed, error_model=error_model, overrides=overrides)
+    simulation = SimulationConfig(
+        seed=seed,
+        error_model=error_model,
+        overrides=overrides,
+        bias_drift=bias_drift,
+        drift_scale=drift_scale,
+    )
 
     return BenchConfig(
         source=source,

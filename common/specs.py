@@ -52,6 +52,11 @@ class ChipSpec:
     accel_random_walk_ug_rts: float  # ug/sqrt(s), bias random walk
     gyro_random_walk_dph_rts: float  # (deg/h)/sqrt(s), bias random walk
     bias_correlation_s: float  # s, correlation time of the bias-instability process
+    #: ug and deg/h: the flicker (1/f) bias instability B in the IEEE 952 convention
+    #: (the Allan deviation's floor is 0.664 B), used when a simulated world's drift is
+    #: flicker (``[simulation] bias_drift``) and by the filter's flicker bank
+    accel_flicker_ug: float
+    gyro_flicker_dph: float
     accel_tempco_mg_per_c: float  # +/- mg/degC, zero-g offset temperature coefficient
     gyro_tempco_dps_per_c: float  # +/- dps/degC, zero-rate offset temperature coefficient
     scale_error_pct: float  # +/- %, sensitivity tolerance (accel and gyro)
@@ -71,6 +76,8 @@ class ChipSpec:
             "accel_random_walk": self.accel_random_walk_ug_rts * 1e-6 * G0,
             "gyro_random_walk": self.gyro_random_walk_dph_rts * DPH,
             "bias_correlation": self.bias_correlation_s,
+            "accel_flicker": self.accel_flicker_ug * 1e-6 * G0,
+            "gyro_flicker": self.gyro_flicker_dph * DPH,
             "accel_tempco": self.accel_tempco_mg_per_c * 1e-3 * G0,
             "gyro_tempco": self.gyro_tempco_dps_per_c * DEG,
             "scale_error": self.scale_error_pct * 1e-2,
@@ -90,6 +97,8 @@ ICM_42688_P = ChipSpec(
     accel_random_walk_ug_rts=0.3,  # assumed
     gyro_random_walk_dph_rts=0.03,  # assumed
     bias_correlation_s=600.0,  # assumed: slow bias wander, minutes
+    accel_flicker_ug=30.0,  # assumed: the bias-instability figure, read as flicker B
+    gyro_flicker_dph=3.0,  # assumed: likewise
     accel_tempco_mg_per_c=0.15,  # DS: zero-g level change vs temperature +/-0.15 mg/C
     gyro_tempco_dps_per_c=0.005,  # DS: ZRO variation vs temperature +/-0.005 dps/C
     scale_error_pct=0.5,  # DS: sensitivity scale factor tolerance +/-0.5 %
@@ -109,6 +118,8 @@ MPU_6050 = ChipSpec(
     accel_random_walk_ug_rts=1.0,  # assumed
     gyro_random_walk_dph_rts=0.2,  # assumed
     bias_correlation_s=600.0,  # assumed
+    accel_flicker_ug=100.0,  # assumed: the bias-instability figure, read as flicker B
+    gyro_flicker_dph=20.0,  # assumed: likewise
     accel_tempco_mg_per_c=0.28,  # DS: +/-35 mg over -40..85 C
     gyro_tempco_dps_per_c=0.16,  # DS: +/-20 dps over -40..85 C
     scale_error_pct=3.0,  # DS: sensitivity initial tolerance +/-3 %

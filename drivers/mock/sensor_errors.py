@@ -8,7 +8,15 @@ What a MEMS sensor gets wrong, with the chip's datasheet figures as defaults
 * bias instability: a first-order Gauss-Markov process whose Allan-deviation peak
   equals the configured instability (``sigma = B / GM_ADEV_PEAK``), correlation
   time ``bias_correlation_s``;
+* flicker (1/f) bias noise of IEEE coefficient ``B`` (Allan floor ``0.664 B``), when
+  ``[simulation] bias_drift`` is ``flicker`` (instead of the Gauss-Markov wander) or
+  ``both``: a sum of Gauss-Markov processes, three per decade of correlation time from
+  ``FLICKER_SHORTEST_S`` to ``FLICKER_LONGEST_S`` (``common.noise_model``), so its
+  Allan deviation is flat to 5 % from 5 s to 3 days (to 1 % from 50 s to 8 hours);
+  its level is the chip's ``*_flicker_*`` figure;
 * bias random walk (rate random walk), ``K`` per sqrt(s);
+* ``[simulation] drift_scale`` multiplies the Gauss-Markov, flicker and random-walk
+  figures (0.3 and 3 make a chip drift less or more than its datasheet says);
 * temperature: a warm-up curve ``T = ambient + dT (1 - exp(-(t + t_on)/tau))`` and a
   bias temperature coefficient per axis, uniform within the datasheet bound;
 * white noise at the datasheet noise density, flat to Nyquist: the standard
@@ -34,12 +42,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.noise_model import flicker_bank
 from common.site import small_rotation
 from common.specs import DEG, DPH, G0, GM_ADEV_PEAK, ChipSpec
 
 #: spacing of the knots on which the slow bias processes are generated and then
 #: linearly interpolated to sample times; their spectra have no power at this scale
 BIAS_KNOT_S = 0.5
+#: the simulated flicker's band of Gauss-Markov correlation times, and their density
+FLICKER_SHORTEST_S = 0.5
+FLICKER_LONGEST_S = 1e6
+FLICKER_PER_DECADE = 3
 
 
 @dataclass(frozen=True)
@@ -66,6 +79,8 @@ class ErrorParams:
     warmup_tau_s: float
     powered_before_s: float
     reference_c: float = 25.0  # temperature at which the tempco term is zero
+    accel_flicker: float = 0.0  # m/s^2, flicker coefficient B (0: no flicker)
+    gyro_flicker: float = 0.0  # rad/s
 
 
 def draw_errors(
@@ -74,8 +89,12 @@ def draw_errors(
     level: str,
     overrides: Mapping[str, float],
     rng: np.random.Generator,
+    bias_drift: str = "gauss-markov",
+    drift_scale: float = 1.0,
 ) -> ErrorParams:
-    """Draw one sensor's errors from the chip spec, config overrides and an RNG."""
+    """Draw one sensor's errors from the chip spec, config overrides and an RNG.
+
+    ``bias_drift`` and ``drift_scale``: the ``[simulation]`` keys of those names."""
     o = dict(overrides)
 
     def fig(name: str) -> float:
@@ -102,13 +121,16 @@ def draw_errors(
     mis = rng.normal(0.0, math.radians(o.get("misalignment_deg", 0.3)), size=3)
     odr_err = float(rng.uniform(-1, 1) * fig("odr_error_pct") * 1e-2)
     nyq = math.sqrt(odr_hz / 2.0)
+    drift = on * drift_scale
+    gm_on = drift if bias_drift in ("gauss-markov", "both") else 0.0
+    fl_on = drift if bias_drift in ("flicker", "both") else 0.0
     return ErrorParams(
         accel_turn_on=on * a_on,
         gyro_turn_on=on * g_on,
-        accel_gm_sigma=on * fig("accel_bias_instability_ug") * 1e-6 * G0 / GM_ADEV_PEAK,
-        gyro_gm_sigma=on * fig("gyro_bias_instability_dph") * DPH / GM_ADEV_PEAK,
-        accel_rw=on * fig("accel_random_walk_ug_rts") * 1e-6 * G0,
-        gyro_rw=on * fig("gyro_random_walk_dph_rts") * DPH,
+        accel_gm_sigma=gm_on * fig("accel_bias_instability_ug") * 1e-6 * G0 / GM_ADEV_PEAK,
+        gyro_gm_sigma=gm_on * fig("gyro_bias_instability_dph") * DPH / GM_ADEV_PEAK,
+        accel_rw=drift * fig("accel_random_walk_ug_rts") * 1e-6 * G0,
+        gyro_rw=drift * fig("gyro_random_walk_dph_rts") * DPH,
         corr_s=fig("bias_correlation_s"),
         accel_tempco=on * a_tc,
         gyro_tempco=on * g_tc,
@@ -122,17 +144,27 @@ def draw_errors(
         warmup_delta_c=float(o.get("warmup_delta_c", 3.0)) * on,
         warmup_tau_s=float(o.get("warmup_tau_s", 300.0)),
         powered_before_s=float(o.get("powered_before_s", 900.0)),
+        accel_flicker=fl_on * fig("accel_flicker_ug") * 1e-6 * G0,
+        gyro_flicker=fl_on * fig("gyro_flicker_dph") * DPH,
     )
 
 
 class BiasProcess:
-    """Gauss-Markov + random walk bias of 6 axes (accel xyz, gyro xyz), on knots.
+    """Gauss-Markov + flicker + random walk bias of 6 axes (accel xyz, gyro xyz), on knots.
 
     Generated forward in time on a grid of ``BIAS_KNOT_S`` and linearly interpolated
     to sample times; asking for earlier times than already forgotten is an error.
+    The flicker bank draws from its own ``flicker_rng``, so a world without flicker
+    draws exactly what it drew before flicker existed.
     """
 
-    def __init__(self, p: ErrorParams, rng: np.random.Generator, t0_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        p: ErrorParams,
+        rng: np.random.Generator,
+        t0_s: float = 0.0,
+        flicker_rng: np.random.Generator | None = None,
+    ) -> None:
         self.dt = BIAS_KNOT_S
         self.phi = math.exp(-self.dt / p.corr_s)
         gm = np.array([p.accel_gm_sigma] * 3 + [p.gyro_gm_sigma] * 3)
@@ -145,7 +177,20 @@ class BiasProcess:
         self._gm_last = gm * rng.standard_normal(6)
         self._rw_last = np.zeros(6)
         self._knots = np.zeros((256, 6))  # GM + RW at knots _first .. _first + _n - 1
-        self._knots[0] = self._gm_last
+        self._fl_last: np.ndarray | None = None
+        if p.accel_flicker > 0 or p.gyro_flicker > 0:
+            taus, unit = flicker_bank(
+                1.0, FLICKER_SHORTEST_S, FLICKER_LONGEST_S, FLICKER_PER_DECADE
+            )
+            b = np.array([p.accel_flicker] * 3 + [p.gyro_flicker] * 3)
+            sig = unit[:, None] * b[None, :]  # (m, 6)
+            self.fl_phi = np.exp(-self.dt / taus)[:, None]
+            self.fl_step = sig * np.sqrt(1 - self.fl_phi**2)
+            self.fl_rng = flicker_rng if flicker_rng is not None else np.random.default_rng()
+            self._fl_last = sig * self.fl_rng.standard_normal(sig.shape)  # stationary start
+        self._knots[0] = self._gm_last + (
+            0.0 if self._fl_last is None else self._fl_last.sum(axis=0)
+        )
         self._n = 1
         self._first = 0  # absolute knot number of row 0
 
@@ -166,6 +211,13 @@ class BiasProcess:
             rw = rw + self.rw_step * w[i, 1]
             out[i] = gm + rw
         self._gm_last, self._rw_last = gm, rw
+        if self._fl_last is not None:
+            fl, phi, step = self._fl_last, self.fl_phi, self.fl_step
+            wf = self.fl_rng.standard_normal((n, *fl.shape))
+            for i in range(n):
+                fl = phi * fl + step * wf[i]
+                out[i] += fl.sum(axis=0)
+            self._fl_last = fl
         self._n += n
 
     def at(self, t_s: np.ndarray) -> np.ndarray:

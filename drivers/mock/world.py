@@ -47,7 +47,7 @@ from common.clock import Clock, VirtualClock
 from common.config import BenchConfig, ImuConfig
 from common.frames import plate_accel, plate_rate, rot_x, rot_y
 from common.plate import PlatePlant
-from common.specs import CHIP_SPECS
+from common.specs import CHIP_SPECS, DEG, G0
 from drivers.mock.backlash import Backlash
 from drivers.mock.base_motion import BaseMotion
 from drivers.mock.imu_source import ImuReading
@@ -136,10 +136,11 @@ class SimulatedImu:
         self.lever_arm = np.asarray(cfg.lever_arm_m, dtype=float)
         self.rotor = cfg.role == "rotor"
         self._noise_rng = np.random.default_rng(rng.integers(2**63))
+        bias_rng = np.random.default_rng(rng.integers(2**63))
+        # drawn last, so a world without flicker draws what it drew before flicker existed
+        flicker_rng = np.random.default_rng(rng.integers(2**63))
         self._bias = BiasProcess(
-            params,
-            np.random.default_rng(rng.integers(2**63)),
-            t0_s=world.t_start_s - world.elapsed_s,
+            params, bias_rng, t0_s=world.t_start_s - world.elapsed_s, flicker_rng=flicker_rng
         )
         self.keep_truth = True
         self._frame: tuple[float | None, np.ndarray] = (None, np.eye(3))  # the stator's at rest
@@ -357,6 +358,8 @@ class World:
                 level,
                 config.simulation.overrides.get(cfg.name, {}),
                 rng,
+                bias_drift=config.simulation.bias_drift,
+                drift_scale=config.simulation.drift_scale,
             )
             self.imus[cfg.name] = SimulatedImu(self, cfg, params, rng)
 
@@ -442,6 +445,29 @@ class World:
         return angle - self.config.tilt.level, rate, accel
 
 
+def allan_truth(imu: SimulatedImu) -> dict[str, dict[str, object]]:
+    """The Allan terms the world's configuration gives one IMU (SI, 3-lists per axis):
+    ``accel`` / ``gyro`` -> ``white_noise_density`` (the sensing element's noise and
+    the ADC's rounding at the configured range, ``LSB^2 / 12`` per sample, together),
+    ``bias_instability`` (the flicker coefficient B; 0 without flicker),
+    ``rate_random_walk``, and ``gauss_markov`` (``sigma``, ``correlation_s``: the
+    Gauss-Markov wander, which no IEEE term describes; sigma 0 without it)."""
+    p, cfg = imu.params, imu.cfg
+    lsb = {"accel": cfg.accel_range_g * G0 / 32768.0, "gyro": cfg.gyro_range_dps * DEG / 32768}
+    out: dict[str, dict[str, object]] = {}
+    for k in ("accel", "gyro"):
+        sigma = getattr(p, f"{k}_noise_sigma")  # per sample
+        per_sample = math.sqrt(sigma**2 + lsb[k] ** 2 / 12.0)
+        nd = per_sample / math.sqrt(cfg.odr_hz * (1 + p.odr_error) / 2.0)
+        out[k] = {
+            "white_noise_density": [nd] * 3,
+            "bias_instability": [getattr(p, f"{k}_flicker")] * 3,
+            "rate_random_walk": [getattr(p, f"{k}_rw")] * 3,
+            "gauss_markov": {"sigma": getattr(p, f"{k}_gm_sigma"), "correlation_s": p.corr_s},
+        }
+    return out
+
+
 def describe_truth_constants(world: World) -> dict[str, object]:
     """The fixed part of the truth (for a simulated recording's metadata).
 
@@ -484,5 +510,6 @@ def describe_truth_constants(world: World) -> dict[str, object]:
             "odr_error": p.odr_error,
             "accel_turn_on": p.accel_turn_on.tolist(),
             "gyro_turn_on": p.gyro_turn_on.tolist(),
+            "allan": allan_truth(imu),
         }
     return out
