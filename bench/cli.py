@@ -372,9 +372,14 @@ def info_cmd(file: Path, as_json: bool) -> None:
     default=None,
     help="still-bench knowledge or none (default: what the bench file says)",
 )
+@click.option(
+    "--passive",
+    is_flag=True,
+    help="use no encoder: the rotor's turn integrated from the two gyros (passive modulation)",
+)
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--force", is_flag=True, help="replace an existing calibration file")
-def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) -> None:
+def replay_cmd(files, as_json: bool, model: str, base: str, passive, calibration, force) -> None:
     """Estimate the biases from a recording (the live estimator, fed from the file).
 
     Several FILES of the same sensors, each a session with the bench set up
@@ -387,7 +392,7 @@ def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) 
 
     if calibration is not None:
         check_writable_file(calibration, force, "--calibration", not_one_of=list(files))
-    res = replay(list(files), model=model, base=base)
+    res = replay(list(files), model=model, base=base, passive=passive)
     click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table())
     if calibration is not None:
         calibration.write_text(res.calibration_toml(), encoding="utf-8")

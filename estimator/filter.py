@@ -16,8 +16,10 @@ import numpy as np
 from common.config import BenchConfig
 from estimator.kalman import ExtendedKalmanFilter, numerical_jacobian
 from estimator.models import AccelModel, GyroModel
+from estimator.passive import GyroAngleTrack, PassiveAccelModel, PassiveGyroModel, refuse_passive
 from estimator.two_axis import TwoAxisAccelModel, TwoAxisGyroModel
 from estimator.windows import Window, WindowBuilder
+from recordings.blocks import TurntableSamples
 
 DEFAULT_WINDOW_S = 1.0
 #: time between two sessions of a multi-session estimate when nothing says (s)
@@ -44,8 +46,14 @@ class FilterTrack:
     sigma: list[np.ndarray] = field(default_factory=list)
 
 
-def models_for(cfg: BenchConfig, base: str, single: bool) -> tuple[AccelModel, GyroModel]:
-    """The accelerometer and gyro models of a bench: one axis, or two with [tilt]."""
+def models_for(
+    cfg: BenchConfig, base: str, single: bool, passive: bool = False
+) -> tuple[AccelModel, GyroModel]:
+    """The accelerometer and gyro models of a bench: one axis, or two with [tilt];
+    ``passive``: without the encoder (``estimator.passive``)."""
+    if passive:
+        refuse_passive(cfg, single)
+        return PassiveAccelModel(cfg, base, single), PassiveGyroModel(cfg, base, single)
     if cfg.tilt is not None:
         return TwoAxisAccelModel(cfg, base, single), TwoAxisGyroModel(cfg, base, single)
     return AccelModel(cfg, base, single), GyroModel(cfg, base, single)
@@ -72,7 +80,10 @@ class BiasEstimator:
         window_s: float = DEFAULT_WINDOW_S,
         on_estimate: Callable[[str, int, list[str], np.ndarray, np.ndarray], None] | None = None,
         linearize_at: dict[str, np.ndarray] | None = None,
+        passive: bool = False,
     ) -> None:
+        """``passive``: use no encoder; the rotor's turn is integrated from the two gyros
+        (``estimator.passive``), so any recording can be estimated both ways."""
         if model not in ("two-sensor", "single-sensor"):
             raise ValueError(f"model {model!r}: allowed: two-sensor, single-sensor")
         if base not in ("still", "moving"):
@@ -82,14 +93,16 @@ class BiasEstimator:
         self._first_cfg = cfg
         self.model_name = "single-sensor" if single else "two-sensor"
         self.base = base
+        self.passive = passive
         self.window_s = window_s
-        self.accel, self.gyro = models_for(cfg, base, single)
+        self.accel, self.gyro = models_for(cfg, base, single, passive)
         xa, Pa = self.accel.prior()
         xg, Pg = self.gyro.prior()
         self.prior = {"accel": (xa.copy(), Pa.copy()), "gyro": (xg.copy(), Pg.copy())}
         self.kf = {"accel": ExtendedKalmanFilter(xa, Pa), "gyro": ExtendedKalmanFilter(xg, Pg)}
         names = {imu.name for _, imu in self.accel.sensors()}
         self.builder = window_builder(cfg, window_s, names)
+        self.track = GyroAngleTrack(cfg.rotor, cfg.stator) if passive else None
         self.on_estimate = on_estimate
         self.windows = 0
         self.last_t_ns: int | None = None
@@ -118,6 +131,15 @@ class BiasEstimator:
     def __call__(self, block: object) -> None:
         if self.finished:
             raise RuntimeError("the estimator has finished; start a new one")
+        if self.track is not None:  # passive: the encoder is not used; the gyros say
+            if isinstance(block, TurntableSamples):
+                return
+            for w in self.builder.push(block):
+                self._step(w)
+            for reads in self.track.push(block):
+                for w in self.builder.push(reads):
+                    self._step(w)
+            return
         for w in self.builder.push(block):
             self._step(w)
 
@@ -225,9 +247,10 @@ class BiasEstimator:
 
     def _use_session(self, cfg: BenchConfig) -> None:
         single = self.model_name == "single-sensor"
-        accel, gyro = models_for(cfg, self.base, single)
+        accel, gyro = models_for(cfg, self.base, single, self.passive)
         self.cfg, self.accel, self.gyro = cfg, accel, gyro
         self.builder = window_builder(cfg, self.window_s, {imu.name for _, imu in accel.sensors()})
+        self.track = GyroAngleTrack(cfg.rotor, cfg.stator) if self.passive else None
 
     def _switch_session(self, cfg: BenchConfig, gap_s: float) -> None:
         for k, kf in self.kf.items():  # the biases drift while the bench is re-set
@@ -268,6 +291,8 @@ class BiasEstimator:
             self.rates_seen.append(rw.dtheta / rw.span_s if rw.span_s else 0.0)
         for name, w in win.sensors.items():
             self._temps[name] = w.temperature
+        if self.passive:  # its noise of what the rotor sees with unknown phase uses it
+            self.accel.lin_point, self.gyro.lin_point = self._lin["accel"], self._lin["gyro"]
         # accelerometers
         kf = self.kf["accel"]
         kf.predict(self.accel.process_noise(dt), self.accel.transition(dt))
@@ -370,6 +395,12 @@ class BiasEstimator:
         Pa = np.zeros((n + nb, n + nb))
         Pa[:n, :n] = kf.P
         Pa[n:, n:] = np.diag(np.square(sigmas))
+        for k, chained in enumerate(self.gyro.boundaries_chained()):
+            if chained:  # the far value is the near one plus an increment of sigma
+                i = idx[k]
+                xa[n + k] = kf.x[i]
+                Pa[n + k, :n] = Pa[:n, n + k] = kf.P[i]
+                Pa[n + k, n + k] = kf.P[i, i] + sigmas[k] ** 2
         aug = ExtendedKalmanFilter(xa, Pa)
         z, zhat_lin, H, R = self._linearized("gyro", rows, n + nb)
         x_lin = np.concatenate([self._lin["gyro"], np.zeros(nb)])

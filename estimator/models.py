@@ -462,3 +462,9 @@ class GyroModel(_Model):
     def boundaries_renewed(self, win: Window) -> tuple[bool, ...]:
         """Per boundary state: is its far value in this window a new one?"""
         return (True,)
+
+    def boundaries_chained(self) -> tuple[bool, ...]:
+        """Per boundary state: does its far value start from the near one (its prior the
+        near value plus ``boundary_sigmas``) rather than afresh? (The encoder's error at
+        each edge is a new draw; the passive track's error accumulates.)"""
+        return (False,) * len(self.BOUNDARIES)

@@ -81,9 +81,15 @@ def _check_same_world(opened: list) -> None:
 
 
 def replay(
-    paths: str | Path | list[str | Path], model: str = "two-sensor", base: str | None = None
+    paths: str | Path | list[str | Path],
+    model: str = "two-sensor",
+    base: str | None = None,
+    passive: bool = False,
 ) -> EstimateResult:
-    """Estimate from one recording, or several of the same sensors in order."""
+    """Estimate from one recording, or several of the same sensors in order.
+
+    ``passive``: without the encoder's reads (the rotor's turn from the two gyros:
+    ``estimator.passive``), so active and passive compare on the same data."""
     files = [Path(p) for p in (paths if isinstance(paths, list) else [paths])]
     if not files:
         raise ValueError("no recording given")
@@ -105,7 +111,7 @@ def replay(
     for p, state, cfg, blocks, first in opened:
         try:
             if est is None:
-                est = BiasEstimator(cfg, model=model, base=base)
+                est = BiasEstimator(cfg, model=model, base=base, passive=passive)
             else:
                 est.next_session(cfg, _gap_s(prev, state)[0])
         except ValueError as e:

@@ -19,6 +19,7 @@ import numpy as np
 
 from common.specs import DPH, G0
 from estimator.filter import BiasEstimator
+from estimator.passive import passive_notes
 
 KINDS = ("accel", "gyro")
 UNITS = {"accel": (1e-3 * G0, "mg"), "gyro": (DPH, "deg/h")}
@@ -94,11 +95,14 @@ class EstimateResult:
     bench_geometry: dict[str, Quantity] = field(default_factory=dict)
     #: what limits a result and what the technician can do about it
     notes: list[str] = field(default_factory=list)
+    #: estimated without the encoder (``estimator.passive``)
+    passive: bool = False
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
             "model": self.model,
             "base": self.base,
+            "passive": self.passive,
             "windows": self.windows,
             "sessions": self.sessions,
             "session": self.session,
@@ -201,6 +205,7 @@ class EstimateResult:
             f'session = "{self.session}"',
             f'model = "{self.model}"',
             f'base = "{self.base}"',
+            f"passive = {'true' if self.passive else 'false'}",
             "unobservable = [" + ", ".join(_q(u) for u in self.unobservable) + "]",
         ]
         if self.notes:
@@ -374,6 +379,12 @@ def _reason(
                 "|f| = g and the level prior constrain it"
             )
         return "limited by the mount and scale-factor prior"
+    if est.passive and along and role == "rotor":
+        return (
+            "passive (no encoder): the rotor's along-axis rate is spent on the plate's "
+            "turn, so its bias only makes the integrated angle drift, which nothing "
+            "demodulated here shows"
+        )
     if est.base != "still" and along:
         return "no Earth-rate knowledge (moving base): the rate along the axis is unknown"
     if not est.reversed_direction and along:
@@ -428,6 +439,8 @@ def result_from(
                 None if t is None else np.atleast_1d(np.asarray(t, dtype=float)),
             )
     notes = _stator_level_note(est) if est.cfg.tilt is not None else []
+    if est.passive:
+        notes += passive_notes(est)
     return EstimateResult(
         model=est.model_name,
         base=est.base,
@@ -440,6 +453,7 @@ def result_from(
         sensor_geometry=sensor_geometry,
         bench_geometry=bench_geometry,
         notes=notes,
+        passive=est.passive,
     )
 
 
