@@ -16,6 +16,7 @@ SECTIONS = [
     ("sessions", "perf.session", "main"),
     ("estimator", "perf.estimator", "main"),
     ("two-axis bench", "perf.two_axis", "main"),
+    ("passive modulation", "perf.passive", "main"),
 ]
 
 

@@ -1,0 +1,121 @@
+"""`make bench`, passive modulation: the estimate without the encoder against the active
+one on the same blocks (docs/estimator-model.md, *Passive modulation*).
+
+Printed, never asserted: per state, the active and passive 1-sigma over 8 seeds of
+the default 10-minute one-axis session, and the NEES of the passive biases against
+the two-sided 99 % chi-square band (``tests/test_estimator_passive.py`` asserts the
+same on shorter sessions).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from common.config import load_config
+from common.profiles import resolve_profile
+from common.specs import DPH
+from drivers.mock.streams import simulate_blocks
+from estimator.filter import BiasEstimator
+from estimator.report import EstimateResult, result_from
+from recordings.blocks import TruthSamples
+
+SEEDS = range(300, 308)
+DURATION_S = 600.0
+
+
+def active_and_passive(cfg, duration: float, profile: str = "carousel"):
+    """(active, passive) results of one simulated session, fed the same blocks."""
+    ests = [BiasEstimator(cfg), BiasEstimator(cfg, passive=True)]
+    last: dict[str, TruthSamples] = {}
+    for b in simulate_blocks(cfg, resolve_profile(profile), duration):
+        if isinstance(b, TruthSamples):
+            last[b.name] = b
+        else:
+            for e in ests:
+                e(b)
+    truth = {
+        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
+        for n, t in last.items()
+    }
+    out = []
+    for e in ests:
+        e.finish()
+        out.append(result_from(e, truth))
+    return out
+
+
+def _sigma(cov: np.ndarray, basis: np.ndarray) -> float:
+    Q = np.atleast_2d(basis)
+    return math.sqrt(float(np.linalg.eigvalsh(Q @ cov @ Q.T)[-1]))
+
+
+def _across(u: np.ndarray) -> np.ndarray:
+    h = np.array([1.0, 0, 0]) if abs(u[0]) < 0.9 else np.array([0, 1.0, 0])
+    a = np.cross(u, h)
+    a /= np.linalg.norm(a)
+    return np.vstack([a, np.cross(u, a)])
+
+
+def chi2_band(k: int, z: float = 2.576) -> tuple[float, float]:
+    a = 2 / (9 * k)
+    return k * (1 - a - z * math.sqrt(a)) ** 3, k * (1 - a + z * math.sqrt(a)) ** 3
+
+
+def nees(res: EstimateResult, kind: str) -> float:
+    out = 0.0
+    for role, s in res.sensors.items():
+        e = s.bias(kind) - res.truth[role][f"{kind}_bias"]
+        out += float(e @ np.linalg.solve(s.accel_cov if kind == "accel" else s.gyro_cov, e))
+    return out
+
+
+def main() -> None:
+    base = load_config()
+    u_r = base.rotor.mount_matrix.T @ [0, 0, 1.0]
+    u_s = base.stator.mount_matrix.T @ [0, 0, 1.0]
+    rows: dict[str, list[tuple[float, float]]] = {}
+    total = {"accel": 0.0, "gyro": 0.0}
+    t0 = time.perf_counter()
+    for seed in SEEDS:
+        cfg = replace(base, simulation=replace(base.simulation, seed=seed))
+        a, p = active_and_passive(cfg, DURATION_S)
+        A, P = a.sensors, p.sensors
+        w, V = np.linalg.eigh(P["rotor"].gyro_cov)  # the weak one: the true spin axis
+        pairs = {
+            "rotor gyro across the spin axis": (
+                _sigma(A["rotor"].gyro_cov, V[:, :2].T),
+                math.sqrt(w[1]),
+            ),
+            "rotor gyro along the spin axis": (_sigma(A["rotor"].gyro_cov, u_r), math.sqrt(w[2])),
+            "stator gyro along the axis": (
+                _sigma(A["stator"].gyro_cov, u_s),
+                _sigma(P["stator"].gyro_cov, u_s),
+            ),
+            "stator gyro across the axis": (
+                _sigma(A["stator"].gyro_cov, _across(u_s)),
+                _sigma(P["stator"].gyro_cov, _across(u_s)),
+            ),
+        }
+        for k, v in pairs.items():
+            rows.setdefault(k, []).append(v)
+        for kind in total:
+            total[kind] += nees(p, kind)
+    wall = time.perf_counter() - t0
+    n = len(SEEDS)
+    print(
+        f"  default one-axis session, {DURATION_S / 60:.0f} min, {n} seeds, the same blocks "
+        f"to both (largest 1-sigma in each direction, mean over seeds; {wall:.0f} s wall):"
+    )
+    for k, v in rows.items():
+        act, pas = (float(np.mean(x)) / DPH for x in zip(*v, strict=True))
+        print(f"    {k:34s} active {act:8.2f} deg/h   passive {pas:8.2f} deg/h  ({pas / act:.2f}x)")
+    lo, hi = chi2_band(6 * n)
+    for kind, v in total.items():
+        print(
+            f"  passive NEES, {kind} biases of both sensors: {v:.1f} for {6 * n} dof "
+            f"(99 % band {lo:.1f}-{hi:.1f})"
+        )
