@@ -73,9 +73,19 @@ def config_default(out: Path | None, force: bool, two_axis: bool) -> None:
 
 @config_group.command("check")
 @click.argument("config", type=click.Path(path_type=Path), required=False)
-def config_check(config: Path | None) -> None:
-    """Validate CONFIG (or the built-in bench) and summarise it."""
+@click.option("--no-estimate", is_flag=True, help="for sessions run with --no-estimate")
+def config_check(config: Path | None, no_estimate: bool) -> None:
+    """Validate CONFIG (or the built-in bench) and summarise it.
+
+    It makes every check `bench run CONFIG` makes before anything moves (the
+    profile against the limits, the chips' settings, the estimator's needs, the
+    session folder), so a file it passes is one the run will not refuse.
+    """
+    from bench.request import check_output_folder, check_request
+
     cfg = load_config(config)
+    req = check_request(cfg, estimate=not no_estimate)
+    check_output_folder(Path(cfg.session.output_dir), cfg.source, create=False)
     t = cfg.turntable
     click.echo(f"{cfg.source}: ok")
     click.echo(
@@ -103,6 +113,11 @@ def config_check(config: Path | None) -> None:
             f"  imu {imu.name} ({imu.role}): {imu.chip} at 0x{imu.address:02x} on bus {imu.bus}, "
             f"{imu.odr_hz} Hz, +/-{imu.accel_range_g} g, +/-{imu.gyro_range_dps} dps"
         )
+    click.echo(
+        f"  session: {req.profile.name} for {req.duration_s:g} s "
+        f"(peak {req.dry_run.max_rate * 60 / (2 * math.pi):.2f} rpm), into "
+        f"{cfg.session.output_dir}"
+    )
 
 
 MAX_DURATION_S = 7 * 86400.0

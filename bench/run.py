@@ -12,7 +12,6 @@ import copy
 import getpass
 import json
 import math
-import os
 import platform
 import signal
 import socket
@@ -24,7 +23,8 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
-from bench.devices import BenchDevices, imu_settings, open_bench
+from bench.devices import BenchDevices, open_bench
+from bench.request import check_output_folder, check_request
 from bench.session import (
     Session,
     SessionResult,
@@ -33,8 +33,8 @@ from bench.session import (
     hold_signals,
     restore_signals,
 )
-from common.config import BenchConfig, ConfigError
-from common.profiles import DryRun, Profile, check_limits, resolve_profile
+from common.config import BenchConfig
+from common.profiles import DryRun, Profile
 from common.specs import CHIP_SPECS, DPH
 from estimator.filter import BiasEstimator, base_model_for
 from estimator.report import EstimateResult, result_from
@@ -94,21 +94,13 @@ def plan_session(
         raw = copy.deepcopy(dict(cfg.raw))
         raw.setdefault("simulation", {})["seed"] = seed
         cfg = replace(cfg, simulation=replace(cfg.simulation, seed=seed), raw=raw)
-    prof = resolve_profile(profile or cfg.session.profile)
-    dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
-    where = prof.source if prof.source != "<built-in>" else cfg.source
-    dry = check_limits(prof, dur, cfg.turntable, where, tilt=cfg.tilt)
-    imu_settings(cfg)  # the chips' settings, checked against what their drivers allow
-    if estimate and cfg.rotor is None:
-        raise ConfigError(
-            f'{cfg.source}: imu: the estimator needs an [[imu]] with role = "rotor"; '
-            "add one, or record only with --no-estimate"
-        )
+    req = check_request(cfg, profile=profile, duration_s=duration_s, estimate=estimate)
+    prof, dur, dry = req.profile, req.duration_s, req.dry_run
     if out is None:
         stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
         folder = Path(cfg.session.output_dir)
         out = folder / f"{stamp}-{prof.name.split(':')[0]}.mcap"
-        _output_folder(folder, cfg.source, create_folder)
+        check_output_folder(folder, cfg.source, create_folder)
         if not create_folder and not folder.exists():
             return RunPlan(
                 cfg, prof, dur, Path(out), sim or cfg.turntable.simulated, realtime, force, dry
@@ -126,23 +118,6 @@ def plan_session(
         elapsed_s=float(elapsed_s),
         pause_s=pause_s,
     )
-
-
-def _output_folder(folder: Path, source: str, create: bool) -> None:
-    """The session folder exists (or is made), is a folder, and can be written."""
-    where = f"{source}: session.output_dir = {str(folder)!r}"
-    if folder.exists() and not folder.is_dir():
-        raise ConfigError(f"{where}: exists and is not a folder")
-    probe = folder
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK):
-        raise ConfigError(f"{where}: cannot be created or written ({probe} is not writable)")
-    if create:
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise ConfigError(f"{where}: cannot be created ({e.strerror})") from None
 
 
 def _metadata(plan: RunPlan, clock_kind: str, world: Any) -> dict[str, dict[str, Any]]:

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from common.specs import CHIP_SPECS
+from common.textfile import TextFileError, read_small_text
 
 DEFAULT_BENCH_TOML = """\
 # modbench: the built-in simulated bench (print it with `bench config default`).
@@ -122,6 +123,8 @@ BAUDS = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_
 MOUNT_NAMES = ("identity", "diagonal-111", "upside-down")
 ACCEL_RANGES_G = (2, 4, 8, 16)
 GYRO_RANGES_DPS = (15.625, 31.25, 62.5, 125, 250, 500, 1000, 2000)
+#: the servo's Bus Watchdog (address 98): 1 to 127 units of 20 ms; 0 would disarm it
+WATCHDOG_MS = (20, 2540)
 ODRS_HZ = (12.5, 25, 50, 100, 200, 500, 1000, 2000, 4000, 8000)
 
 #: simulation error-model overrides accepted per IMU: units and allowed range
@@ -390,7 +393,7 @@ class _Checker:
             or any(isinstance(x, bool) or not isinstance(x, int | float) for x in v)
         ):
             raise self.fail(key, f"expected a list of {n} numbers, found {v!r}")
-        if not all(math.isfinite(x) for x in v):
+        if not all(_finite(x) for x in v):
             raise self.fail(key, f"{v!r}: expected finite numbers")
         if any(abs(x) > limit for x in v):
             raise self.fail(key, f"{v!r} is out of range; each value within +/-{limit}")
@@ -404,6 +407,14 @@ class _Checker:
 
 
 _REQUIRED = object()
+
+
+def _finite(x: float) -> bool:
+    """A finite number that fits a float (an integer of 400 digits does not)."""
+    try:
+        return math.isfinite(float(x))
+    except OverflowError:
+        return False
 
 
 def _table(source: str, doc: Mapping[str, Any], key: str) -> Mapping[str, Any]:
@@ -437,6 +448,8 @@ def _mount(c: _Checker, default: str) -> tuple[tuple[float, float, float], ...]:
         )
         if not ok:
             raise c.fail("mount", f"expected a mount name or a 3x3 list of numbers, found {v!r}")
+        if not all(_finite(x) for r in v for x in r):
+            raise c.fail("mount", f"{v!r}: expected finite numbers (a 3x3 rotation matrix)")
         m = np.array(v, dtype=float)
         if np.abs(m @ m.T - np.eye(3)).max() > 1e-6 or np.linalg.det(m) < 0:
             raise c.fail("mount", "must be a proper rotation matrix (orthonormal, det +1)")
@@ -481,8 +494,20 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         max_accel_rpm_s=c.number("max_accel_rpm_s", 30.0, lo=0.1, hi=600),
         cable_wrap_turns=c.number("cable_wrap_turns", 3.0, lo=0.25, hi=1000),
         slip_ring=c.boolean("slip_ring", False),
-        watchdog_ms=c.number("watchdog_ms", 500, lo=0, hi=2540, integer=True),
+        watchdog_ms=c.number("watchdog_ms", 500, integer=True),
     )
+    if not WATCHDOG_MS[0] <= turntable.watchdog_ms <= WATCHDOG_MS[1]:
+        why = (
+            "0 would switch the servo's watchdog off (the plate would go on turning if the "
+            "host went silent)"
+            if turntable.watchdog_ms == 0
+            else f"{turntable.watchdog_ms} is out of range"
+        )
+        raise c.fail(
+            "watchdog_ms",
+            f"{why}; allowed: {WATCHDOG_MS[0]} to {WATCHDOG_MS[1]} (the servo's Bus Watchdog "
+            "counts in 20 ms steps)",
+        )
     c.done()
 
     tilt = None
@@ -611,15 +636,28 @@ def load_config(path: str | Path | None = None, *, two_axis: bool = False) -> Be
         return parse_config(tomllib.loads(default_bench_toml(two_axis)), name)
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: no such config file") from None
-    except UnicodeDecodeError as e:
-        raise ConfigError(f"{p}: not a text file (byte {e.start} is not UTF-8)") from None
-    except OSError as e:
-        raise ConfigError(f"{p}: cannot read config file ({e.strerror})") from None
+        text = read_small_text(p, "config file")
+    except TextFileError as e:
+        raise ConfigError(str(e)) from None
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
-    return parse_config(doc, str(p))
+    except (RecursionError, MemoryError, OverflowError, ValueError) as e:
+        raise ConfigError(f"{p}: not a bench file tomllib can read ({_why(e)})") from None
+    try:
+        return parse_config(doc, str(p))
+    except ConfigError:
+        raise
+    except (RecursionError, MemoryError, OverflowError, ValueError) as e:
+        raise ConfigError(f"{p}: a value cannot be used ({_why(e)})") from None
+
+
+def _why(e: BaseException) -> str:
+    if isinstance(e, RecursionError):
+        return "nested too deeply"
+    if isinstance(e, MemoryError):
+        return "too large"
+    if isinstance(e, OverflowError):
+        return f"a number out of range: {e}"
+    return str(e)

@@ -62,6 +62,7 @@ import numpy as np
 
 from common.config import ConfigError, TiltConfig, TurntableConfig
 from common.plate import PlatePlant
+from common.textfile import TextFileError, read_small_text
 
 RPM = 2 * math.pi / 60  # rad/s per rpm
 
@@ -136,6 +137,9 @@ COMMON = {
         "needs a [tilt] servo; not for two-axis)",
     ),
 }
+#: the Dynamixel X series' Goal Velocity / Profile Velocity unit (e-manual: 0.229 rpm);
+#: a nonzero rate below half of it cannot be commanded
+SERVO_VELOCITY_STEP_RPM = 0.229
 SINE_UPDATE_HZ = 50.0  # velocity-command rate of a sine segment
 #: after a tilt move the spin waits this long before its own commands (the tilt's
 #: structure rings down; the move's own time comes from the plant model)
@@ -248,6 +252,9 @@ def _expand(seg: Segment, t0: float, length: float, acc: float, idx: int) -> lis
         # angle a (1 - cos(om t)): starts at rest, swings from the start angle to 2a and
         # back; the rate staircase is sampled mid-step so it follows the curve
         rates = a * om * np.sin(om * (ts - t0 + 0.5 / SINE_UPDATE_HZ))
+        # near its turning points the rate is below half the servo's velocity step:
+        # the servo can only be told 0 there (the driver refuses a rate it would round to 0)
+        rates[np.abs(rates) < SERVO_VELOCITY_STEP_RPM * RPM / 2] = 0.0
         return [
             Command(float(t), "velocity", float(r), accel=acc, segment=idx)
             for t, r in zip(ts, rates, strict=True)
@@ -470,15 +477,14 @@ def builtin_profile(spec: str) -> Profile:
 def load_profile(path: str | Path) -> Profile:
     p = Path(path)
     try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: no such profile file") from None
-    except UnicodeDecodeError as e:
-        raise ConfigError(f"{p}: not a text file (byte {e.start} is not UTF-8)") from None
-    except OSError as e:
-        raise ConfigError(f"{p}: cannot read profile file ({e.strerror})") from None
+        doc = tomllib.loads(read_small_text(p, "profile file"))
+    except TextFileError as e:
+        raise ConfigError(str(e)) from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    except (RecursionError, MemoryError, ValueError) as e:  # (huge integers: ValueError)
+        why = "nested too deeply" if isinstance(e, RecursionError) else str(e) or "too large"
+        raise ConfigError(f"{p}: not a profile tomllib can read ({why})") from None
     extra = sorted(set(doc) - {"name", "segment"})
     if extra:
         raise ConfigError(f"{p}: {extra[0]}: unknown key; allowed: name, segment")
@@ -489,9 +495,16 @@ def load_profile(path: str | Path) -> Profile:
     return Profile(name=str(doc.get("name", p.stem)), segments=out, source=str(p))
 
 
+def _is_file(spec: str) -> bool:
+    try:
+        return Path(spec).is_file()
+    except (OSError, ValueError):  # a name too long for the file system, a NUL
+        return False
+
+
 def resolve_profile(spec: str) -> Profile:
     """A profile by built-in name (with optional parameters) or from a TOML file."""
-    if spec.endswith(".toml") or Path(spec).is_file():
+    if spec.endswith(".toml") or _is_file(spec):
         return load_profile(spec)
     if spec.partition(":")[0] not in KINDS:
         raise ConfigError(
@@ -606,6 +619,15 @@ def check_limits(
                 f"limit max_accel_rpm_s = {tt.max_accel_rpm_s:g}"
             )
     d, cmds = _dry_run(profile, duration_s, tt.max_accel, 0.01, tilt)
+    for c in cmds:
+        if c.rate != 0 and abs(c.rate) < SERVO_VELOCITY_STEP_RPM * RPM / 2:
+            seg = profile.segments[c.segment]
+            raise ConfigError(
+                f"{where}: profile {profile.name!r} segment[{c.segment}] ({seg.kind}) asks for "
+                f"{abs(c.rate) / RPM:.3f} rpm; the servo's velocity step is "
+                f"{SERVO_VELOCITY_STEP_RPM} rpm: ask for 0 or at least "
+                f"{SERVO_VELOCITY_STEP_RPM / 2:.4f} rpm"
+            )
     if d.max_rate > tt.max_rate * (1 + 1e-9):
         raise ConfigError(
             f"{where}: profile {profile.name!r} reaches {d.max_rate / RPM:.2f} rpm; the turntable "

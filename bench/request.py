@@ -1,0 +1,91 @@
+"""The one validation path: every check a session makes before anything moves.
+
+``bench run`` (through :func:`bench.run.plan_session`) and ``bench config check``
+both call :func:`check_request`, so a bench file the check passes is one the run
+will not refuse: the profile (built-in or a file) against the turntable's and the
+tilt servo's limits, each chip's settings against what its driver allows, the
+estimator's preconditions (a rotor IMU; models that can be built from the file),
+and the session folder.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bench.devices import imu_settings
+from common.config import BenchConfig, ConfigError
+from common.profiles import DryRun, Profile, check_limits, resolve_profile
+
+
+@dataclass(frozen=True)
+class CheckedRequest:
+    profile: Profile
+    duration_s: float
+    dry_run: DryRun
+
+
+def check_request(
+    cfg: BenchConfig,
+    *,
+    profile: str | None = None,
+    duration_s: float | None = None,
+    estimate: bool = True,
+) -> CheckedRequest:
+    """Resolve and check a session's profile, chips and estimator; raises ConfigError."""
+    prof = resolve_profile(profile or cfg.session.profile)
+    dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
+    where = prof.source if prof.source != "<built-in>" else cfg.source
+    dry = check_limits(prof, dur, cfg.turntable, where, tilt=cfg.tilt)
+    imu_settings(cfg)  # the chips' settings, checked against what their drivers allow
+    if estimate:
+        check_estimator(cfg)
+    return CheckedRequest(prof, dur, dry)
+
+
+def check_estimator(cfg: BenchConfig) -> None:
+    """The live estimator can be built for this bench (it is, the same way, at the start)."""
+    from estimator.filter import BiasEstimator, base_model_for
+
+    if cfg.rotor is None:
+        raise ConfigError(
+            f'{cfg.source}: imu: the estimator needs an [[imu]] with role = "rotor"; '
+            "add one, or record only with --no-estimate"
+        )
+    try:
+        est = BiasEstimator(cfg, base=base_model_for(cfg))
+    except (ValueError, np.linalg.LinAlgError, ArithmeticError) as e:
+        raise ConfigError(f"{cfg.source}: the estimator cannot use this bench: {e}") from None
+    for kind, (x, P) in est.prior.items():
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+            raise ConfigError(
+                f"{cfg.source}: the estimator's {kind} prior is not finite; check the "
+                "[[imu]] mounts, lever arms and [simulation.imu] values"
+            )
+
+
+def check_output_folder(folder: Path, source: str, create: bool) -> None:
+    """The session folder exists (or is made), is a folder, and can be written."""
+    where = f"{source}: session.output_dir = {str(folder)!r}"
+    try:
+        if folder.exists() and not folder.is_dir():
+            raise ConfigError(f"{where}: exists and is not a folder")
+        probe = folder
+        while not probe.exists():
+            probe = probe.parent
+    except (OSError, ValueError) as e:  # a name too long, a NUL in it
+        raise ConfigError(f"{where}: cannot be used ({_reason(e)})") from None
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise ConfigError(f"{where}: cannot be created or written ({probe} is not writable)")
+    if create:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ConfigError(f"{where}: cannot be created ({e.strerror})") from None
+
+
+def _reason(e: BaseException) -> str:
+    return e.strerror if isinstance(e, OSError) and e.strerror else str(e)
