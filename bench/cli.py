@@ -331,6 +331,18 @@ def run_cmd(
         if calibration is not None:
             calibration.write_text(est.calibration_toml(), encoding="utf-8")
             click.echo(f"calibration: {calibration}")
+    if result.recording_error:
+        plate = (
+            "plate stopped"
+            if result.plate_stopped
+            else f"the plate could not be stopped by the host ({result.stop_report})"
+        )
+        click.echo(
+            f"Error: {result.recording_error}; {plate}; the file holds "
+            f"{result.file_holds_s or 0.0:.1f} s",
+            err=True,
+        )
+        raise click.exceptions.Exit(EXIT_FAULT)
     if result.late_signal:
         click.echo(
             f"Error: {result.late_signal} came while the session was finishing; the "

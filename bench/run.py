@@ -2,8 +2,11 @@
 
 Everything that can be refused is refused before anything moves: the config, the
 profile against the turntable's limits, the output path, the driver settings.
-Then the scheduler runs with the recorder and the live estimator subscribed; every
-way out stops the plate, and the file is closed with a stop record.
+Then the scheduler runs with the recorder and the live estimator subscribed, each
+on a thread of its own behind a bounded queue (``recordings.background``), so the
+loop that drains the FIFOs never waits on the disk or on an estimator window; every
+way out stops the plate, and the file is closed with a stop record (or, when the
+disk failed, salvaged up to the last chunk that reached it).
 """
 
 from __future__ import annotations
@@ -39,9 +42,17 @@ from common.specs import CHIP_SPECS, DPH
 from estimator.filter import BiasEstimator, base_model_for
 from estimator.report import EstimateResult, result_from
 from estimator.truth import truth_of
+from recordings.background import BackgroundRecorder, BackgroundWorker, log_time_ns
 from recordings.blocks import TruthSamples
 from recordings.schemas import FORMAT_VERSION
 from recordings.writer import SessionRecorder, check_output_path
+
+#: how far (session seconds) the recorder may fall behind before a real-time session
+#: stops (the disk cannot keep up); what is queued is still written
+WRITER_BACKLOG_S = 5.0
+#: how far the live estimator may fall behind before a real-time session gives up
+#: its live estimate (the recording goes on; replay the file for the estimate)
+ESTIMATOR_BACKLOG_S = 30.0
 
 
 def software_version() -> str:
@@ -208,17 +219,24 @@ def run_session(
     on_event: Callable[[int, str, str, dict], None] | None = None,
     extra_subscribers: list[Callable[[Any], None]] | None = None,
     devices: BenchDevices | None = None,
+    recorder: SessionRecorder | None = None,
 ) -> tuple[SessionResult, EstimateResult | None]:
     """Run a planned session: record it, estimate live, close the file with its reason.
 
     ``devices`` may be given already built (tests reach the simulated devices that
-    way to inject faults); by default they are built from the plan.
+    way to inject faults); by default they are built from the plan. ``recorder``
+    likewise (tests hand one writing through a faulty file).
     """
     if devices is None:
         devices = open_bench(
             plan.cfg, sim=plan.sim, realtime=plan.realtime, elapsed_s=plan.elapsed_s
         )
-    recorder = SessionRecorder(plan.out, force=plan.force)
+    # a virtual clock stands still while the loop waits: there a full queue waits
+    virtual = _is_virtual(devices)
+    if recorder is None:
+        recorder = SessionRecorder(plan.out, force=plan.force)
+    rec = BackgroundRecorder(recorder, max_backlog_s=WRITER_BACKLOG_S, wait_when_full=virtual)
+    est_worker: BackgroundWorker | None = None
     try:
         clock_kind = (
             "virtual (simulated, ns)"
@@ -227,16 +245,23 @@ def run_session(
         )
         meta = _metadata(plan, clock_kind, devices.world)
         for name, data in meta.items():
-            recorder.metadata(name, data)
+            rec.metadata(name, data)
 
         def on_estimate(kind: str, t_ns: int, names: list[str], x, sigma) -> None:
-            recorder.estimate(kind, [t_ns], names, x, sigma)
+            rec.estimate(kind, [t_ns], names, x, sigma)
 
         estimator = (
             BiasEstimator(plan.cfg, base=base_model_for(plan.cfg), on_estimate=on_estimate)
             if estimate
             else None
         )
+        if estimator is not None:
+            est_worker = BackgroundWorker(
+                "live estimator",
+                estimator,
+                max_backlog_s=ESTIMATOR_BACKLOG_S,
+                wait_when_full=virtual,
+            )
         truth_last: dict[str, TruthSamples] = {}
 
         def keep_last_truth(block: Any) -> None:
@@ -244,21 +269,44 @@ def run_session(
                 truth_last[block.name] = block
 
         def event(t_ns: int, kind: str, message: str, data: dict) -> None:
-            recorder.event(t_ns, kind, message, data)
+            rec.event(t_ns, kind, message, data)
             if on_event:
                 on_event(t_ns, kind, message, data)
 
-        subs: list[Callable[[Any], None]] = [recorder, keep_last_truth]
-        if estimator is not None:
-            subs.append(estimator)
+        subs: list[Callable[[Any], None]] = [rec, keep_last_truth]
+        if est_worker is not None:
+            worker = est_worker
+
+            def to_estimator(block: Any) -> None:
+                if worker.put(block, log_time_ns(block)) or worker.abandoned or worker.error:
+                    return
+                # real time, and the estimator fell too far behind: the recording
+                # goes on, the live estimate is given up (replay gives it)
+                why = (
+                    f"the live estimator fell {worker.lag_ns() * 1e-9:.0f} s behind (limit "
+                    f"{ESTIMATOR_BACKLOG_S:g} s); it was given up, the recording goes on: "
+                    f"bench replay {plan.out} gives the estimate"
+                )
+                worker.abandon(why)
+                event(devices.clock.now_ns(), "warning", why, {})
+
+            subs.append(to_estimator)
         subs += extra_subscribers or []
         settings = SessionSettings(duration_s=plan.duration_s, profile=plan.profile)
         status_cb = on_status
-        if estimator is not None and on_status is not None:
+        if estimator is not None and est_worker is not None and on_status is not None:
+            notes = {"last": ""}
+            ew = est_worker
+
+            def sigma_note() -> str:
+                _, P = estimator.bias("rotor", "gyro")
+                return f"rotor gyro bias sigma {math.sqrt(P.trace() / 3) / DPH:.1f} deg/h"
 
             def status_cb(st: Status) -> None:
-                _, P = estimator.bias("rotor", "gyro")
-                st.note = f"rotor gyro bias sigma {math.sqrt(P.trace() / 3) / DPH:.1f} deg/h"
+                # the estimator's state, read only between its steps (never waiting)
+                notes["last"] = ew.try_locked(sigma_note, notes["last"])
+                lag = ew.lag_ns() * 1e-9
+                st.note = notes["last"] + (f" ({lag:.0f} s behind)" if lag >= 2 else "")
                 on_status(st)
 
         def command(t_ns: int, c: Any) -> None:
@@ -267,7 +315,7 @@ def run_session(
                 fields["angle_rad"] = c.angle
             if c.axis != "spin":  # (the tilt servo of a two-axis bench)
                 fields["axis"] = c.axis
-            recorder.command(t_ns, c.kind, **fields)
+            rec.command(t_ns, c.kind, **fields)
 
         session = Session(
             devices, settings, subs, on_status=status_cb, on_event=event, on_command=command
@@ -275,33 +323,66 @@ def run_session(
         result = session.run(keep_holding=True)  # stops the plate on every way out
     except BaseException:
         # the session never ran (it stops its own plate otherwise): nothing moved
-        recorder.close("fault: the session could not start", devices.clock.now_ns())
+        if est_worker is not None:
+            est_worker.abandon("the session could not start")
+            est_worker.finish()
+        rec.close("fault: the session could not start", devices.clock.now_ns())
         raise
     # the plate is at rest and the ending signals are still held: finish the estimate
     # and the file first, then honour a signal that came meanwhile
     held = result.held if result.held is not None else hold_signals()
     try:
         est_result = None
-        if estimator is not None and result.ok and not held.arrived:
+        if est_worker is not None:
+            if not result.ok or held.arrived:
+                est_worker.abandon("the session did not complete")
+            est_worker.finish()  # (catches up with what it was handed)
+            result.estimator_max_lag_s = est_worker.max_lag_s
+            if result.ok and not held.arrived and est_worker.abandoned:
+                result.estimate_error = est_worker.abandoned
+            elif result.ok and not held.arrived and est_worker.error is not None:
+                e = est_worker.error
+                result.estimate_error = f"{type(e).__name__}: {e}"
+        if (
+            estimator is not None
+            and result.ok
+            and not held.arrived
+            and result.estimate_error is None
+        ):
             try:
                 estimator.finish()
                 truth = truth_at_end(plan.cfg, truth_last)
                 if "truth" in meta:  # simulation: the geometry's truth too
                     truth = truth_of(estimator, meta["truth"], truth)
                 est_result = result_from(estimator, truth, session=str(plan.out))
-                recorder.metadata("estimate", est_result.to_json())
+                rec.metadata("estimate", est_result.to_json())
             except Exception as e:  # the recording is good; say the estimate is not
                 result.estimate_error = f"{type(e).__name__}: {e}"
-                recorder.event(
-                    devices.clock.now_ns(), "warning", f"estimator failed: {result.estimate_error}"
-                )
+        if result.estimate_error is not None:
+            rec.event(
+                devices.clock.now_ns(), "warning", f"estimator failed: {result.estimate_error}"
+            )
         if held.arrived:
             result.late_signal = signal.Signals(held.arrived[0]).name
-        recorder.close(result.stop_reason, devices.clock.now_ns(), summary_of(result))
+        result.writer_max_lag_s = rec.worker.max_lag_s
+        rec.close(result.stop_reason, devices.clock.now_ns(), summary_of(result))
+        failed = rec.failed
+        if failed is not None:
+            result.recording_error = str(failed)
+            result.file_holds_s = recorder.durable_s()
+            if result.ok:  # (the last writes failed after the session's end)
+                result.ok, result.fault = False, f"{type(failed).__name__}: {failed}"
+                result.stop_reason = f"fault: {failed}"
     finally:
         result.held = None
         restore_signals(held)
     return result, est_result
+
+
+def _is_virtual(devices: BenchDevices) -> bool:
+    from common.clock import VirtualClock
+
+    return isinstance(devices.clock, VirtualClock)
 
 
 def truth_at_end(cfg: BenchConfig, last: dict[str, TruthSamples]) -> dict[str, dict[str, Any]]:
@@ -334,6 +415,9 @@ def summary_of(r: SessionResult) -> dict[str, Any]:
         "comm_retries": r.comm_retries,
         "final_angle_deg": round(r.final_angle_deg, 3),
         "fault": r.fault,
+        "recording_error": r.recording_error,
+        "writer_max_lag_s": round(r.writer_max_lag_s, 3),
+        "estimator_max_lag_s": round(r.estimator_max_lag_s, 3),
         "plate_stopped": r.plate_stopped,
         "stop_report": r.stop_report,
     }

@@ -166,6 +166,10 @@ class SessionResult:
     held: HeldSignals | None = None  # signals still held (see Session.run)
     #: an ending signal that came while the plate was stopped or the file finished
     late_signal: str | None = None
+    recording_error: str | None = None  # writing the file failed (disk full, I/O error)
+    file_holds_s: float | None = None  # then: the session time the file still holds
+    writer_max_lag_s: float = 0.0  # how far the recorder's thread fell behind at worst
+    estimator_max_lag_s: float = 0.0  # and the live estimator's
 
 
 @dataclass

@@ -9,17 +9,28 @@
   written before stays readable by ``recordings.reader`` (stream recovery).
 * ``close(reason)`` writes the stop event and a ``session_end`` metadata record,
   then the summary and footer. It is safe to call twice.
+* A write that fails (disk full, an I/O error, the file size limit) raises
+  :class:`RecordingFailedError` naming what failed and when, and the recorder takes
+  no more; ``close`` then *salvages* the file: it is cut back to the end of the last
+  chunk that reached the disk (whatever half-written bytes followed are dropped, which
+  also frees the space they took) and the stop event and ``session_end`` record are
+  appended there if they still fit (else the file ends at that chunk). Either way
+  ``recordings.reader`` reads it, as an unfinished file, up to that chunk.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
+from mcap.data_stream import RecordBuilder
+from mcap.records import Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
@@ -45,6 +56,25 @@ from recordings.schemas import (
 
 class RecordingError(OSError):
     """The output file cannot be created or written."""
+
+
+class RecordingFailedError(RecordingError):
+    """Writing the recording failed mid-session (disk full, I/O error, ...)."""
+
+
+#: what a failed write's errno means to the technician
+_WRITE_FAILURES = {
+    errno.ENOSPC: "disk full",
+    errno.EDQUOT: "disk quota exceeded",
+    errno.EIO: "I/O error",
+    errno.EFBIG: "file size limit reached",
+    errno.EROFS: "file system turned read-only",
+}
+
+
+def describe_write_failure(e: OSError) -> str:
+    """``disk full`` for ENOSPC and so on; the OS's words for the rest."""
+    return _WRITE_FAILURES.get(e.errno or 0) or (e.strerror or str(e) or type(e).__name__)
 
 
 def check_output_path(path: str | Path, force: bool) -> Path:
@@ -75,7 +105,9 @@ class SessionRecorder:
         flush_interval_s: float = 1.0,
         chunk_span_s: float = 10.0,
         chunk_size: int = 4 * 1024 * 1024,
+        wrap_file: Callable[[BinaryIO], BinaryIO] | None = None,
     ) -> None:
+        """``wrap_file``: wraps the opened file (tests inject disk faults this way)."""
         self.path = check_output_path(path, force)
         try:
             if force and self.path.exists():
@@ -83,6 +115,16 @@ class SessionRecorder:
             self._file = open(self.path, "xb")  # noqa: SIM115 - closed in close()
         except OSError as e:
             raise RecordingError(f"{self.path}: cannot create ({e.strerror})") from None
+        if wrap_file is not None:
+            self._file = wrap_file(self._file)
+        #: the write failure that stopped the recorder (it then takes nothing more)
+        self.failed: RecordingFailedError | None = None
+        self.first_t_ns: int | None = None  # the earliest log time recorded
+        self._last_t_ns: int | None = None  # the latest log time handed in
+        self._max_t_ns: int | None = None  # the latest log time in the chunk in progress
+        #: the latest log time that reached the disk (fsync'd), and the file's length then
+        self.durable_t_ns: int | None = None
+        self._good_offset = 0
         # data-section CRC as well as chunk CRCs: it is what protects the metadata
         self._writer = Writer(
             self._file,
@@ -90,8 +132,14 @@ class SessionRecorder:
             compression=CompressionType.ZSTD,
             enable_data_crcs=True,
         )
-        self._writer.start(profile=PROFILE, library=f"modbench {FORMAT_VERSION}")
+        self._guarded(
+            lambda: self._writer.start(profile=PROFILE, library=f"modbench {FORMAT_VERSION}")
+        )
+        self._good_offset = self._file.tell()  # (magic and header: a readable empty file)
         self._channels: dict[str, int] = {}
+        #: what each channel was registered with, to declare it again when salvaging
+        self._channel_defs: dict[int, tuple[str, str, int]] = {}
+        self._schema_defs: dict[int, tuple[str, str, bytes]] = {}
         self._schemas: dict[str, int] = {}
         self._seq: dict[int, int] = {}
         self.flush_interval_s = flush_interval_s
@@ -111,8 +159,10 @@ class SessionRecorder:
             if sid is None:
                 sid = self._writer.register_schema(schema_name, encoding, data)
                 self._schemas[schema_name] = sid
+                self._schema_defs[sid] = (schema_name, encoding, data)
             ch = self._writer.register_channel(topic, msg_enc, sid)
             self._channels[topic] = ch
+            self._channel_defs[ch] = (topic, msg_enc, sid)
         return ch
 
     def _cdr_channel(self, topic: str, mdef) -> int:
@@ -123,13 +173,55 @@ class SessionRecorder:
             topic, schema["title"], "jsonschema", json_schema_bytes(schema), "json"
         )
 
+    # -- failures -----------------------------------------------------------------------
+    def _guarded(self, write: Callable[[], Any]) -> Any:
+        """Run one write; an OSError becomes the recorder's RecordingFailedError."""
+        if self.failed is not None:
+            raise self.failed
+        try:
+            return write()
+        except OSError as e:
+            after = self.elapsed_s()
+            self.failed = RecordingFailedError(
+                f"{describe_write_failure(e)} writing {self.path}"
+                + (f" after {after:.1f} s" if after is not None else "")
+            )
+            self.failed.errno = e.errno
+            raise self.failed from e
+
+    def elapsed_s(self) -> float | None:
+        """Session time from the first record to the latest handed in (None: nothing yet)."""
+        if self.first_t_ns is None or self._last_t_ns is None:
+            return None
+        return (self._last_t_ns - self.first_t_ns) * 1e-9
+
+    def durable_s(self) -> float:
+        """Session time the disk holds (the records of the chunks fsync'd so far)."""
+        if self.first_t_ns is None or self.durable_t_ns is None:
+            return 0.0
+        return max(0.0, (self.durable_t_ns - self.first_t_ns) * 1e-9)
+
+    def _seen(self, t_ns: int) -> None:
+        t = int(t_ns)
+        if self.first_t_ns is None or t < self.first_t_ns:
+            self.first_t_ns = t
+        if self._last_t_ns is None or t > self._last_t_ns:
+            self._last_t_ns = t
+        if self._max_t_ns is None or t > self._max_t_ns:
+            self._max_t_ns = t
+
     def _put(self, ch: int, log_ns: int, pub_ns: int, data: bytes) -> None:
         if self.closed:
             raise RecordingError(f"{self.path}: recording already closed")
+        if self.failed is not None:
+            raise self.failed
         seq = self._seq.get(ch, 0)
         self._seq[ch] = seq + 1
-        self._writer.add_message(
-            ch, log_time=int(log_ns), data=data, publish_time=int(pub_ns), sequence=seq
+        self._seen(log_ns)
+        self._guarded(
+            lambda: self._writer.add_message(
+                ch, log_time=int(log_ns), data=data, publish_time=int(pub_ns), sequence=seq
+            )
         )
         self.message_count += 1
         if self._chunk_start_ns is None:
@@ -142,19 +234,30 @@ class SessionRecorder:
 
     def flush(self) -> None:
         """Close the chunk in progress and push it to the disk (fsync)."""
-        self._writer.flush()
-        # not all files support fsync (pipes); the flush above still happened
-        with contextlib.suppress(OSError):
-            os.fsync(self._file.fileno())
+        self._guarded(self._writer.flush)
+        self._guarded(self._fsync)
         self._last_flush = time.monotonic()
         self._chunk_start_ns = None
+        # what the file holds now survives a crash: the salvage point
+        self._good_offset = self._file.tell()
+        if self._max_t_ns is not None:
+            self.durable_t_ns = self._max_t_ns
+
+    def _fsync(self) -> None:
+        # a wrapped file may bring its own sync (tests: a disk whose fsync stalls)
+        sync = getattr(self._file, "fsync", None)
+        try:
+            sync() if sync is not None else os.fsync(self._file.fileno())
+        except OSError as e:
+            # a file that cannot be synced at all (a pipe) is not a failure; a sync
+            # that fails on a disk is (the kernel dropped the data: EIO, ENOSPC)
+            if e.errno not in (errno.EINVAL, errno.EBADF, errno.ENOTSUP, errno.ESPIPE):
+                raise
 
     # -- what a session writes ----------------------------------------------------------
     def metadata(self, name: str, data: dict[str, Any]) -> None:
         """A metadata record; values that are not strings are stored as JSON."""
-        self._writer.add_metadata(
-            name, {k: v if isinstance(v, str) else json.dumps(v) for k, v in data.items()}
-        )
+        self._guarded(lambda: self._writer.add_metadata(name, _strings(data)))
 
     def event(self, t_ns: int, kind: str, message: str, data: dict | None = None) -> None:
         ch = self._json_channel(TOPIC_EVENTS, EVENT_SCHEMA)
@@ -219,21 +322,82 @@ class SessionRecorder:
         self._put(ch, int(t_ns[-1]), int(t_ns[0]), data)
 
     def close(self, reason: str, t_ns: int, summary: dict[str, Any] | None = None) -> None:
-        """Write the stop record and finish the file. Safe to call twice."""
+        """Write the stop record and finish the file. Safe to call twice.
+
+        After a write failure (before or during this) the file is salvaged instead:
+        see the module's docstring. Never raises for a write failure: ``failed``
+        says what happened, ``durable_s()`` how much the file holds.
+        """
         if self.closed:
             return
         try:
-            self.event(t_ns, "stop", reason, summary or {})
-            self.metadata(
-                "session_end", {"stop_reason": reason, "t_ns": str(t_ns), **(summary or {})}
-            )
-            self._writer.finish()
-            self._file.flush()
-            with contextlib.suppress(OSError):
-                os.fsync(self._file.fileno())
+            if self.failed is None:
+                try:
+                    self.event(t_ns, "stop", reason, summary or {})
+                    self.metadata(
+                        "session_end", {"stop_reason": reason, "t_ns": str(t_ns), **(summary or {})}
+                    )
+                    self._guarded(self._writer.finish)
+                    self._guarded(self._file.flush)
+                    self._guarded(self._fsync)
+                    return
+                except RecordingFailedError:
+                    pass
+            self._salvage(reason, t_ns, summary or {})
         finally:
             self.closed = True
-            self._file.close()
+            with contextlib.suppress(OSError):
+                self._file.close()
+
+    def _salvage(self, reason: str, t_ns: int, summary: dict[str, Any]) -> None:
+        """Cut the file back to its last good chunk; append the stop records if they fit."""
+        fd = os.dup(self._file.fileno())
+        try:
+            # whatever the buffered file still holds goes out now (or fails): it is
+            # cut off just below either way
+            with contextlib.suppress(OSError):
+                self._file.close()
+            os.ftruncate(fd, self._good_offset)
+            held = round(self.durable_s(), 3)
+            end = {"stop_reason": reason, "t_ns": str(t_ns), **summary}
+            end.setdefault("recording_failed", str(self.failed) if self.failed else None)
+            end.setdefault("file_holds_s", held)
+            rb = RecordBuilder()
+            # the events channel again (identical records may repeat), then the stop event
+            for ch, (topic, enc, sid) in self._channel_defs.items():
+                if topic == TOPIC_EVENTS:
+                    name, s_enc, data = self._schema_defs[sid]
+                    Schema(id=sid, name=name, encoding=s_enc, data=data).write(rb)
+                    Channel(
+                        id=ch, topic=topic, message_encoding=enc, schema_id=sid, metadata={}
+                    ).write(rb)
+                    rec = {"t_ns": int(t_ns), "kind": "stop", "message": reason, "data": end}
+                    Message(
+                        channel_id=ch,
+                        log_time=int(t_ns),
+                        data=json.dumps(rec, default=str).encode(),
+                        publish_time=int(t_ns),
+                        sequence=self._seq.get(ch, 0),
+                    ).write(rb)
+            Metadata(name="session_end", metadata=_strings(end)).write(rb)
+            tail = rb.end()
+            try:
+                os.lseek(fd, self._good_offset, os.SEEK_SET)
+                if os.write(fd, tail) != len(tail):
+                    raise OSError(errno.ENOSPC, "short write")
+                os.fsync(fd)
+            except OSError:  # no room even for that: the file ends at its last chunk
+                os.ftruncate(fd, self._good_offset)
+                with contextlib.suppress(OSError):
+                    os.fsync(fd)
+        except OSError:  # the disk is gone altogether: nothing more can be done
+            pass
+        finally:
+            os.close(fd)
+
+
+def _strings(data: dict[str, Any]) -> dict[str, str]:
+    return {k: v if isinstance(v, str) else json.dumps(v, default=str) for k, v in data.items()}
 
 
 _TT_FIELDS = (
