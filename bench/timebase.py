@@ -14,6 +14,15 @@ the period is fitted, not assumed:
   sample's time (delays only ever add: bus latency, scheduling stalls), so the
   smallest residual over the recent drains is the best estimate of "sample taken".
 
+* the times are continuous: the offset the envelope gives is a *target* the
+  stamps are steered to, by at most ``SLEW`` (5 %) of a period per sample. The
+  envelope's offset moves when its best drain ages out of the window, or a better
+  one comes, by up to a few milliseconds on a busy host; taken at once, such a move
+  would put a step of several periods (a false gap) or a step backwards between two
+  samples that the chip took one period apart. Steered, every step between
+  consecutive samples stays within 5 % of the period, so a gap in the stamps is
+  always a gap in the samples (a host stall without sample loss makes none).
+
 A FIFO reset (after an overflow) breaks the count: a new segment starts, keeping
 the fitted period.
 """
@@ -30,6 +39,9 @@ ENVELOPE_WINDOW_S = 5.0
 ENVELOPE_SLOTS = 2048
 #: the slope is trusted once the fit spans this many seconds
 MIN_FIT_SPAN_S = 0.5
+#: the stamps follow the envelope's offset by at most this fraction of a period per
+#: sample (a 5 ms move is taken over 100 samples)
+SLEW = 0.05
 
 
 class SampleClock:
@@ -53,6 +65,8 @@ class SampleClock:
         self._env_t = np.zeros(ENVELOPE_SLOTS)
         self._env_n = 0
         self._first_t: int | None = None
+        self._last_k: int | None = None  # the last sample stamped, and its time
+        self._last_t = 0.0
 
     def restart(self) -> None:
         """The FIFO was reset: sample counting starts again (period kept)."""
@@ -83,7 +97,19 @@ class SampleClock:
         recent = t_env >= drain_t_ns - ENVELOPE_WINDOW_S * 1e9
         resid = float((t_env[recent] - T * k_env[recent]).min())
         k = np.arange(k_last - n + 1, k_last + 1, dtype=np.float64)
-        return np.round(resid + T * k).astype(np.int64)
+        if self._last_k is None:  # a segment's first drain: the envelope as it is
+            t = resid + T * k
+        else:
+            # on from the last stamp at the period, steered towards the envelope
+            steps = k - self._last_k
+            span = float(k_last - self._last_k)
+            cont_last = self._last_t + T * span
+            err = resid + T * k_last - cont_last
+            lim = SLEW * T * span
+            err = min(max(err, -lim), lim)
+            t = self._last_t + steps * (T + err / span)
+        self._last_k, self._last_t = k_last, float(t[-1])
+        return np.round(t).astype(np.int64)
 
     def _observe(self, k: int, t: int) -> None:
         i = self._env_n % ENVELOPE_SLOTS

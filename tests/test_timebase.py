@@ -48,3 +48,31 @@ def test_restart_starts_a_new_count():
     c.restart()
     s = c.stamp(10, 500_000_000)
     assert s[-1] <= 500_000_000 and s[-1] - s[0] == 9 * 1_000_000
+
+
+def busy_host(clock: SampleClock, seconds: float, seed: int = 1):
+    """Drains of a busy host: every 25 ms, each late by 0.05 to 4 ms (heavy-tailed),
+    some by 80 ms (a stall); the chip loses no sample. Returns stamps and truth."""
+    rng = np.random.default_rng(seed)
+    T = 1e9 / 1013.0
+    stamps, truth, taken, drain = [], [], 0, 0.0
+    for i in range(int(seconds / 0.025)):
+        t = (i + 1) * 25e6
+        late = 50e3 + rng.exponential(0.8e6)
+        late += 80e6 if i % 97 == 50 else 0.0
+        drain = max(drain, t + late)  # (the drain after a stall runs late too)
+        n = int(drain // T) + 1 - taken
+        stamps.append(clock.stamp(n, int(drain)))
+        truth.append(T * np.arange(taken, taken + n))
+        taken += n
+    return np.concatenate(stamps), np.concatenate(truth), T
+
+
+def test_a_busy_host_makes_no_false_gaps_and_no_steps_back():
+    clock = SampleClock(1000.0)
+    stamps, truth, T = busy_host(clock, 60.0)
+    steps = np.diff(stamps)
+    # every step within the slew of the period: no gap, nothing backwards
+    assert steps.min() > 0.9 * T and steps.max() < 1.1 * T
+    err = (stamps - truth)[10_000:]
+    assert err.min() > -0.1e6 and err.max() < 1.0e6  # within a millisecond of the truth
