@@ -73,9 +73,19 @@ def config_default(out: Path | None, force: bool, two_axis: bool) -> None:
 
 @config_group.command("check")
 @click.argument("config", type=click.Path(path_type=Path), required=False)
-def config_check(config: Path | None) -> None:
-    """Validate CONFIG (or the built-in bench) and summarise it."""
+@click.option("--no-estimate", is_flag=True, help="for sessions run with --no-estimate")
+def config_check(config: Path | None, no_estimate: bool) -> None:
+    """Validate CONFIG (or the built-in bench) and summarise it.
+
+    It makes every check `bench run CONFIG` makes before anything moves (the
+    profile against the limits, the chips' settings, the estimator's needs, the
+    session folder), so a file it passes is one the run will not refuse.
+    """
+    from bench.request import check_output_folder, check_request
+
     cfg = load_config(config)
+    req = check_request(cfg, estimate=not no_estimate)
+    check_output_folder(Path(cfg.session.output_dir), cfg.source, create=False)
     t = cfg.turntable
     click.echo(f"{cfg.source}: ok")
     click.echo(
@@ -103,6 +113,11 @@ def config_check(config: Path | None) -> None:
             f"  imu {imu.name} ({imu.role}): {imu.chip} at 0x{imu.address:02x} on bus {imu.bus}, "
             f"{imu.odr_hz} Hz, +/-{imu.accel_range_g} g, +/-{imu.gyro_range_dps} dps"
         )
+    click.echo(
+        f"  session: {req.profile.name} for {req.duration_s:g} s "
+        f"(peak {req.dry_run.max_rate * 60 / (2 * math.pi):.2f} rpm), into "
+        f"{cfg.session.output_dir}"
+    )
 
 
 MAX_DURATION_S = 7 * 86400.0
@@ -388,6 +403,18 @@ def run_cmd(
             _record_history(est, calibration, cfg.session.history)
         if report is not None and result.ok and not result.late_signal:
             _write_report([plan.out], report, est, quiet)
+    if result.recording_error:
+        plate = (
+            "plate stopped"
+            if result.plate_stopped
+            else f"the plate could not be stopped by the host ({result.stop_report})"
+        )
+        click.echo(
+            f"Error: {result.recording_error}; {plate}; the file holds "
+            f"{result.file_holds_s or 0.0:.1f} s",
+            err=True,
+        )
+        raise click.exceptions.Exit(EXIT_FAULT)
     if result.late_signal:
         click.echo(
             f"Error: {result.late_signal} came while the session was finishing; the "
@@ -429,9 +456,24 @@ def info_cmd(file: Path, as_json: bool) -> None:
     default=None,
     help="still-bench knowledge or none (default: what the bench file says)",
 )
+@click.option(
+    "--passive",
+    is_flag=True,
+    help="use no encoder: the rotor's turn integrated from the two gyros (passive modulation)",
+)
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--force", is_flag=True, help="replace an existing calibration file")
-def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) -> None:
+@click.option(
+    "--accel-unit", type=click.Choice(["auto", "ug", "mg"]), default="auto",
+    help="the table's accelerometer unit (auto: by size)",
+)  # fmt: skip
+@click.option(
+    "--gyro-unit", type=click.Choice(["auto", "deg/h", "deg/s"]), default="auto",
+    help="the table's gyro unit (auto: by size)",
+)  # fmt: skip
+def replay_cmd(
+    files, as_json: bool, model: str, base: str, passive, calibration, force, accel_unit, gyro_unit
+) -> None:
     """Estimate the biases from a recording (the live estimator, fed from the file).
 
     Several FILES of the same sensors, each a session with the bench set up
@@ -448,10 +490,11 @@ def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) 
 
     prog = Progress("replay", quiet=not sys.stderr.isatty())  # a CI log: the result only
     try:
-        res = replay(list(files), model=model, base=base, progress=prog)
+        res = replay(list(files), model=model, base=base, passive=passive, progress=prog)
     finally:
         prog.done()
-    click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table())
+    units = {"accel": accel_unit, "gyro": gyro_unit}
+    click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table(units))
     if calibration is not None:
         calibration.write_text(res.calibration_toml(), encoding="utf-8")
         if not as_json:

@@ -106,9 +106,13 @@ def replay(
     paths: str | Path | list[str | Path],
     model: str = "two-sensor",
     base: str | None = None,
+    passive: bool = False,
     progress: Callable[[str, float], None] | None = None,
 ) -> EstimateResult:
-    """Estimate from one recording, or several of the same sensors in order;
+    """Estimate from one recording, or several of the same sensors in order.
+
+    ``passive``: without the encoder's reads (the rotor's turn from the two gyros:
+    ``estimator.passive``), so active and passive compare on the same data.
     ``progress(what, fraction)`` is told how far it is (by session time)."""
     files = [Path(p) for p in (paths if isinstance(paths, list) else [paths])]
     if not files:
@@ -128,18 +132,17 @@ def replay(
     prev: Recording | None = None
     state = None
     cfg = None
-    for p, state, cfg, blocks, first in opened:
+    for idx, (p, state, cfg, blocks, first) in enumerate(opened):
         try:
             if est is None:
-                est = BiasEstimator(cfg, model=model, base=base)
+                est = BiasEstimator(cfg, model=model, base=base, passive=passive)
             else:
                 est.next_session(cfg, _gap_s(prev, state)[0])
         except ValueError as e:
             raise ConfigError(f"{p}: {e}") from None
         for b in first:
             est(b)
-        tick = _progress_of(progress, p, state, opened.index((p, state, cfg, blocks, first)),
-                            len(opened))  # fmt: skip
+        tick = _progress_of(progress, p, state, idx, len(opened))
         for k, b in enumerate(blocks):
             est(b)
             if tick is not None and k % 500 == 0:

@@ -19,6 +19,7 @@ import numpy as np
 
 from common.specs import DPH, G0
 from estimator.filter import BiasEstimator
+from estimator.passive import passive_notes
 
 KINDS = ("accel", "gyro")
 UNITS = {"accel": (1e-3 * G0, "mg"), "gyro": (DPH, "deg/h")}
@@ -133,6 +134,10 @@ def resolution_of(
     return Resolution(np.asarray(b).copy(), applied, cov, ratio, status, U)
 
 
+#: the units the table may be asked for (``bench replay --accel-unit/--gyro-unit``)
+DISPLAY_UNITS = {"ug": 1e-6 * G0, "mg": 1e-3 * G0, "deg/h": DPH, "deg/s": math.pi / 180}
+
+
 def display_unit(kind: str, magnitude: float) -> tuple[float, str]:
     """The unit people read a bias in, by its size: micro-g below 1 mg, else mg; deg/h
     below 5 deg/s (18000 deg/h), else deg/s (the MPU-6050's large offsets)."""
@@ -195,11 +200,14 @@ class EstimateResult:
     bench_geometry: dict[str, Quantity] = field(default_factory=dict)
     #: what limits a result and what the technician can do about it
     notes: list[str] = field(default_factory=list)
+    #: estimated without the encoder (``estimator.passive``)
+    passive: bool = False
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
             "model": self.model,
             "base": self.base,
+            "passive": self.passive,
             "windows": self.windows,
             "sessions": self.sessions,
             "session": self.session,
@@ -234,7 +242,7 @@ class EstimateResult:
         out["units"] = {"accel_bias": "m/s^2", "gyro_bias": "rad/s", "axes": "each sensor's own"}
         return out
 
-    def table(self) -> str:
+    def table(self, units: dict[str, str] | None = None) -> str:
         """The human table: bias and 1-sigma in mg and deg/h, truth when known."""
         lines = []
         has_truth = bool(self.truth)
@@ -247,9 +255,9 @@ class EstimateResult:
         lines.append(head)
         for role, s in self.sensors.items():
             for kind in KINDS:
-                lines += self._bias_rows(role, s, kind, "sensor")
+                lines += self._bias_rows(role, s, kind, "sensor", units)
                 if _needs_bench_rows(s, kind):
-                    lines += self._bias_rows(role, s, kind, "bench")
+                    lines += self._bias_rows(role, s, kind, "bench", units)
         lines.append(
             "(status: resolved by the session, or prior-limited: held by the datasheet "
             "prior, not measured, and not applied by a calibration file; post/prior: the "
@@ -304,12 +312,18 @@ class EstimateResult:
             lines += [f"  - {u}" for u in self.unobservable]
         return "\n".join(lines)
 
-    def _bias_rows(self, role: str, s: SensorResult, kind: str, frame: str) -> list[str]:
+    def _bias_rows(
+        self, role: str, s: SensorResult, kind: str, frame: str, units: dict[str, str] | None
+    ) -> list[str]:
         r = s.resolution(kind, frame)
         sg = np.sqrt(
             np.diag(s.cov(kind) if frame == "sensor" else s.mount @ s.cov(kind) @ s.mount.T)
         )
-        scale, unit = display_unit(kind, float(np.max(np.abs(np.r_[r.estimate, sg]))))
+        chosen = (units or {}).get(kind, "auto")
+        if chosen in DISPLAY_UNITS:
+            scale, unit = DISPLAY_UNITS[chosen], chosen
+        else:
+            scale, unit = display_unit(kind, float(np.max(np.abs(np.r_[r.estimate, sg]))))
         t = self.truth.get(role, {}).get(f"{kind}_bias")
         if t is not None and frame == "bench":
             t = s.mount @ np.asarray(t)
@@ -346,6 +360,7 @@ class EstimateResult:
             "sessions = [" + ", ".join(_q(p) for p in sessions) + "]",
             f'model = "{self.model}"',
             f'base = "{self.base}"',
+            f"passive = {'true' if self.passive else 'false'}",
             "unobservable = [" + ", ".join(_q(u) for u in self.unobservable) + "]",
         ]
         if self.notes:
@@ -613,6 +628,12 @@ def _reason(
                 "|f| = g and the level prior constrain it"
             )
         return "limited by the mount and scale-factor prior"
+    if est.passive and along and role == "rotor":
+        return (
+            "passive (no encoder): the rotor's along-axis rate is spent on the plate's "
+            "turn, so its bias only makes the integrated angle drift, which nothing "
+            "demodulated here shows"
+        )
     if est.base != "still" and along:
         return "no Earth-rate knowledge (moving base): the rate along the axis is unknown"
     if not est.reversed_direction and along:
@@ -688,6 +709,8 @@ def result_from(
                 None if t is None else np.atleast_1d(np.asarray(t, dtype=float)),
             )
     notes = _stator_level_note(est) if est.cfg.tilt is not None else []
+    if est.passive:
+        notes += passive_notes(est)
     return EstimateResult(
         model=est.model_name,
         base=est.base,
@@ -700,6 +723,7 @@ def result_from(
         sensor_geometry=sensor_geometry,
         bench_geometry=bench_geometry,
         notes=notes,
+        passive=est.passive,
     )
 
 
