@@ -26,7 +26,7 @@ class DerivedWriter:
             self._file = open(self.tmp, "xb")  # noqa: SIM115 - closed in __exit__
         except OSError as e:
             raise RecordingError(f"{self.path}: cannot create ({e.strerror})") from None
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD, enable_data_crcs=True)
         self._writer.start(profile=profile, library="modbench")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}

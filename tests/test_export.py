@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -212,3 +213,30 @@ def test_export_refuses_bad_requests_in_one_line(short_session):
         assert r.returncode == 2, (args, r.stdout, r.stderr)
         assert words in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
     assert not (d / "x.mcap").exists()
+
+
+CHECKER = ROOT / "tools" / "mcap-check"
+
+
+@pytest.mark.skipif(
+    shutil.which("node") is None or not (CHECKER / "node_modules").is_dir(),
+    reason="node or tools/mcap-check/node_modules absent (npm ci --prefix tools/mcap-check)",
+)
+def test_foxglove_s_own_decoder_reads_the_ros2_export(short_session):
+    d = short_session
+    if not (d / "ros.mcap").exists():
+        assert bench("export", "s.mcap", "--ros2", "--out", "ros.mcap", cwd=d).returncode == 0
+    r = subprocess.run(
+        [shutil.which("node"), str(CHECKER / "check.mjs"), str(d / "ros.mcap")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    import re
+
+    for name in ("rotor", "stator"):
+        m = re.search(
+            rf"/{name}/imu/data_raw\s+sensor_msgs/msg/Imu\s+ros2msg/cdr\s+(\d+)\s+(\d+) ok",
+            r.stdout,
+        )
+        assert m and m.group(1) == m.group(2) and int(m.group(1)) > 1000, r.stdout
+    assert "FAILED" not in r.stdout
