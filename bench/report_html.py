@@ -169,7 +169,8 @@ def convergence_figures(plt, sessions: list[_Session], result: EstimateResult) -
                 ax.set_ylabel(f"{'xyz'[i]} ({unit})")
                 ax.grid(alpha=0.3)
                 _mark_sessions(ax, sessions)
-            axes[0].legend(loc="upper right", fontsize=8)
+            if axes[0].get_legend_handles_labels()[0]:
+                axes[0].legend(loc="upper right", fontsize=8)
             axes[-1].set_xlabel("session time (s)")
             what = "accelerometer" if kind == "accel" else "gyro"
             fig.suptitle(f"{role}: {what} bias and 1-sigma over time")
@@ -231,7 +232,8 @@ def residual_figures(
                 ax.set_title(f"{role} {kind}: (estimate - truth) / sigma", fontsize=9)
                 ax.grid(alpha=0.3)
                 _mark_sessions(ax, sessions)
-        axes[0, 0].legend(fontsize=7, loc="upper right")
+        if axes[0, 0].get_legend_handles_labels()[0]:
+            axes[0, 0].legend(fontsize=7, loc="upper right")
         fig.suptitle("Residuals: the estimate's error in its own sigmas (simulation)")
         figs.append(
             Figure(
@@ -509,6 +511,19 @@ def render_html(
     return "\n".join(out)
 
 
+def _attach_tracks(sessions: list[_Session], tracks: dict[tuple[int, str], list]) -> None:
+    from recordings.reader import EstimateTrack
+
+    for (idx, kind), rows in tracks.items():
+        if idx < len(sessions) and kind not in sessions[idx].rec.estimates:
+            sessions[idx].rec.estimates[kind] = EstimateTrack(
+                t_ns=np.array([r[0] for r in rows], dtype=np.int64),
+                names=list(rows[0][1]),
+                x=np.array([r[2] for r in rows]),
+                sigma=np.array([r[3] for r in rows]),
+            )
+
+
 def make_report(
     files: list[str | Path],
     out: str | Path,
@@ -529,11 +544,20 @@ def make_report(
     say = progress or (lambda what, frac: None)
     say("reading the recordings", 0.0)
     sessions = _sessions(paths)
-    if result is None:
+    if result is None or not any(s.rec.estimates for s in sessions):
+        # no result given, or no live track in the files (`bench calibrate` estimates
+        # after its sessions): the replay's first pass is the track
         from estimator.replay import replay
 
         say("estimating (replay)", 0.1)
-        result = replay(paths)
+        tracks: dict[tuple[int, str], list] = {}
+
+        def keep(idx: int, kind: str, t_ns: int, names, x, sigma) -> None:
+            tracks.setdefault((idx, kind), []).append((t_ns, names, x, sigma))
+
+        replayed = replay(paths, on_estimate=keep)
+        result = result if result is not None else replayed
+        _attach_tracks(sessions, tracks)
     rep = Report(Path(out))
     checks = evaluate(spec, result) if spec is not None else None
     rep.checks = checks or []

@@ -108,12 +108,15 @@ def replay(
     base: str | None = None,
     passive: bool = False,
     progress: Callable[[str, float], None] | None = None,
+    on_estimate: Callable[..., None] | None = None,
 ) -> EstimateResult:
     """Estimate from one recording, or several of the same sensors in order.
 
     ``passive``: without the encoder's reads (the rotor's turn from the two gyros:
     ``estimator.passive``), so active and passive compare on the same data.
-    ``progress(what, fraction)`` is told how far it is (by session time)."""
+    ``progress(what, fraction)`` is told how far it is (by session time);
+    ``on_estimate(file_index, kind, t_ns, names, x, sigma)`` gets the filter's state
+    after each window of its first pass (what the live filter records)."""
     files = [Path(p) for p in (paths if isinstance(paths, list) else [paths])]
     if not files:
         raise ValueError("no recording given")
@@ -132,10 +135,20 @@ def replay(
     prev: Recording | None = None
     state = None
     cfg = None
+    current = [0]  # the file the filter is on (for on_estimate)
     for idx, (p, state, cfg, blocks, first) in enumerate(opened):
+        current[0] = idx
         try:
             if est is None:
-                est = BiasEstimator(cfg, model=model, base=base, passive=passive)
+                est = BiasEstimator(
+                    cfg,
+                    model=model,
+                    base=base,
+                    passive=passive,
+                    on_estimate=None
+                    if on_estimate is None
+                    else (lambda *a: on_estimate(current[0], *a)),
+                )
             else:
                 est.next_session(cfg, _gap_s(prev, state)[0])
         except ValueError as e:

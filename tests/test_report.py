@@ -186,3 +186,14 @@ def test_the_report_renders_in_headless_chromium(session, tmp_path):
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert r.returncode == 0 and shot.stat().st_size > 10_000, r.stderr[-2000:]
+
+
+def test_bench_calibrate_writes_the_report_into_its_folder(tmp_path):
+    r = bench("calibrate", "--sim", "--duration", "10", "--out", "cal", "-q", cwd=tmp_path,
+              report=True)  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "report: cal/report.html" in r.stdout
+    text = (tmp_path / "cal" / "report.html").read_text()
+    c = check_html(text)
+    assert set(c.figures) == FIGURES  # the convergence from the joint replay's first pass
+    assert "1-up.mcap" in text and "2-down.mcap" in text and "session 2" in text
