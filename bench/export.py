@@ -43,7 +43,7 @@ class NoiseFigure:
 
 def noise_figures(cal: Calibration, s: SensorCalibration) -> dict[str, NoiseFigure]:
     """The four noise figures of one sensor, SI, each with where it came from."""
-    measured = _measured_noise(cal, s)
+    measured = s.noise
     out: dict[str, NoiseFigure] = {}
     spec = CHIP_SPECS.get(s.chip or "")
     for ours, _unit, _what in KALIBR_KEYS.values():
@@ -62,32 +62,6 @@ def noise_figures(cal: Calibration, s: SensorCalibration) -> dict[str, NoiseFigu
             value, how = spec.si()[ours] / math.sqrt(2), "datasheet ND / sqrt(2)"
         out[ours] = NoiseFigure(value, f"datasheet default ({spec.name}; {how}, common/specs.py)")
     return out
-
-
-def _measured_noise(cal: Calibration, s: SensorCalibration) -> dict[str, float]:
-    doc = _raw_doc(cal)
-    t = doc.get(s.role, {}).get("noise", {})
-    out = {}
-    for key in (
-        "accel_noise_density",
-        "accel_random_walk",
-        "gyro_noise_density",
-        "gyro_random_walk",
-    ):
-        for suffix in ("", "_si"):
-            v = t.get(key + suffix)
-            if isinstance(v, int | float) and math.isfinite(v) and v > 0:
-                out[key] = float(v)
-    return out
-
-
-def _raw_doc(cal: Calibration) -> dict:
-    import tomllib
-
-    try:
-        return tomllib.loads(Path(cal.source).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return {}
 
 
 def rq(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

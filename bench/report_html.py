@@ -182,7 +182,7 @@ def convergence_figures(plt, sessions: list[_Session], result: EstimateResult) -
                 + ("" if drawn else ". (No live track in the file: recorded with --no-estimate.)")
             )
             figs.append(
-                Figure(f"fig-convergence-{role}-{kind}", fig._suptitle.get_text(), cap, _png(fig))
+                Figure(f"fig-convergence-{role}-{kind}", fig.get_suptitle(), cap, _png(fig))
             )
     return figs
 
@@ -238,7 +238,7 @@ def residual_figures(
         figs.append(
             Figure(
                 "fig-residual-truth",
-                fig._suptitle.get_text(),
+                fig.get_suptitle(),
                 "Grey: +-2 sigma. An honest filter keeps its error mostly inside.",
                 _png(fig),
             )
@@ -279,7 +279,7 @@ def residual_figures(
             figs.append(
                 Figure(
                     "fig-residual-stator",
-                    fig._suptitle.get_text(),
+                    fig.get_suptitle(),
                     "The stator corrected by this calibration: its specific force less the "
                     "site's gravity and its rate less Earth rate (the bench is still). A "
                     "prior-limited bias direction shows here as an offset.",
@@ -315,7 +315,7 @@ def plate_figure(plt, sessions: list[_Session]) -> Figure:
     fig.suptitle("The plate's angle and rate" + (" and the tilt" if tilt else ""))
     return Figure(
         "fig-plate",
-        fig._suptitle.get_text(),
+        fig.get_suptitle(),
         "From the servos' encoders (the turntable's state reads).",
         _png(fig),
     )
@@ -390,7 +390,7 @@ def allan_figure(plt, sessions: list[_Session]) -> Figure | None:
     fig.suptitle(f"Allan deviation of the still sensor ({name}), first session")
     return Figure(
         "fig-allan",
-        fig._suptitle.get_text(),
+        fig.get_suptitle(),
         "Overlapping Allan deviation of the raw samples; dashed: the datasheet's white "
         "noise, N / sqrt(tau) with N = ND / sqrt(2) (ND the datasheet's one-sided "
         "density). No fitted terms here: `bench noise` fits them where built.",

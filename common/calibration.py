@@ -13,6 +13,7 @@ bench, ``*_scale_misalignment``) still load.
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,9 @@ from common.config import ConfigError
 #: formats this reader understands
 FORMATS = (1, 2)
 UNITS = {"accel": "mps2", "gyro": "rad_s"}
+#: the noise figures a calibration may carry (SI; the white-noise densities are the
+#: continuous-time ones, the Allan deviation at 1 s; the random walks the bias's)
+NOISE_KEYS = ("accel_noise_density", "accel_random_walk", "gyro_noise_density", "gyro_random_walk")
 
 
 class CalibrationError(ConfigError):
@@ -64,6 +68,8 @@ class SensorCalibration:
     accel: TriadCalibration
     gyro: TriadCalibration
     temperature_c: float | None
+    #: measured noise figures (``[<role>.noise]``, SI, Kalibr's conventions), if any
+    noise: dict[str, float] = field(default_factory=dict)
 
     def triad(self, kind: str) -> TriadCalibration:
         return self.accel if kind == "accel" else self.gyro
@@ -236,6 +242,19 @@ def _sensor(role: str, t: dict[str, Any], source: str) -> SensorCalibration:
         triads[kind] = TriadCalibration(b, sg, cov, E, Es, status)
     mount = _array(t, "mount", (3, 3), where) if "mount" in t else np.eye(3)
     temp = t.get("temperature_c")
+    noise_t = t.get("noise", {})
+    if not isinstance(noise_t, dict):
+        raise CalibrationError(f"{where}.noise: expected a table [{role}.noise]")
+    noise = {}
+    for k, v in noise_t.items():
+        if k not in NOISE_KEYS:
+            raise CalibrationError(
+                f"{where}.noise.{k}: unknown key; allowed: {', '.join(NOISE_KEYS)}"
+            )
+        ok = isinstance(v, int | float) and not isinstance(v, bool)
+        if not ok or not math.isfinite(v) or v <= 0:
+            raise CalibrationError(f"{where}.noise.{k}: expected a number above 0, found {v!r}")
+        noise[k] = float(v)
     return SensorCalibration(
         role=role,
         name=str(t.get("name", role)),
@@ -246,4 +265,5 @@ def _sensor(role: str, t: dict[str, Any], source: str) -> SensorCalibration:
         accel=triads["accel"],
         gyro=triads["gyro"],
         temperature_c=float(temp) if isinstance(temp, int | float) else None,
+        noise=noise,
     )

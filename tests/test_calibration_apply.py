@@ -208,6 +208,11 @@ temperature_c = 27.9
         (lambda d: d["rotor"].update(accel_bias_sigma_mps2=[1, float("nan"), 2]), "finite"),
         (lambda d: d.pop("rotor"), "not a modbench calibration file"),
         (lambda d: d["rotor"].update(gyro_scale_misalignment=np.eye(3).tolist()), "below 0.5"),
+        (
+            lambda d: d["rotor"].update(noise={"gyro_noise": 1e-4}),
+            "rotor.noise.gyro_noise: unknown",
+        ),
+        (lambda d: d["rotor"].update(noise={"gyro_noise_density": -1}), "above 0"),
     ],
 )
 def test_bad_calibration_files_are_refused_naming_file_and_key(edit, words):
