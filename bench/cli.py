@@ -395,6 +395,48 @@ def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) 
             click.echo(f"calibration: {calibration}")
 
 
+@main.command("noise")
+@click.argument("files", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="machine-readable output (SI units)")
+@click.option("--plot", type=click.Path(path_type=Path), help="write the Allan deviations (.png)")
+@click.option("--force", is_flag=True, help="replace an existing --plot file")
+@click.option(
+    "--ci-level",
+    type=click.FloatRange(0.5, 0.999),
+    default=0.95,
+    show_default=True,
+    help="two-sided confidence level of the intervals",
+)
+def noise_cmd(files, as_json: bool, plot: Path | None, force: bool, ci_level: float) -> None:
+    """Allan deviation and IEEE noise terms of every sensor, from still data.
+
+    Uses the stator and every still stretch of the rotor (a stationary session,
+    `bench run --profile stationary --duration 3h`, is best). Several FILES of the
+    same sensors are pooled. --json gives a noise profile for `--noise`.
+    """
+    import json
+
+    from estimator.noise import analyse_recordings, format_noise, noise_result, plot_noise
+
+    if plot is not None:
+        if plot.suffix.lower() != ".png":
+            raise UserError(f"--plot {plot}: give a .png file name")
+        check_writable_file(plot, force, "--plot", not_one_of=list(files))
+    try:
+        sensors, truth, warnings = analyse_recordings(list(files), ci_level)
+    except RuntimeError as e:  # allantools missing
+        raise UserError(str(e)) from None
+    if as_json:
+        res = noise_result(sensors, truth, warnings, [str(f) for f in files], ci_level=ci_level)
+        click.echo(json.dumps(res, indent=2))
+    else:
+        click.echo(format_noise(sensors, truth, warnings, ci_level))
+    if plot is not None:
+        plot_noise(sensors, plot, ci_level)
+        if not as_json:
+            click.echo(f"plot: {plot}")
+
+
 @main.command("calibrate")
 @click.argument("config", type=click.Path(path_type=Path), required=False)
 @click.option("--sim", is_flag=True, help="run on the simulated bench (no hardware)")

@@ -5,7 +5,12 @@ One axis of a rate sensor (gyro: rad/s; accelerometer: m/s^2) is described by:
 
 * ``quantisation`` Q (gyro rad, accel m/s): ``AVAR = 3 Q^2 / tau^2``;
 * ``white_noise_density`` N (rad/s/sqrt(Hz), m/s^2/sqrt(Hz)): ``AVAR = N^2 / tau``;
-  the Allan deviation's value at tau = 1 s (the -1/2 slope line there);
+  the Allan deviation's value at tau = 1 s (the -1/2 slope line there). This is the
+  IEEE coefficient of the *two-sided* rate PSD: one sample at rate fs has standard
+  deviation ``N sqrt(fs)``. A datasheet's noise density is one-sided (its RMS noise
+  is the density times sqrt(bandwidth), and the simulator draws
+  ``ND sqrt(ODR / 2)`` per sample), so it is ``sqrt(2) N``
+  (:data:`DATASHEET_PER_IEEE`);
 * ``bias_instability`` B (rad/s, m/s^2): flicker (1/f) rate noise, one-sided PSD
   ``B^2 / (2 pi f)``, ``AVAR = (2 ln 2 / pi) B^2``: the Allan deviation's flat floor is
   ``0.664 B``, so B = floor / 0.664 (the IEEE convention; some tools quote the floor
@@ -30,6 +35,9 @@ import numpy as np
 
 #: the flicker floor of the Allan deviation, in units of B: sqrt(2 ln 2 / pi)
 FLICKER_FLOOR = math.sqrt(2 * math.log(2) / math.pi)
+
+#: a datasheet's (one-sided) noise density per IEEE white-noise coefficient N
+DATASHEET_PER_IEEE = math.sqrt(2.0)
 
 #: the IEEE terms, in the order of :func:`term_basis`'s columns
 TERMS = ("quantisation", "white_noise_density", "bias_instability", "rate_random_walk", "rate_ramp")

@@ -52,9 +52,9 @@ def test_flicker_bank_allan_deviation_is_flat_at_the_floor():
 def test_flicker_drift_allan_deviation_matches_configured_b():
     b_ug, b_dph = 40.0, 4.0
     ov = dict(QUIET, accel_flicker_ug=b_ug, gyro_flicker_dph=b_dph)
-    dt = 0.5
-    t = np.arange(0, 16000, dt)
-    ratios = {10.0: [], 100.0: [], 1000.0: []}
+    dt = 0.01
+    t = np.arange(0, 3000, dt)
+    ratios = {0.1: [], 1.0: [], 10.0: [], 300.0: []}
     for seed in range(4):
         imu = make_world(seed, overrides={"stator": ov}).imu("stator")
         ab, gb, _ = imu.biases(t)
@@ -65,8 +65,9 @@ def test_flicker_drift_allan_deviation_matches_configured_b():
                 r.append(adev(gb[:, k], dt, m) / (FLICKER_FLOOR * b_dph * DPH))
     for tau, r in ratios.items():
         # 24 independent axes: their mean is within a few percent of 1 (the Allan
-        # deviation of flicker at 1000 s from 16000 s has about 20 % scatter each)
-        assert np.mean(r) == pytest.approx(1.0, abs=0.1), tau
+        # deviation of flicker at 300 s from 3000 s has about 25 % scatter each); the
+        # bank is flat to 5 % down to 0.05 s
+        assert np.mean(r) == pytest.approx(1.0, abs=0.1 if tau > 1 else 0.07), tau
 
 
 def test_drift_scale_scales_flicker_and_random_walk():
@@ -109,5 +110,5 @@ def test_allan_truth_white_noise_includes_the_adc_rounding():
     lsb = cfg.gyro_range_dps * math.pi / 180 / 32768
     nd = tr["gyro"]["white_noise_density"][0]
     odr = cfg.odr_hz * (1 + p.odr_error)
-    assert nd**2 * odr / 2 == pytest.approx(p.gyro_noise_sigma**2 + lsb**2 / 12, rel=1e-12)
+    assert nd**2 * odr == pytest.approx(p.gyro_noise_sigma**2 + lsb**2 / 12, rel=1e-12)
     assert tr["gyro"]["bias_instability"][0] == pytest.approx(p.gyro_flicker)

@@ -11,8 +11,9 @@ What a MEMS sensor gets wrong, with the chip's datasheet figures as defaults
 * flicker (1/f) bias noise of IEEE coefficient ``B`` (Allan floor ``0.664 B``), when
   ``[simulation] bias_drift`` is ``flicker`` (instead of the Gauss-Markov wander) or
   ``both``: a sum of Gauss-Markov processes, three per decade of correlation time from
-  ``FLICKER_SHORTEST_S`` to ``FLICKER_LONGEST_S`` (``common.noise_model``), so its
-  Allan deviation is flat to 5 % from 5 s to 3 days (to 1 % from 50 s to 8 hours);
+  ``FLICKER_SHORTEST_S`` to ``FLICKER_LONGEST_S`` (``common.noise_model``), on knots
+  ``FLICKER_KNOT_S`` apart, so its Allan deviation is flat to 5 % from 0.05 s to 3
+  days (to 1 % from 0.5 s to 8 hours);
   its level is the chip's ``*_flicker_*`` figure;
 * bias random walk (rate random walk), ``K`` per sqrt(s);
 * ``[simulation] drift_scale`` multiplies the Gauss-Markov, flicker and random-walk
@@ -50,7 +51,13 @@ from common.specs import DEG, DPH, G0, GM_ADEV_PEAK, ChipSpec
 #: linearly interpolated to sample times; their spectra have no power at this scale
 BIAS_KNOT_S = 0.5
 #: the simulated flicker's band of Gauss-Markov correlation times, and their density
-FLICKER_SHORTEST_S = 0.5
+FLICKER_SHORTEST_S = 0.005
+FLICKER_KNOT_S = 0.005
+#: knots generated at once (phi^-k stays far inside float range for k this small)
+FLICKER_CHUNK = 64
+#: the bank's processes faster than this run on FLICKER_KNOT_S knots, the rest on
+#: BIAS_KNOT_S knots (their correlation times are at least 10 knots long)
+FLICKER_FAST_S = 10 * BIAS_KNOT_S
 FLICKER_LONGEST_S = 1e6
 FLICKER_PER_DECADE = 3
 
@@ -150,21 +157,13 @@ def draw_errors(
 
 
 class BiasProcess:
-    """Gauss-Markov + flicker + random walk bias of 6 axes (accel xyz, gyro xyz), on knots.
+    """Gauss-Markov + random walk bias of 6 axes (accel xyz, gyro xyz), on knots.
 
     Generated forward in time on a grid of ``BIAS_KNOT_S`` and linearly interpolated
     to sample times; asking for earlier times than already forgotten is an error.
-    The flicker bank draws from its own ``flicker_rng``, so a world without flicker
-    draws exactly what it drew before flicker existed.
     """
 
-    def __init__(
-        self,
-        p: ErrorParams,
-        rng: np.random.Generator,
-        t0_s: float = 0.0,
-        flicker_rng: np.random.Generator | None = None,
-    ) -> None:
+    def __init__(self, p: ErrorParams, rng: np.random.Generator, t0_s: float = 0.0) -> None:
         self.dt = BIAS_KNOT_S
         self.phi = math.exp(-self.dt / p.corr_s)
         gm = np.array([p.accel_gm_sigma] * 3 + [p.gyro_gm_sigma] * 3)
@@ -177,20 +176,7 @@ class BiasProcess:
         self._gm_last = gm * rng.standard_normal(6)
         self._rw_last = np.zeros(6)
         self._knots = np.zeros((256, 6))  # GM + RW at knots _first .. _first + _n - 1
-        self._fl_last: np.ndarray | None = None
-        if p.accel_flicker > 0 or p.gyro_flicker > 0:
-            taus, unit = flicker_bank(
-                1.0, FLICKER_SHORTEST_S, FLICKER_LONGEST_S, FLICKER_PER_DECADE
-            )
-            b = np.array([p.accel_flicker] * 3 + [p.gyro_flicker] * 3)
-            sig = unit[:, None] * b[None, :]  # (m, 6)
-            self.fl_phi = np.exp(-self.dt / taus)[:, None]
-            self.fl_step = sig * np.sqrt(1 - self.fl_phi**2)
-            self.fl_rng = flicker_rng if flicker_rng is not None else np.random.default_rng()
-            self._fl_last = sig * self.fl_rng.standard_normal(sig.shape)  # stationary start
-        self._knots[0] = self._gm_last + (
-            0.0 if self._fl_last is None else self._fl_last.sum(axis=0)
-        )
+        self._knots[0] = self._gm_last
         self._n = 1
         self._first = 0  # absolute knot number of row 0
 
@@ -211,13 +197,6 @@ class BiasProcess:
             rw = rw + self.rw_step * w[i, 1]
             out[i] = gm + rw
         self._gm_last, self._rw_last = gm, rw
-        if self._fl_last is not None:
-            fl, phi, step = self._fl_last, self.fl_phi, self.fl_step
-            wf = self.fl_rng.standard_normal((n, *fl.shape))
-            for i in range(n):
-                fl = phi * fl + step * wf[i]
-                out[i] += fl.sum(axis=0)
-            self._fl_last = fl
         self._n += n
 
     def at(self, t_s: np.ndarray) -> np.ndarray:
@@ -242,3 +221,87 @@ class BiasProcess:
             self._n -= drop
             self._first += drop
         return out
+
+
+class FlickerProcess(BiasProcess):
+    """Flicker (1/f) bias noise of 6 axes: the sum of a bank of Gauss-Markov processes
+    (``common.noise_model.flicker_bank``, correlation times ``FLICKER_SHORTEST_S`` to
+    ``FLICKER_LONGEST_S``), on knots ``FLICKER_KNOT_S`` apart, started in its stationary
+    distribution. It has its own random stream, so a world without flicker draws
+    exactly what it drew before flicker existed. :func:`flicker_process` makes the
+    whole bank: its fast processes on fine knots, its slow ones on coarse ones."""
+
+    def __init__(
+        self,
+        p: ErrorParams,
+        rng: np.random.Generator,
+        t0_s: float = 0.0,
+        knot_s: float = FLICKER_KNOT_S,
+        corr_range_s: tuple[float, float] = (0.0, math.inf),
+    ) -> None:
+        """``corr_range_s``: only the bank's processes with correlation times in
+        [lo, hi) (the fast ones need fine knots, the slow ones do not)."""
+        self.dt = knot_s
+        self.rng = rng
+        self.t0 = t0_s
+        taus, unit = flicker_bank(1.0, FLICKER_SHORTEST_S, FLICKER_LONGEST_S, FLICKER_PER_DECADE)
+        sel = (taus >= corr_range_s[0]) & (taus < corr_range_s[1])
+        taus, unit = taus[sel], unit[sel]
+        b = np.array([p.accel_flicker] * 3 + [p.gyro_flicker] * 3)
+        sig = unit[:, None] * b[None, :]  # (m, 6)
+        self.fl_phi = np.exp(-self.dt / taus)[:, None]
+        self.fl_step = sig * np.sqrt(1 - self.fl_phi**2)
+        self._fl_last = sig * rng.standard_normal(sig.shape)
+        self._fl_pow = self.fl_phi[None, :, :] ** np.arange(1, FLICKER_CHUNK + 1)[:, None, None]
+        self._knots = np.zeros((4096, 6))
+        self._knots[0] = self._fl_last.sum(axis=0)
+        self._n = 1
+        self._first = 0
+
+    def _extend_to(self, k_last: int) -> None:
+        have = self._first + self._n - 1
+        if k_last <= have:
+            return
+        n = k_last - have
+        if self._n + n > self._knots.shape[0]:
+            grown = np.zeros((max(2 * self._knots.shape[0], self._n + n), 6))
+            grown[: self._n] = self._knots[: self._n]
+            self._knots = grown
+        fl = self._fl_last
+        out = self._knots[self._n : self._n + n]
+        # each process is x_k = phi x_{k-1} + step w_k; over a chunk of L knots,
+        # x_k = phi^k (x_0 + sum_{i<=k} phi^-i step w_i), all knots at once
+        for i0 in range(0, n, FLICKER_CHUNK):
+            m = min(FLICKER_CHUNK, n - i0)
+            w = self.rng.standard_normal((m, *fl.shape)) * self.fl_step
+            up = self._fl_pow[:m]  # phi^k, k = 1..m
+            x = up * (fl + np.cumsum(w / up, axis=0))
+            out[i0 : i0 + m] = x.sum(axis=1)
+            fl = x[-1]
+        self._fl_last = fl
+        self._n += n
+
+
+class FlickerSum:
+    """Several flicker processes (parts of one bank) summed."""
+
+    def __init__(self, parts: list[FlickerProcess]) -> None:
+        self.parts = parts
+
+    def at(self, t_s: np.ndarray) -> np.ndarray:
+        out = self.parts[0].at(t_s)
+        for p in self.parts[1:]:
+            out = out + p.at(t_s)
+        return out
+
+
+def flicker_process(p: ErrorParams, rng: np.random.Generator, t0_s: float) -> FlickerSum:
+    """The whole flicker bank of one sensor: the processes faster than FLICKER_FAST_S on
+    FLICKER_KNOT_S knots, the others on BIAS_KNOT_S knots, each on its own stream."""
+    fast_rng, slow_rng = (np.random.default_rng(s) for s in rng.integers(2**63, size=2))
+    return FlickerSum(
+        [
+            FlickerProcess(p, fast_rng, t0_s, FLICKER_KNOT_S, (0.0, FLICKER_FAST_S)),
+            FlickerProcess(p, slow_rng, t0_s, BIAS_KNOT_S, (FLICKER_FAST_S, math.inf)),
+        ]
+    )

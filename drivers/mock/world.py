@@ -51,7 +51,7 @@ from common.specs import CHIP_SPECS, DEG, G0
 from drivers.mock.backlash import Backlash
 from drivers.mock.base_motion import BaseMotion
 from drivers.mock.imu_source import ImuReading
-from drivers.mock.sensor_errors import BiasProcess, ErrorParams, draw_errors
+from drivers.mock.sensor_errors import BiasProcess, ErrorParams, draw_errors, flicker_process
 
 
 @dataclass(frozen=True)
@@ -139,8 +139,12 @@ class SimulatedImu:
         bias_rng = np.random.default_rng(rng.integers(2**63))
         # drawn last, so a world without flicker draws what it drew before flicker existed
         flicker_rng = np.random.default_rng(rng.integers(2**63))
-        self._bias = BiasProcess(
-            params, bias_rng, t0_s=world.t_start_s - world.elapsed_s, flicker_rng=flicker_rng
+        t0 = world.t_start_s - world.elapsed_s
+        self._bias = BiasProcess(params, bias_rng, t0_s=t0)
+        self._flicker = (
+            flicker_process(params, flicker_rng, t0)
+            if params.accel_flicker > 0 or params.gyro_flicker > 0
+            else None
         )
         self.keep_truth = True
         self._frame: tuple[float | None, np.ndarray] = (None, np.eye(3))  # the stator's at rest
@@ -158,6 +162,8 @@ class SimulatedImu:
         temp = self.temperature(t)
         dtemp = (temp - p.reference_c)[:, None]
         wander = self._bias.at(t)
+        if self._flicker is not None:
+            wander = wander + self._flicker.at(t)
         ab = p.accel_turn_on + wander[:, :3] + dtemp * p.accel_tempco
         gb = p.gyro_turn_on + wander[:, 3:] + dtemp * p.gyro_tempco
         return ab, gb, temp
@@ -447,8 +453,10 @@ class World:
 
 def allan_truth(imu: SimulatedImu) -> dict[str, dict[str, object]]:
     """The Allan terms the world's configuration gives one IMU (SI, 3-lists per axis):
-    ``accel`` / ``gyro`` -> ``white_noise_density`` (the sensing element's noise and
-    the ADC's rounding at the configured range, ``LSB^2 / 12`` per sample, together),
+    ``accel`` / ``gyro`` -> ``white_noise_density`` (the IEEE coefficient N, the
+    Allan deviation at 1 s: the sensing element's noise and the ADC's rounding at the
+    configured range, ``LSB^2 / 12`` per sample, together; the datasheet's one-sided
+    density is ``sqrt(2) N``, ``common.noise_model``),
     ``bias_instability`` (the flicker coefficient B; 0 without flicker),
     ``rate_random_walk``, and ``gauss_markov`` (``sigma``, ``correlation_s``: the
     Gauss-Markov wander, which no IEEE term describes; sigma 0 without it)."""
@@ -458,7 +466,7 @@ def allan_truth(imu: SimulatedImu) -> dict[str, dict[str, object]]:
     for k in ("accel", "gyro"):
         sigma = getattr(p, f"{k}_noise_sigma")  # per sample
         per_sample = math.sqrt(sigma**2 + lsb[k] ** 2 / 12.0)
-        nd = per_sample / math.sqrt(cfg.odr_hz * (1 + p.odr_error) / 2.0)
+        nd = per_sample / math.sqrt(cfg.odr_hz * (1 + p.odr_error))
         out[k] = {
             "white_noise_density": [nd] * 3,
             "bias_instability": [getattr(p, f"{k}_flicker")] * 3,

@@ -1,0 +1,171 @@
+"""`bench noise`: the Allan terms of simulated chips whose noise is known (tests both
+the analysis and the simulator), the still stretches it uses, and the command line."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from bench.cli import main
+from common.config import load_config
+from common.profiles import resolve_profile
+from drivers.mock.streams import simulate_blocks
+from drivers.mock.world import World, allan_truth
+from estimator.allan import allan_curve, fit_terms
+from estimator.noise import analyse_sensor, still_intervals
+from recordings.blocks import ImuSamples, TurntableSamples, concat_imu
+
+CORE = ("white_noise_density", "bias_instability", "rate_random_walk")
+
+
+def flicker_cfg(chip="ICM-42688-P", seed=1, overrides=None):
+    cfg = load_config()
+    cfg = replace(cfg, imus=tuple(replace(i, chip=chip) for i in cfg.imus))
+    ov = {"warmup_delta_c": 0.0, **(overrides or {})}  # no warm-up: drift is noise alone
+    sim = replace(
+        cfg.simulation, seed=seed, bias_drift="flicker", overrides={i.name: ov for i in cfg.imus}
+    )
+    return replace(cfg, simulation=sim)
+
+
+def simulate(cfg, profile: str, duration: float):
+    world = World(cfg)
+    imu: dict[str, list] = {}
+    spin = []
+    for b in simulate_blocks(
+        cfg, resolve_profile(profile), duration, 1.0, truth_every=0, world=world
+    ):
+        if isinstance(b, ImuSamples):
+            imu.setdefault(b.name, []).append(b)
+        elif isinstance(b, TurntableSamples):
+            spin.append(b)
+    return world, {k: concat_imu(v) for k, v in imu.items()}, spin
+
+
+@pytest.mark.parametrize("chip", ["ICM-42688-P", "MPU-6050"])
+def test_stationary_record_recovers_the_configured_terms(chip):
+    # a short record (5 minutes): white noise is pinned down to a fraction of a percent
+    # on every axis; flicker and random walk only as far as 5 minutes allow, and every
+    # configured term lies inside its interval (99 %: 36 intervals per chip)
+    cfg = flicker_cfg(chip)
+    world, imus, _ = simulate(cfg, "stationary", 300.0)
+    for imu_cfg in cfg.imus:
+        s = analyse_sensor(imu_cfg.role, imu_cfg.name, chip, [(imus[imu_cfg.name], None)], 0.99)
+        truth = allan_truth(world.imu(imu_cfg.name))
+        assert s.samples == imus[imu_cfg.name].n  # a stationary record is still throughout
+        for kind in ("accel", "gyro"):
+            for ax, fit in enumerate(s.fits[kind]):
+                for term in CORE:
+                    lo, hi = fit.ci[term]
+                    want = truth[kind][term][ax]
+                    assert lo <= want <= hi, (imu_cfg.role, kind, ax, term, want, lo, hi)
+                lo, hi = fit.ci["white_noise_density"]
+                assert fit.resolved["white_noise_density"] and hi / lo < 1.03
+                want = truth[kind]["white_noise_density"][ax]
+                assert fit.coeffs["white_noise_density"] == pytest.approx(want, rel=0.01)
+
+
+def test_terms_the_record_does_not_hold_are_not_claimed():
+    # white noise plus a strong random walk, no flicker: the random walk is resolved,
+    # the bias instability is not (its interval reaches 0)
+    rng = np.random.default_rng(4)
+    fs, n = 100.0, 200_000
+    wn, k = 1e-3, 2e-4
+    x = wn * math.sqrt(fs) * rng.standard_normal(n)
+    x += np.cumsum(k / math.sqrt(fs) * rng.standard_normal(n))
+    fit = fit_terms(allan_curve([x], fs), fs)
+    assert fit.resolved["white_noise_density"] and fit.resolved["rate_random_walk"]
+    assert fit.ci["white_noise_density"][0] <= wn <= fit.ci["white_noise_density"][1]
+    assert fit.ci["rate_random_walk"][0] <= k <= fit.ci["rate_random_walk"][1]
+    assert not fit.resolved["bias_instability"]
+    assert fit.ci["bias_instability"][0] == 0.0
+
+
+def test_stretches_pool_to_the_same_curve():
+    rng = np.random.default_rng(2)
+    x = rng.standard_normal(40_000)
+    whole = allan_curve([x], 50.0)
+    parts = allan_curve([x[:20_000], x[20_000:]], 50.0)
+    k = min(parts.tau_s.size, 8)
+    assert np.allclose(parts.tau_s[:k], whole.tau_s[:k])
+    assert np.allclose(parts.adev[:k], whole.adev[:k], rtol=0.03)
+
+
+def test_rotor_uses_only_its_still_stretches():
+    cfg = flicker_cfg()
+    _, imus, spin = simulate(cfg, "flips:angles_deg=0/180,dwell_s=60", 240.0)
+    tt = TurntableSamples(
+        **{
+            f: np.concatenate([getattr(b, f) for b in spin])
+            for f in TurntableSamples.__dataclass_fields__
+            if f != "axis"
+        }
+    )
+    windows = still_intervals(tt)
+    # four dwells of 60 s, each less its move and the settling margins
+    assert 3 <= len(windows) <= 4
+    rotor = imus["rotor"]
+    s = analyse_sensor("rotor", "rotor", "ICM-42688-P", [(rotor, windows)])
+    assert 0.5 * rotor.n < s.samples < 0.95 * rotor.n
+    for t0, t1 in s.stretches:
+        i0, i1 = np.searchsorted(tt.t_ns, [t0, t1])
+        assert np.ptp(tt.position[i0:i1]) <= 2  # the plate did not move in a stretch
+    # the stretches' gyro is the still gyro: white noise as on a stationary record
+    n = s.fits["gyro"][2].coeffs["white_noise_density"]
+    assert n == pytest.approx(2.8e-3 * math.pi / 180 / math.sqrt(2), rel=0.05)
+
+
+@pytest.fixture(scope="module")
+def short_recording(tmp_path_factory):
+    d = tmp_path_factory.mktemp("noise")
+    cfg = d / "b.toml"
+    r = CliRunner().invoke(main, ["config", "default", "--out", str(cfg)])
+    assert r.exit_code == 0, r.output
+    text = cfg.read_text().replace('bias_drift = "gauss-markov"', 'bias_drift = "flicker"')
+    cfg.write_text(text)
+    out = d / "st.mcap"
+    args = ["run", str(cfg), "--sim", "--profile", "stationary", "--duration", "40s"]
+    r = CliRunner().invoke(main, [*args, "--out", str(out), "-q", "--no-estimate"])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def test_cli_json_layout_and_truth(short_recording, tmp_path):
+    png = tmp_path / "a.png"
+    r = CliRunner().invoke(main, ["noise", str(short_recording), "--json", "--plot", str(png)])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)
+    assert png.stat().st_size > 1000
+    for role in ("rotor", "stator"):
+        s = d["sensors"][role]
+        assert s["samples_used"] > 0 and s["stretches_ns"]
+        for kind in ("accel", "gyro"):
+            for term in CORE:
+                assert len(s[kind][term]) == 3
+                assert np.array(s[kind][f"{term}_ci"]).shape == (3, 2)
+                assert set(d["truth"][role][kind]) >= set(CORE)
+            assert len(s[kind]["allan"]["tau_s"]) == 3
+    assert any("need hours" in w for w in d["warnings"])
+    # the human table says the units and the truth
+    r = CliRunner().invoke(main, ["noise", str(short_recording)])
+    assert r.exit_code == 0
+    assert "deg/sqrt(h)" in r.output and "ug/sqrt(Hz)" in r.output and "truth" in r.output
+
+
+def test_cli_refuses_bad_input_in_one_line(short_recording, tmp_path):
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"not a recording")
+    for args in (
+        ["noise", str(bad)],
+        ["noise", str(short_recording), str(short_recording)],
+        ["noise", str(short_recording), "--plot", str(tmp_path / "a.txt")],
+        ["noise", str(short_recording), "--plot", str(short_recording)],
+    ):
+        r = CliRunner().invoke(main, args)
+        assert r.exit_code == 2, (args, r.output)
+        assert "Traceback" not in r.output and len(r.output.strip().splitlines()) == 1
