@@ -348,7 +348,9 @@ def noise_result(
                 k["allan"] = {
                     "tau_s": [c.tau_s.tolist() for c in curves],
                     "adev": [c.adev.tolist() for c in curves],
-                    "edf": [[None if not math.isfinite(e) else float(e) for e in c.edf] for c in curves],
+                    "edf": [
+                        [None if not math.isfinite(e) else float(e) for e in c.edf] for c in curves
+                    ],
                 }
             d[kind] = k
         out["sensors"][role] = d
