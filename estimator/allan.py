@@ -16,8 +16,9 @@ least-squares fit of the variance, each point weighted by its own standard error
 the fit). White noise, bias instability and rate random walk are always fitted;
 quantisation and rate ramp only when they lower the fit's chi-square by more than
 ``OPTIONAL_CHI2`` (else they are 0, with an upper bound). Taus shorter than
-``MIN_TAU_SAMPLES`` sample periods are left out: a real chip's digital low-pass filter
-correlates neighbouring samples.
+``MIN_TAU_SAMPLES`` sample periods or ``MIN_TAU_S`` are left out: a real chip's
+digital low-pass filter correlates neighbouring samples (and the simulator's flicker
+is flat only from 0.05 s).
 
 A term's confidence interval: the term is read where it is best seen, at the tau
 whose Allan variance pins it down best (the smallest relative standard error of the
@@ -39,8 +40,9 @@ import numpy as np
 
 from common.noise_model import TERMS, term_basis
 
-#: the shortest tau used in the fit, in sample periods
+#: the shortest tau used in the fit: this many sample periods, and at least MIN_TAU_S
 MIN_TAU_SAMPLES = 10
+MIN_TAU_S = 0.1
 #: the default confidence level of the intervals (two-sided)
 CI_LEVEL = 0.95
 #: a tau point needs at least this many EDF to enter the fit
@@ -176,7 +178,7 @@ def fit_terms(curve: AllanCurve, fs: float, ci_level: float = CI_LEVEL) -> TermF
     """Fit the five IEEE terms to one axis's curve (see the module docstring);
     intervals at ``ci_level`` (two-sided)."""
     at = _allantools()
-    use = curve.tau_s >= MIN_TAU_SAMPLES / fs - 1e-12
+    use = curve.tau_s >= max(MIN_TAU_SAMPLES / fs, MIN_TAU_S) - 1e-12
     if use.sum() < 3:
         use = np.ones(curve.tau_s.size, bool)
     tau = curve.tau_s[use]

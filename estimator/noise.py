@@ -181,7 +181,7 @@ def analyse_sensor(
     """Fit one sensor from its samples in one or more records, each with its still
     windows (None: still throughout)."""
     out = SensorNoise(role, name, chip)
-    parts: dict[str, list[list[np.ndarray]]] = {k: [[], [], []] for k in KINDS}
+    used: list[tuple[ImuSamples, list[slice]]] = []
     rates = []
     for imu, windows in blocks:
         sl, fs = sample_stretches(imu, windows)
@@ -189,20 +189,22 @@ def analyse_sensor(
         if not sl:
             continue
         rates.append(fs)
+        used.append((imu, sl))
         for s in sl:
             out.stretches.append((int(imu.t_ns[s.start]), int(imu.t_ns[s.stop - 1])))
             out.samples += s.stop - s.start
-            for kind, raw, lsb in (
-                ("accel", imu.raw_accel, imu.accel_lsb),
-                ("gyro", imu.raw_gyro, imu.gyro_lsb),
-            ):
-                for ax in range(3):
-                    parts[kind][ax].append(raw[s, ax] * lsb)
     if not rates:
         return out
     out.fs = float(np.mean(rates))
     for kind in KINDS:
-        out.curves[kind] = [allan_curve(parts[kind][ax], out.fs) for ax in range(3)]
+        out.curves[kind] = []
+        for ax in range(3):  # one axis in SI at a time: hours of samples are large
+            parts = [
+                getattr(imu, f"raw_{kind}")[s, ax] * getattr(imu, f"{kind}_lsb")
+                for imu, sl in used
+                for s in sl
+            ]
+            out.curves[kind].append(allan_curve(parts, out.fs))
         out.fits[kind] = [fit_terms(c, out.fs, ci_level) for c in out.curves[kind]]
     return out
 

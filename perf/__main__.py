@@ -16,6 +16,7 @@ SECTIONS = [
     ("sessions", "perf.session", "main"),
     ("estimator", "perf.estimator", "main"),
     ("two-axis bench", "perf.two_axis", "main"),
+    ("noise (Allan terms, 3-hour stationary records)", "perf.noise", "main"),
 ]
 
 

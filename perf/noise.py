@@ -1,0 +1,105 @@
+"""`make bench`: `bench noise`'s analysis on 3-hour simulated stationary records.
+
+For each chip (ICM-42688-P and MPU-6050 figures on both sensors), a world whose bias
+drift is flicker (``[simulation] bias_drift = "flicker"``, no warm-up) is sampled for
+3 hours through ``drivers.mock.streams.simulate_blocks`` (the sensing elements,
+quantised as the chips' ADCs do, without the wire stack: a 3-hour session through
+the emulated I2C and Dynamixel buses takes about 25 minutes here, the blocks about
+half a minute), then analysed as ``bench noise`` analyses a recording. Prints, per
+sensor, kind, axis and term, the fit, its 95 % interval and the truth, and how many
+of the intervals hold the truth (at 95 % and 99 %).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+from common.config import load_config
+from common.profiles import resolve_profile
+from drivers.mock.streams import simulate_blocks
+from drivers.mock.world import World, allan_truth
+from estimator.noise import CUSTOMARY, analyse_sensor
+from recordings.blocks import ImuSamples, concat_imu
+
+DURATION_S = 3 * 3600.0
+CORE = ("white_noise_density", "bias_instability", "rate_random_walk")
+
+
+def run_chip(chip: str, duration_s: float = DURATION_S, seed: int = 1) -> dict:
+    cfg = load_config()
+    cfg = replace(cfg, imus=tuple(replace(i, chip=chip) for i in cfg.imus))
+    ov = {"warmup_delta_c": 0.0}
+    sim = replace(
+        cfg.simulation, seed=seed, bias_drift="flicker", overrides={i.name: ov for i in cfg.imus}
+    )
+    cfg = replace(cfg, simulation=sim)
+    world = World(cfg)
+    t0 = time.perf_counter()
+    blocks: dict[str, list[ImuSamples]] = {}
+    prof = resolve_profile("stationary")
+    for b in simulate_blocks(cfg, prof, duration_s, 1.0, truth_every=0, world=world):
+        if isinstance(b, ImuSamples):
+            blocks.setdefault(b.name, []).append(b)
+    t_sim = time.perf_counter() - t0
+    out = {"sim_s": t_sim, "fit_s": 0.0, "rows": []}
+    for imu in cfg.imus:
+        samples = concat_imu(blocks.pop(imu.name))
+        t1 = time.perf_counter()
+        results = {}
+        for level in (0.95, 0.99):
+            results[level] = analyse_sensor(imu.role, imu.name, chip, [(samples, None)], level)
+        out["fit_s"] += time.perf_counter() - t1
+        truth = allan_truth(world.imu(imu.name))
+        for kind in ("accel", "gyro"):
+            for term in CORE:
+                for ax in range(3):
+                    f95 = results[0.95].fits[kind][ax]
+                    f99 = results[0.99].fits[kind][ax]
+                    want = truth[kind][term][ax]
+                    out["rows"].append(
+                        {
+                            "role": imu.role,
+                            "kind": kind,
+                            "term": term,
+                            "axis": "xyz"[ax],
+                            "value": f95.coeffs[term],
+                            "ci95": f95.ci[term],
+                            "ci99": f99.ci[term],
+                            "resolved": f95.resolved[term],
+                            "truth": want,
+                        }
+                    )
+    return out
+
+
+def main() -> None:
+    from perf.__main__ import the_loop
+
+    for chip in ("ICM-42688-P", "MPU-6050"):
+        r = run_chip(chip)
+        loop = the_loop()
+        print(
+            f"  {chip}, 3 h stationary, flicker drift, both sensors: simulated in "
+            f"{r['sim_s']:.0f} s ({r['sim_s'] / loop:.0f} loops), analysed at two levels in "
+            f"{r['fit_s']:.0f} s ({r['fit_s'] / loop:.0f} loops; loop {loop:.2f} s)"
+        )
+        in95 = in99 = 0
+        for row in r["rows"]:
+            unit, f = CUSTOMARY[row["kind"]][row["term"]]
+            lo, hi = row["ci95"]
+            ok95 = lo <= row["truth"] <= hi
+            ok99 = row["ci99"][0] <= row["truth"] <= row["ci99"][1]
+            in95 += ok95
+            in99 += ok99
+            mark = "" if row["resolved"] else " (<=: not resolved)"
+            print(
+                f"    {row['role']:6s} {row['kind']:5s} {row['term']:20s} {row['axis']} "
+                f"{row['value'] * f:9.4g} [{lo * f:9.4g}, {hi * f:9.4g}] {unit:14s} "
+                f"truth {row['truth'] * f:9.4g}  {'in' if ok95 else 'OUT'}{mark}"
+            )
+        n = len(r["rows"])
+        print(
+            f"    {chip}: truth inside the 95 % interval {in95} of {n} "
+            f"(expected about {0.95 * n:.1f}), inside the 99 % interval {in99} of {n}"
+        )
