@@ -162,6 +162,12 @@ def check_writable_file(path: Path, force: bool, what: str, *, not_one_of: list[
         raise UserError(f"{what} {path}: folder {p.parent} is not writable")
 
 
+def _clock(seconds: float) -> str:
+    m, sec = divmod(int(seconds + 0.5), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
+
+
 class _Live:
     """The live line: elapsed, samples, drops, plate angle; a bar when on a terminal."""
 
@@ -173,6 +179,7 @@ class _Live:
         self.last_wall = 0.0
         self.last_pct = -10
         self._time = time.monotonic
+        self.t0 = time.monotonic()
 
     def __call__(self, st) -> None:
         if self.quiet:
@@ -186,6 +193,9 @@ class _Live:
             f"  samples: {samples}  drops {st.drops}  plate {st.angle_deg:9.1f} deg"
             f" {st.rate_rpm:+6.2f} rpm" + (f"  {st.note}" if st.note else "")
         )
+        wall = now - self.t0
+        if 2.0 <= pct < 100.0 and wall > 1.0:  # the time left, at this session's pace
+            line += f"  ETA {_clock(wall * (100.0 - pct) / pct)}"
         if self.tty:
             if now - self.last_wall >= 0.2:
                 click.echo("\r" + line, nl=False, err=True)
@@ -220,6 +230,44 @@ def profiles_cmd() -> None:
             click.echo(f"    {key:16s} {meaning}; default {d}; {lo:g} to {hi:g} {unit}")
 
 
+#: `bench run` and `bench calibrate` write the HTML report unless told not to
+NO_REPORT = click.option(
+    "--no-report",
+    is_flag=True,
+    envvar="MODBENCH_NO_REPORT",
+    help="no HTML report beside the recording (also MODBENCH_NO_REPORT=1)",
+)
+
+
+def _write_report(files: list[Path], out: Path, result, quiet: bool, say=click.echo) -> None:
+    """The report after a session; a report that cannot be made is a note, not a fault
+    (the recording and the calibration are what count)."""
+    from bench.progress import Progress
+    from bench.report_html import ReportError, make_report
+
+    prog = Progress("report", quiet=quiet)
+    try:
+        rep = make_report(files, out, result=result, force=True, progress=prog)
+    except (ReportError, OSError, ValueError) as e:
+        prog.done()
+        click.echo(f"note: no report ({e}); bench report {' '.join(map(str, files))}", err=True)
+        return
+    prog.done()
+    say(f"report: {rep.out}")
+
+
+def _record_history(result, calibration: Path | None, configured: str = "") -> None:
+    """Every calibration goes into the history store; a store that cannot be written
+    is a note (the calibration file was written)."""
+    from bench.history import HistoryError, default_path, record
+
+    path = default_path(configured)
+    try:
+        record(path, result, calibration_file=calibration, simulated=bool(result.truth))
+    except (HistoryError, OSError) as e:
+        click.echo(f"note: not recorded in the calibration history: {e}", err=True)
+
+
 @main.command("run")
 @click.argument("config", type=click.Path(path_type=Path), required=False)
 @click.option("--sim", is_flag=True, help="run on the simulated bench (no hardware)")
@@ -233,6 +281,7 @@ def profiles_cmd() -> None:
 @click.option("--no-estimate", is_flag=True, help="record only, no live estimator")
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
 @click.option("--dry-run", is_flag=True, help="check and print the plan; move nothing")
+@NO_REPORT
 def run_cmd(
     config,
     sim,
@@ -246,6 +295,7 @@ def run_cmd(
     no_estimate,
     quiet,
     dry_run,
+    no_report,
 ) -> None:
     """Run a calibration session: turn the plate through a profile, record to MCAP.
 
@@ -278,6 +328,10 @@ def run_cmd(
         if no_estimate:
             raise UserError("--calibration needs the estimator; drop --no-estimate")
         check_writable_file(calibration, force, "--calibration", not_one_of=[plan.out, *inputs])
+    report = None if no_report or no_estimate or dry_run else plan.out.with_suffix(".html")
+    if report is not None:
+        others = [plan.out, *inputs, *([calibration] if calibration is not None else [])]
+        check_writable_file(report, force, "the report", not_one_of=others)
     where = "simulated bench" if plan.sim else f"{cfg.turntable.port}"
     if dry_run:
         d = plan.dry_run
@@ -346,6 +400,9 @@ def run_cmd(
         if calibration is not None:
             calibration.write_text(est.calibration_toml(), encoding="utf-8")
             click.echo(f"calibration: {calibration}")
+            _record_history(est, calibration, cfg.session.history)
+        if report is not None and result.ok and not result.late_signal:
+            _write_report([plan.out], report, est, quiet)
     if result.recording_error:
         plate = (
             "plate stopped"
@@ -406,7 +463,17 @@ def info_cmd(file: Path, as_json: bool) -> None:
 )
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--force", is_flag=True, help="replace an existing calibration file")
-def replay_cmd(files, as_json: bool, model: str, base: str, passive, calibration, force) -> None:
+@click.option(
+    "--accel-unit", type=click.Choice(["auto", "ug", "mg"]), default="auto",
+    help="the table's accelerometer unit (auto: by size)",
+)  # fmt: skip
+@click.option(
+    "--gyro-unit", type=click.Choice(["auto", "deg/h", "deg/s"]), default="auto",
+    help="the table's gyro unit (auto: by size)",
+)  # fmt: skip
+def replay_cmd(
+    files, as_json: bool, model: str, base: str, passive, calibration, force, accel_unit, gyro_unit
+) -> None:
     """Estimate the biases from a recording (the live estimator, fed from the file).
 
     Several FILES of the same sensors, each a session with the bench set up
@@ -419,12 +486,20 @@ def replay_cmd(files, as_json: bool, model: str, base: str, passive, calibration
 
     if calibration is not None:
         check_writable_file(calibration, force, "--calibration", not_one_of=list(files))
-    res = replay(list(files), model=model, base=base, passive=passive)
-    click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table())
+    from bench.progress import Progress
+
+    prog = Progress("replay", quiet=not sys.stderr.isatty())  # a CI log: the result only
+    try:
+        res = replay(list(files), model=model, base=base, passive=passive, progress=prog)
+    finally:
+        prog.done()
+    units = {"accel": accel_unit, "gyro": gyro_unit}
+    click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table(units))
     if calibration is not None:
         calibration.write_text(res.calibration_toml(), encoding="utf-8")
         if not as_json:
             click.echo(f"calibration: {calibration}")
+        _record_history(res, calibration)
 
 
 @main.command("noise")
@@ -486,7 +561,10 @@ def noise_cmd(files, as_json: bool, plot: Path | None, force: bool, ci_level: fl
 )
 @click.option("--force", is_flag=True, help="replace the files of an existing --out folder")
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
-def calibrate_cmd(config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet):
+@NO_REPORT
+def calibrate_cmd(
+    config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet, no_report
+):
     """A complete calibration: every session the bench needs, then the estimate.
 
     A two-axis bench ([tilt]) runs one session of its scheme. A one-axis bench runs
@@ -590,6 +668,10 @@ def calibrate_cmd(config, sim, two_axis, duration, out, seed, as_json, resume, f
         click.echo(outcome.estimate.table())
     say(f"calibration: {outcome.calibration}")
     say(f"summary: {outcome.summary}")
+    _record_history(outcome.estimate, outcome.calibration, plan.cfg.session.history)
+    if not no_report:
+        files = [plan.folder / s.file for s in plan.steps if s.done]
+        _write_report(files, plan.folder / "report.html", outcome.estimate, quiet, say)
 
 
 def _register_optional() -> None:

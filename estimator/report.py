@@ -134,6 +134,10 @@ def resolution_of(
     return Resolution(np.asarray(b).copy(), applied, cov, ratio, status, U)
 
 
+#: the units the table may be asked for (``bench replay --accel-unit/--gyro-unit``)
+DISPLAY_UNITS = {"ug": 1e-6 * G0, "mg": 1e-3 * G0, "deg/h": DPH, "deg/s": math.pi / 180}
+
+
 def display_unit(kind: str, magnitude: float) -> tuple[float, str]:
     """The unit people read a bias in, by its size: micro-g below 1 mg, else mg; deg/h
     below 5 deg/s (18000 deg/h), else deg/s (the MPU-6050's large offsets)."""
@@ -238,7 +242,7 @@ class EstimateResult:
         out["units"] = {"accel_bias": "m/s^2", "gyro_bias": "rad/s", "axes": "each sensor's own"}
         return out
 
-    def table(self) -> str:
+    def table(self, units: dict[str, str] | None = None) -> str:
         """The human table: bias and 1-sigma in mg and deg/h, truth when known."""
         lines = []
         has_truth = bool(self.truth)
@@ -251,9 +255,9 @@ class EstimateResult:
         lines.append(head)
         for role, s in self.sensors.items():
             for kind in KINDS:
-                lines += self._bias_rows(role, s, kind, "sensor")
+                lines += self._bias_rows(role, s, kind, "sensor", units)
                 if _needs_bench_rows(s, kind):
-                    lines += self._bias_rows(role, s, kind, "bench")
+                    lines += self._bias_rows(role, s, kind, "bench", units)
         lines.append(
             "(status: resolved by the session, or prior-limited: held by the datasheet "
             "prior, not measured, and not applied by a calibration file; post/prior: the "
@@ -308,12 +312,18 @@ class EstimateResult:
             lines += [f"  - {u}" for u in self.unobservable]
         return "\n".join(lines)
 
-    def _bias_rows(self, role: str, s: SensorResult, kind: str, frame: str) -> list[str]:
+    def _bias_rows(
+        self, role: str, s: SensorResult, kind: str, frame: str, units: dict[str, str] | None
+    ) -> list[str]:
         r = s.resolution(kind, frame)
         sg = np.sqrt(
             np.diag(s.cov(kind) if frame == "sensor" else s.mount @ s.cov(kind) @ s.mount.T)
         )
-        scale, unit = display_unit(kind, float(np.max(np.abs(np.r_[r.estimate, sg]))))
+        chosen = (units or {}).get(kind, "auto")
+        if chosen in DISPLAY_UNITS:
+            scale, unit = DISPLAY_UNITS[chosen], chosen
+        else:
+            scale, unit = display_unit(kind, float(np.max(np.abs(np.r_[r.estimate, sg]))))
         t = self.truth.get(role, {}).get(f"{kind}_bias")
         if t is not None and frame == "bench":
             t = s.mount @ np.asarray(t)
