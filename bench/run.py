@@ -94,6 +94,12 @@ def plan_session(
         raw = copy.deepcopy(dict(cfg.raw))
         raw.setdefault("simulation", {})["seed"] = seed
         cfg = replace(cfg, simulation=replace(cfg.simulation, seed=seed), raw=raw)
+    if cfg.simulation.plate != "driven" and (sim or cfg.turntable.simulated):
+        raise ConfigError(
+            f"{cfg.source}: simulation.plate: {cfg.simulation.plate!r} (an undriven plate) is "
+            "simulated for estimator studies (drivers.mock.streams) only; a session on it "
+            "through the servo emulator is not built yet; allowed here: driven"
+        )
     prof = resolve_profile(profile or cfg.session.profile)
     dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
     where = prof.source if prof.source != "<built-in>" else cfg.source

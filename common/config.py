@@ -83,6 +83,7 @@ output_dir = "sessions"
 [simulation]
 seed = 1
 error_model = "realistic"    # realistic | noise-only | ideal
+plate = "driven"             # driven (the servo) | spring | pushed (torque off: passive)
 """
 
 #: the [tilt] table of the built-in two-axis bench (`bench config default --two-axis`)
@@ -115,6 +116,9 @@ ROLES = ("stator", "rotor")
 AXES = ("up", "down", "north", "south", "east", "west")
 BASE_MOTIONS = ("still", "vibrating", "tilting")
 ERROR_MODELS = ("realistic", "noise-only", "ideal")
+#: what turns a simulated plate: the servo, or (torque off) a torsion spring or a hand
+#: now and then (drivers.mock.passive_plate)
+SIM_PLATES = ("driven", "spring", "pushed")
 # what the turntable driver has control tables and baud codes for (the driver's own
 # tables must agree: tests/test_config.py checks them against drivers.turntable)
 TURNTABLE_MODELS = ("XM430-W350", "XM430-W210", "XL430-W250")
@@ -266,6 +270,7 @@ class SimulationConfig:
     seed: int
     error_model: str
     overrides: Mapping[str, Mapping[str, float]] = field(default_factory=dict)  # by IMU name
+    plate: str = "driven"  # one of SIM_PLATES
 
 
 @dataclass(frozen=True)
@@ -568,6 +573,12 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
     c = _Checker(source, sim_t, "simulation")
     seed = c.number("seed", 1, lo=0, hi=2**63 - 1, integer=True)
     error_model = c.string("error_model", "realistic", allowed=ERROR_MODELS)
+    plate = c.string("plate", "driven", allowed=SIM_PLATES)
+    if plate != "driven" and tilt is not None:
+        raise c.fail(
+            "plate",
+            f"{plate!r} is a one-axis bench's plate; this bench has [tilt]: allowed here: driven",
+        )
     c.used.add("imu")
     c.done()
     overrides_t = sim_t.get("imu", {})
@@ -588,7 +599,9 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         overrides[name] = {
             k: oc.number(k, None, lo=ERROR_OVERRIDES[k][1], hi=ERROR_OVERRIDES[k][2]) for k in t
         }
-    simulation = SimulationConfig(seed=seed, error_model=error_model, overrides=overrides)
+    simulation = SimulationConfig(
+        seed=seed, error_model=error_model, overrides=overrides, plate=plate
+    )
 
     return BenchConfig(
         source=source,

@@ -16,7 +16,13 @@ import numpy as np
 from common.config import BenchConfig
 from estimator.kalman import ExtendedKalmanFilter, numerical_jacobian
 from estimator.models import AccelModel, GyroModel
-from estimator.passive import GyroAngleTrack, PassiveAccelModel, PassiveGyroModel, refuse_passive
+from estimator.passive import (
+    GyroAngleTrack,
+    PassiveAccelModel,
+    PassiveGyroModel,
+    check_whole_turns,
+    refuse_passive,
+)
 from estimator.two_axis import TwoAxisAccelModel, TwoAxisGyroModel
 from estimator.windows import Window, WindowBuilder
 from recordings.blocks import TurntableSamples
@@ -155,6 +161,8 @@ class BiasEstimator:
             return
         for w in self.builder.finish():
             self._step(w)
+        if self.passive:  # raises PassiveNotApplicableError when the plate only swung
+            check_whole_turns([r * self.window_s for r in self.rates_seen])
         self._session_lin.append({k: self.kf[k].x.copy() for k in self.kf})
         if relinearize and self._history and not self._fixed_lin:
             final = {k: self.kf[k].x.copy() for k in self.kf}

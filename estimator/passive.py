@@ -57,6 +57,45 @@ PASSIVE_START_SIGMA = 1.0
 PASSIVE_TURN_SIGMA = 1.0
 #: the encoder's time offset has no meaning without an encoder: held at zero
 NO_ENCODER_DELAY_SIGMA = 1e-9
+#: a window in which the plate turned less than this (rad) gives the rotor's rows no
+#: weight: what it sees across the axis then hardly changes from the last window, an
+#: unknown offset as good as its bias (a plate at rest between pushes), not the
+#: quickly decorrelating signal the noise model stands for
+PASSIVE_MIN_TURN = 0.5
+#: passive needs the plate's one-way runs to add up to this many whole turns: a plate
+#: that only swings (a spring) never averages out what it sees across the axis
+PASSIVE_MIN_WHOLE_TURNS = 3
+
+
+class PassiveNotApplicableError(ValueError):
+    """The session's motion does not allow a passive estimate (see whole_turns)."""
+
+
+def whole_turns(turns: list[float]) -> int:
+    """Whole turns the plate made one way before turning back, summed over its runs
+    (``turns``: the windows' angle changes, rad). A swing of less than a turn counts
+    nothing however often it repeats."""
+    count, run = 0, 0.0
+    for d in turns:
+        if abs(d) < 1e-3:
+            continue
+        if run and (d > 0) != (run > 0):
+            count += int(abs(run) // (2 * math.pi))
+            run = 0.0
+        run += d
+    return count + int(abs(run) // (2 * math.pi))
+
+
+def check_whole_turns(turns: list[float]) -> None:
+    n = whole_turns(turns)
+    if n < PASSIVE_MIN_WHOLE_TURNS:
+        raise PassiveNotApplicableError(
+            f"passive mode: the plate made {n} whole turns one way before turning back (it "
+            f"needs {PASSIVE_MIN_WHOLE_TURNS}): a plate that only swings, as on a spring, never "
+            "averages out what the rotor sees across the axis; a passive model of a "
+            "spring's plate (its angle centred on the rest position) is not built yet"
+        )
+
 
 _Z = np.array([0.0, 0.0, 1.0])
 
@@ -203,7 +242,11 @@ class PassiveAccelModel(AccelModel):
         if not rows:
             return rows
         extra = 0.5 * self.across_axis_power(win)  # per sensor axis, over the unknown phase
-        return [(r, w, var + extra if r == "r" else var) for r, w, var in rows]
+        return [
+            (r, w, var + extra if r == "r" else var)
+            for r, w, var in rows
+            if r != "r" or abs(w.dtheta) >= PASSIVE_MIN_TURN
+        ]
 
 
 class PassiveGyroModel(GyroModel):
@@ -257,7 +300,11 @@ class PassiveGyroModel(GyroModel):
         if not rows:
             return rows
         power = self.across_axis_power(win)
-        return [(r, w, var + 0.5 * power * w.span_s**2 if r == "r" else var) for r, w, var in rows]
+        return [
+            (r, w, var + 0.5 * power * w.span_s**2 if r == "r" else var)
+            for r, w, var in rows
+            if r != "r" or abs(w.dtheta) >= PASSIVE_MIN_TURN
+        ]
 
     def boundary_sigmas(self) -> tuple[float, ...]:
         """The track's error increment over a window (free: see PASSIVE_TURN_SIGMA)."""

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from common.config import BenchConfig, ConfigError, parse_config
 from estimator.filter import DEFAULT_GAP_S, BiasEstimator, base_model_for
+from estimator.passive import PassiveNotApplicableError
 from estimator.report import EstimateResult, result_from
 from estimator.truth import truth_of
 from recordings.reader import NotARecordingError, Recording, iter_blocks, last_truth
@@ -129,7 +130,10 @@ def replay(
                 f"({TOPIC_TILT}): nothing tells where the plate was"
             )
         prev = state
-    est.finish()
+    try:
+        est.finish()
+    except PassiveNotApplicableError as e:
+        raise ConfigError(f"{', '.join(str(p) for p in files)}: {e}") from None
     final_truth = last_truth(state)
     truth = {}
     for imu in cfg.imus:

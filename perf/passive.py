@@ -119,3 +119,27 @@ def main() -> None:
             f"  passive NEES, {kind} biases of both sensors: {v:.1f} for {6 * n} dof "
             f"(99 % band {lo:.1f}-{hi:.1f})"
         )
+    pushed()
+
+
+def pushed(seeds=range(1, 7), duration: float = 300.0) -> None:
+    """The free plate pushed by hand now and then: passive against active."""
+    base = load_config()
+    sig = {"active": [], "passive": []}
+    total = {"active": 0.0, "passive": 0.0}
+    for seed in seeds:
+        cfg = replace(base, simulation=replace(base.simulation, seed=seed, plate="pushed"))
+        for name, res in zip(("active", "passive"), active_and_passive(cfg, duration), strict=True):
+            w, V = np.linalg.eigh(res.sensors["rotor"].gyro_cov)
+            sig[name].append(math.sqrt(w[1]) if name == "passive" else math.sqrt(w[2]))
+            total[name] += nees(res, "gyro")
+    n = len(seeds)
+    lo, hi = chi2_band(6 * n)
+    print(
+        f"  a free plate pushed by hand ([simulation] plate = pushed), {duration / 60:.0f} min, "
+        f"{n} seeds: rotor gyro across the spin axis (largest rotor sigma actively) "
+        f"{np.mean(sig['active']) / DPH:.2f} deg/h active, {np.mean(sig['passive']) / DPH:.2f} "
+        "passive; gyro NEES of both sensors "
+        f"{total['active']:.1f} active, {total['passive']:.1f} passive, for {6 * n} dof "
+        f"(99 % band {lo:.1f}-{hi:.1f})"
+    )

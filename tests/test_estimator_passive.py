@@ -1,7 +1,8 @@
 """Passive modulation (no encoder), tested as statistics against the simulator's truth.
 
 Active and passive estimators are fed the same blocks of the same seeded sessions, so
-what passive loses is measured against the active estimate on the same data.
+what passive loses is measured against the active estimate on the same data. The
+sessions are short (60 s over 8 seeds); `make bench` gives the 10-minute figures.
 """
 
 from __future__ import annotations
@@ -17,12 +18,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.config import load_config
+from common.config import DEFAULT_BENCH_TOML, load_config
 from common.profiles import resolve_profile
 from common.specs import DPH
 from drivers.mock.streams import simulate_blocks
+from drivers.mock.world import World
 from estimator.filter import BiasEstimator
-from estimator.passive import GyroAngleTrack
+from estimator.passive import GyroAngleTrack, PassiveNotApplicableError, whole_turns
 from estimator.report import result_from
 from recordings.blocks import ImuSamples, TruthSamples
 
@@ -127,9 +129,10 @@ def test_the_gyro_track_follows_the_plate_and_drifts_by_the_bias_difference():
 
 @pytest.fixture(scope="module")
 def seeds():
-    return [(seed, *both(bench_cfg(seed=seed))) for seed in range(300, 308)]
+    return [(seed, *both(bench_cfg(seed=seed), duration=60.0)) for seed in range(300, 308)]
 
 
+@pytest.mark.slow
 def test_passive_is_consistent_over_eight_seeds(seeds):
     """NEES of both sensors' biases in the two-sided 99 % band; every gyro bias within
     4 sigma of the truth (96 axes: 3 sigma would fail one in four such runs by chance)."""
@@ -198,7 +201,7 @@ def test_passive_is_refused_where_it_is_not_built():
 
 
 def test_bench_replay_passive_on_a_recording(tmp_path):
-    r = bench("run", "--sim", "--duration", "20", "--out", "x.mcap", "-q", cwd=tmp_path)
+    r = bench("run", "--sim", "--duration", "45", "--out", "x.mcap", "-q", cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
     r = bench("replay", "x.mcap", "--passive", "--json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
@@ -209,3 +212,90 @@ def test_bench_replay_passive_on_a_recording(tmp_path):
     r = bench("replay", "x.mcap", "--passive", "--model", "single-sensor", cwd=tmp_path)
     err = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(err) == 1 and "needs the stator" in err[0], r.stderr
+    # a session too short for the plate to turn whole turns three times is refused
+    r = bench("run", "--sim", "--duration", "8", "--out", "short.mcap", "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = bench("replay", "short.mcap", "--passive", cwd=tmp_path)
+    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(err) == 1 and "whole turn" in err[0], r.stderr
+
+
+@pytest.mark.slow
+def test_the_undriven_benches_pushed_plate_and_spring():
+    """A plate pushed by hand now and then: passive works, consistently; a plate on a
+    spring only swings: passive is refused, the active estimate (the encoder still
+    reads with torque off) works."""
+    total, dof = 0.0, 0
+    for seed in (41, 42):
+        cfg = replace(
+            bench_cfg(seed=seed),
+            simulation=replace(bench_cfg(seed=seed).simulation, plate="pushed"),
+        )
+        active, passive = both(cfg, duration=180.0)
+        for res in (active, passive):
+            for role in ("rotor", "stator"):
+                s = res.sensors[role]
+                e = s.gyro_bias - res.truth[role]["gyro_bias"]
+                assert np.all(np.abs(e) < 4 * s.sigma("gyro")), (role, e / s.sigma("gyro"))
+                if res is passive:
+                    total += float(e @ np.linalg.solve(s.gyro_cov, e))
+                    dof += 3
+        w, _ = np.linalg.eigh(passive.sensors["rotor"].gyro_cov)
+        assert math.sqrt(w[1]) < 5 * DPH  # across the spin axis: resolved
+    lo, hi = chi2_band(dof)
+    assert lo < total < hi, (total, lo, hi)
+    cfg = replace(
+        bench_cfg(seed=44), simulation=replace(bench_cfg(seed=44).simulation, plate="spring")
+    )
+    est = BiasEstimator(cfg, passive=True)
+    active = BiasEstimator(cfg)
+    last = {}
+    for b in simulate_blocks(cfg, resolve_profile("carousel"), 60.0):
+        if isinstance(b, TruthSamples):
+            last[b.name] = b
+        else:
+            est(b)
+            active(b)
+    with pytest.raises(PassiveNotApplicableError, match="swings"):
+        est.finish()
+    active.finish()
+    for role in ("rotor", "stator"):
+        b, cov = active.bias(role, "gyro")
+        e = b - last[cfg.imu(role).name].gyro_bias[-1]
+        assert np.all(np.abs(e) < 4 * np.sqrt(np.diag(cov)))
+
+
+def test_whole_turns_counts_one_way_runs_not_swings():
+    assert whole_turns([0.5] * 20) == 1  # 10 rad one way
+    assert whole_turns([0.5] * 20 + [-0.5] * 40) == 4  # then 20 rad back
+    assert whole_turns([2.0, -2.0] * 200) == 0  # a swing of 2 rad, however long
+
+
+def test_undriven_plates_move_consistently_and_sessions_on_them_are_refused(tmp_path):
+    for kind in ("pushed", "spring"):
+        cfg = replace(
+            bench_cfg(seed=7), simulation=replace(bench_cfg(seed=7).simulation, plate=kind)
+        )
+        plate = World(cfg).plate
+        t = np.arange(0.0, 300.0, 1e-3)
+        st = plate.state(t)
+        assert np.all(st.angle[t < 2.0] == 0.0)  # still while the sessions fit the clocks
+        # the rate integrates to the angle (the gyro sees what the encoder reads)
+        ang = np.concatenate([[0.0], np.cumsum(0.5 * (st.rate[1:] + st.rate[:-1]) * 1e-3)])
+        assert np.abs(ang - st.angle).max() < 1e-3
+        assert np.abs(st.rate).max() < np.radians(450)  # inside the gyro's 500 dps
+        if kind == "pushed":
+            assert np.mean(st.rate == 0.0) > 0.3 and np.ptp(st.angle) > 4 * np.pi
+        else:
+            assert 0.6 < np.degrees(np.std(st.angle)) / 45.0 < 1.4 and np.ptp(st.angle) < 2 * np.pi
+    # a bench file with a pushed plate: valid, but no session runs on it
+    f = tmp_path / "b.toml"
+    f.write_text(DEFAULT_BENCH_TOML.replace('plate = "driven"', 'plate = "pushed"'))
+    assert bench("config", "check", str(f), cwd=tmp_path).returncode == 0
+    r = bench("run", str(f), "--duration", "5", "--out", "p.mcap", cwd=tmp_path)
+    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(err) == 1 and "not built yet" in err[0], r.stderr
+    assert not (tmp_path / "p.mcap").exists()
+    f.write_text(DEFAULT_BENCH_TOML.replace('plate = "driven"', 'plate = "wobbly"'))
+    r = bench("config", "check", str(f), cwd=tmp_path)
+    assert r.returncode == 2 and "simulation.plate" in r.stderr and "pushed" in r.stderr

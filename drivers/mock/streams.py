@@ -40,7 +40,11 @@ def simulate_blocks(
     """Yield ImuSamples, TurntableSamples and TruthSamples in time order."""
     world = world if world is not None else World(cfg)
     for c in profile.commands(duration_s, cfg.turntable.max_accel, cfg.tilt):
-        plant = world.tilt if c.axis == "tilt" else world.plate
+        if world.passive_plate and c.axis != "tilt":
+            continue  # the servo holds torque off: a spring or a hand turns the plate
+        plate = world.plate
+        assert isinstance(plate, PlatePlant)
+        plant = world.tilt if c.axis == "tilt" else plate
         assert plant is not None  # commands() refuses a tilting profile on one axis
         if c.kind == "velocity":
             plant.command_velocity(c.t_s, c.rate, c.accel)
@@ -108,7 +112,7 @@ def simulate_blocks(
                 yield _encoder(world.tilt, t, "tilt")
 
 
-def _encoder(plant: PlatePlant, t: np.ndarray, axis: str) -> TurntableSamples:
+def _encoder(plant, t: np.ndarray, axis: str) -> TurntableSamples:
     """One servo's reads at times t: its horn's angle, quantised to encoder counts."""
     st = plant.state(t)
     counts = np.round(st.angle * COUNTS_PER_TURN / (2 * math.pi)).astype(np.int32)

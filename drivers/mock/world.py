@@ -51,6 +51,7 @@ from common.specs import CHIP_SPECS
 from drivers.mock.backlash import Backlash
 from drivers.mock.base_motion import BaseMotion
 from drivers.mock.imu_source import ImuReading
+from drivers.mock.passive_plate import SegmentPlate, passive_plate
 from drivers.mock.sensor_errors import BiasProcess, ErrorParams, draw_errors
 
 
@@ -308,7 +309,7 @@ class World:
         self.elapsed_s = float(elapsed_s)
         self.t_start_s = self.clock.now_ns() * 1e-9  # world time zero: the session's start
         seq = np.random.SeedSequence(config.simulation.seed)
-        base_seed, bench_seed, *imu_seeds = seq.spawn(2 + len(config.imus))
+        base_seed, bench_seed, *imu_seeds, plate_seed = seq.spawn(3 + len(config.imus))
         b = config.base
         self.base = BaseMotion(
             latitude_deg=config.site.latitude_deg,
@@ -332,7 +333,15 @@ class World:
         else:
             self.bench = None  # a one-axis bench has none of its own errors
         spin_start = self.bench.spin_start if self.bench is not None else 0.0
-        self.plate = PlatePlant(angle0=spin_start, ripple_fraction=ripple, t0_s=self.t_start_s)
+        self.plate: PlatePlant | SegmentPlate = PlatePlant(
+            angle0=spin_start, ripple_fraction=ripple, t0_s=self.t_start_s
+        )
+        #: the plate turns by itself (a spring, a hand) while its servo holds torque off
+        self.passive_plate = config.simulation.plate != "driven"
+        if self.passive_plate:
+            self.plate = passive_plate(
+                config.simulation.plate, np.random.default_rng(plate_seed), self.t_start_s
+            )
         #: the tilt servo's plant on a two-axis bench (its angle: the servo's own angle,
         #: starting at the level position)
         self.tilt = (
