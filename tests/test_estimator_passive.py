@@ -291,10 +291,13 @@ def test_undriven_plates_move_consistently_and_sessions_on_them_are_refused(tmp_
     # a bench file with a pushed plate: valid, but no session runs on it
     f = tmp_path / "b.toml"
     f.write_text(DEFAULT_BENCH_TOML.replace('plate = "driven"', 'plate = "pushed"'))
-    assert bench("config", "check", str(f), cwd=tmp_path).returncode == 0
-    r = bench("run", str(f), "--duration", "5", "--out", "p.mcap", cwd=tmp_path)
-    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert r.returncode == 2 and len(err) == 1 and "not built yet" in err[0], r.stderr
+    for args in (
+        ("config", "check", str(f)),
+        ("run", str(f), "--duration", "5", "--out", "p.mcap"),
+    ):
+        r = bench(*args, cwd=tmp_path)
+        err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 2 and len(err) == 1 and "not built yet" in err[0], r.stderr
     assert not (tmp_path / "p.mcap").exists()
     f.write_text(DEFAULT_BENCH_TOML.replace('plate = "driven"', 'plate = "wobbly"'))
     r = bench("config", "check", str(f), cwd=tmp_path)
