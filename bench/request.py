@@ -36,6 +36,12 @@ def check_request(
     estimate: bool = True,
 ) -> CheckedRequest:
     """Resolve and check a session's profile, chips and estimator; raises ConfigError."""
+    if cfg.simulation.plate != "driven":
+        raise ConfigError(
+            f"{cfg.source}: simulation.plate: {cfg.simulation.plate!r} (an undriven plate) is "
+            "simulated for estimator studies (drivers.mock.streams) only; a session on it "
+            "through the servo emulator is not built yet; allowed here: driven"
+        )
     prof = resolve_profile(profile or cfg.session.profile)
     dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
     where = prof.source if prof.source != "<built-in>" else cfg.source
