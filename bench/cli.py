@@ -32,13 +32,20 @@ class BenchGroup(click.Group):
     """Turns the project's own error types into one-line messages."""
 
     def invoke(self, ctx: click.Context):  # type: ignore[override]
+        from common.locks import LockedError
         from recordings.reader import NotARecordingError
         from recordings.writer import RecordingError
 
         try:
             return super().invoke(ctx)
-        except (ConfigError, RecordingError, NotARecordingError) as e:
+        except (ConfigError, RecordingError, NotARecordingError, LockedError) as e:
             raise UserError(str(e)) from None
+        except BrokenPipeError:
+            # a reader that stopped reading (`bench profiles | head`) is not an error:
+            # the rest of the output has nowhere to go, drop it quietly
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            raise click.exceptions.Exit(0) from None
 
 
 @click.group(cls=BenchGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -226,7 +233,11 @@ def profiles_cmd() -> None:
 @click.option("--profile", help="built-in profile (NAME or NAME:k=v,...) or a profile .toml")
 @click.option("--duration", help="session length: seconds, or 90s, 10m, 1h")
 @click.option("--out", type=click.Path(path_type=Path), help="output .mcap file")
-@click.option("--seed", type=int, help="simulation seed (overrides the config's)")
+@click.option(
+    "--seed",
+    type=click.IntRange(0, 2**63 - 1),
+    help="simulation seed, 0 to 2^63-1 (overrides the config's)",
+)
 @click.option("--realtime", is_flag=True, help="pace a simulated session at wall-clock speed")
 @click.option("--force", is_flag=True, help="replace an existing output file")
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
@@ -326,7 +337,10 @@ def run_cmd(
     result, est = run_session(plan, estimate=not no_estimate, on_status=live)
     live.done()
     if result.refused:
-        raise UserError(f"{result.refused} (nothing moved; {plan.out} records the refusal)")
+        kept = f"the old {plan.out} was kept" if result.kept_old_file else None
+        raise UserError(
+            f"{result.refused} (nothing moved; {kept or f'{plan.out} records the refusal'})"
+        )
     click.echo(f"stop: {result.stop_reason}; turntable: {result.stop_report}")
     for name, st in result.imu.items():
         click.echo(
@@ -339,7 +353,10 @@ def run_cmd(
         + (f"; tilt: {result.tilt_reads} reads" if cfg.tilt is not None else "")
     )
     click.echo(f"  duration {result.elapsed_s:.2f} s of session time in {result.wall_s:.2f} s")
-    click.echo(f"  file: {plan.out}")
+    click.echo(
+        f"  file: {plan.out}"
+        + (" (the old file, kept: this session recorded nothing)" if result.kept_old_file else "")
+    )
     if est is not None:
         click.echo("")
         click.echo(est.table())
@@ -420,7 +437,11 @@ def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) 
     type=click.Path(path_type=Path),
     help="folder for the recordings, calibration and summary (default: a new one)",
 )
-@click.option("--seed", type=int, help="simulation seed (overrides the config's)")
+@click.option(
+    "--seed",
+    type=click.IntRange(0, 2**63 - 1),
+    help="simulation seed, 0 to 2^63-1 (overrides the config's)",
+)
 @click.option("--json", "as_json", is_flag=True, help="print the estimate as replay --json does")
 @click.option(
     "--resume", type=click.Path(path_type=Path), help="go on with the calibration in this folder"

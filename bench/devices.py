@@ -25,6 +25,7 @@ import numpy as np
 
 from common.clock import Clock, VirtualClock, WallClock
 from common.config import BenchConfig, ConfigError
+from common.locks import Lock, acquire
 from common.profiles import Command
 from drivers.imu import CHIPS, FifoImu, settings_from
 from drivers.turntable.control_table import OperatingMode
@@ -50,6 +51,8 @@ class BenchDevices:
     connected: bool = False
     #: both servos read (and commanded together) in one transaction, once connected
     group: TurntableGroup | None = None
+    #: the exclusive locks on the real port and buses (released by stop_and_close)
+    locks: list[Lock] = field(default_factory=list)
 
     @property
     def simulated(self) -> bool:
@@ -231,6 +234,7 @@ class BenchDevices:
                 bus.close()
             except Exception as e:
                 problems.append(f"/dev/i2c-{n}: {e}")
+        release_all(self.locks)
         return stopped, said, problems
 
 
@@ -261,6 +265,7 @@ def open_bench(
     """
     settings = imu_settings(cfg)
     tt = cfg.turntable
+    locks: list[Lock] = []  # (a simulated bench is this process's own: nothing to lock)
     if sim or tt.simulated:
         from drivers.mock.fake_i2c import FakeSMBus
         from drivers.mock.fake_icm42688 import FakeIcm42688p
@@ -294,6 +299,8 @@ def open_bench(
         clock = WallClock()
         world = None
         buses = {}
+        # one session per port and per bus: a second one is refused, naming this one
+        locks = lock_devices(tt.port, sorted({imu.bus for imu in cfg.imus}), "a bench session")
         for imu in cfg.imus:
             if imu.bus not in buses:
                 try:
@@ -301,6 +308,7 @@ def open_bench(
                 except OSError as e:
                     for b in buses.values():
                         b.close()
+                    release_all(locks)
                     raise ConfigError(
                         f"{cfg.source}: imu {imu.name}: cannot open /dev/i2c-{imu.bus} "
                         f"({e.strerror}); is I2C enabled and are you in group i2c?"
@@ -328,4 +336,23 @@ def open_bench(
         world=world,
         buses=buses,
         tilt=tilt,
+        locks=locks,
     )
+
+
+def lock_devices(port: str, i2c_buses: list[int], purpose: str) -> list[Lock]:
+    """Exclusive locks on a serial port and I2C buses (LockedError names the holder)."""
+    locks: list[Lock] = []
+    try:
+        locks.append(acquire(port, "serial port", f"{purpose} on {port}"))
+        for n in i2c_buses:
+            locks.append(acquire(f"/dev/i2c-{n}", "I2C bus", f"{purpose} on /dev/i2c-{n}"))
+    except BaseException:
+        release_all(locks)
+        raise
+    return locks
+
+
+def release_all(locks: list[Lock]) -> None:
+    for lk in locks:
+        lk.release()

@@ -12,6 +12,7 @@ import copy
 import getpass
 import json
 import math
+import os
 import platform
 import signal
 import socket
@@ -137,7 +138,7 @@ def _metadata(plan: RunPlan, clock_kind: str, world: Any) -> dict[str, dict[str,
             "config_source": cfg.source,
             "config": cfg.raw,
             "host": socket.gethostname(),
-            "user": getpass.getuser() if hasattr(getpass, "getuser") else "",
+            "user": _user(),
             "platform": platform.platform(),
             "python": platform.python_version(),
         },
@@ -173,6 +174,14 @@ def _metadata(plan: RunPlan, clock_kind: str, world: Any) -> dict[str, dict[str,
 
         meta["truth"] = describe_truth_constants(world)
     return meta
+
+
+def _user() -> str:
+    """The user's name; with no passwd entry (containers) ``uid N`` instead."""
+    try:
+        return getpass.getuser()
+    except (KeyError, OSError, ImportError):  # getpwuid(): uid not found
+        return f"uid {os.getuid()}" if hasattr(os, "getuid") else "unknown"
 
 
 def run_session(
@@ -273,6 +282,7 @@ def run_session(
         if held.arrived:
             result.late_signal = signal.Signals(held.arrived[0]).name
         recorder.close(result.stop_reason, devices.clock.now_ns(), summary_of(result))
+        result.kept_old_file = recorder.kept_old
     finally:
         result.held = None
         restore_signals(held)

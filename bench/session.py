@@ -166,6 +166,9 @@ class SessionResult:
     held: HeldSignals | None = None  # signals still held (see Session.run)
     #: an ending signal that came while the plate was stopped or the file finished
     late_signal: str | None = None
+    #: ``--force`` onto an old file, and the session recorded no sample: the old file
+    #: was kept as it was (this session's record of why was not written)
+    kept_old_file: bool = False
 
 
 @dataclass

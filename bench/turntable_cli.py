@@ -29,6 +29,7 @@ from dynamixel_sdk import PortHandler
 
 from bench.session import hold_signals, restore_signals
 from common.clock import WallClock
+from common.locks import LockedError, acquire
 from common.plate import PlatePlant
 from drivers.mock.servo_emulator import ServoBus, ServoEmulator
 from drivers.mock.servo_port import EmulatedPortHandler
@@ -126,6 +127,31 @@ def _finite(lo: float, hi: float, unit: str):
 @contextmanager
 def connected(port: str, baud: int, servo_id: int, model: str) -> Iterator[Turntable]:
     """A connected turntable; stopped, torque off and closed on every way out."""
+    with (
+        _port_lock(port, f"bench turntable (servo id {servo_id})"),
+        _connected(port, baud, servo_id, model) as tt,
+    ):
+        yield tt
+
+
+@contextmanager
+def _port_lock(port: str, purpose: str) -> Iterator[None]:
+    """The serial port's exclusive lock (none for ``sim``: each process has its own)."""
+    if port == SIM_PORT:
+        yield
+        return
+    try:
+        lock = acquire(port, "serial port", f"{purpose} on {port}")
+    except LockedError as exc:
+        raise _Refused(str(exc)) from None
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+@contextmanager
+def _connected(port: str, baud: int, servo_id: int, model: str) -> Iterator[Turntable]:
     port_handler, clock = make_port(port, model, servo_id, baud)
     tt = Turntable(port_handler, servo_id, model, clock=clock)
     silent = False
@@ -337,7 +363,8 @@ def _scan_dynamixel(
     else:
         handler = PortHandler(port)
     try:
-        found = scan(handler, bauds)
+        with _port_lock(port, "bench devices (scanning)"):
+            found = scan(handler, bauds)
     except TurntableError as exc:
         problems.append(str(exc))
         return
@@ -433,7 +460,12 @@ def _probe_i2c(cfg: Any, problems: list[str]) -> None:
 @click.command("devices")
 @click.argument("config", required=False, type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--port", help="serial port to scan (default: the config's turntable port)")
-@click.option("--baud", type=int, help="baud rate to ping at (default: the config's)")
+@click.option(
+    "--baud",
+    type=click.Choice([str(b) for b in sorted(BAUD_CODES)]),
+    callback=lambda ctx, param, value: None if value is None else int(value),
+    help="baud rate to ping at (default: the config's)",
+)
 @click.option(
     "--scan-bauds",
     is_flag=True,

@@ -1,7 +1,11 @@
 """Writing a session to one MCAP file, safely.
 
 * The file is created exclusively: an existing file is refused unless the caller
-  says ``force`` (then it is replaced, on purpose).
+  says ``force``; then the session is written under a temporary name beside it,
+  which replaces the old file only at its first chunk of samples (a session that
+  fails to start leaves the old file as it was). A path another process is
+  recording is refused even with ``force`` (``common.locks``: the message names
+  the holder's PID).
 * Chunks are closed, written and fsync'd at least every ``flush_interval_s`` of
   wall time, and every ``chunk_span_s`` of session time (which makes the chunking
   of a simulated session, running faster than real time, the same on any machine);
@@ -22,6 +26,7 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
+from common.locks import LockedError, acquire, check_free
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
 from recordings.schemas import (
     COMMAND_SCHEMA,
@@ -48,8 +53,23 @@ class RecordingError(OSError):
 
 
 def check_output_path(path: str | Path, force: bool) -> Path:
-    """Refuse, before anything moves, an output that would overwrite or cannot be written."""
+    """Refuse, before anything moves, an output that would overwrite or cannot be written
+    (or one another process is recording: never replaced, even with ``force``)."""
     p = Path(path)
+    try:
+        _check_output_path(p, force)
+        check_free(p, "recording")
+    except LockedError as e:
+        raise RecordingError(str(e)) from None
+    except (OSError, ValueError) as e:  # a name too long for the file system, a NUL
+        if isinstance(e, RecordingError):
+            raise
+        why = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+        raise RecordingError(f"{p}: cannot be used as an output file ({why})") from None
+    return p
+
+
+def _check_output_path(p: Path, force: bool) -> None:
     if p.exists() and not force:
         raise RecordingError(f"{p}: already exists; use --force to replace it or choose --out")
     if p.exists() and p.is_dir():
@@ -61,7 +81,8 @@ def check_output_path(path: str | Path, force: bool) -> Path:
         raise RecordingError(f"{p}: folder {parent} does not exist")
     if not os.access(parent, os.W_OK):
         raise RecordingError(f"{p}: folder {parent} is not writable")
-    return p
+    if len(p.name.encode("utf-8", "surrogatepass")) > 255:
+        raise RecordingError(f"{p}: the file name is over 255 bytes; give a shorter one")
 
 
 class SessionRecorder:
@@ -77,11 +98,26 @@ class SessionRecorder:
         chunk_size: int = 4 * 1024 * 1024,
     ) -> None:
         self.path = check_output_path(path, force)
+        # held until close: no other process records to (or replaces) this path meanwhile
         try:
-            if force and self.path.exists():
-                self.path.unlink()
-            self._file = open(self.path, "xb")  # noqa: SIM115 - closed in close()
+            self._lock = acquire(self.path, "recording", f"recording {self.path}")
+        except LockedError as e:
+            raise RecordingError(str(e)) from None
+        #: with ``force`` onto an existing file the session is written under a temporary
+        #: name beside it, which replaces the old file at the first chunk of samples that
+        #: reaches the disk (the session has started); a session that never records a
+        #: sample leaves the old file as it was (``kept_old``)
+        self.writing_path = self.path
+        self._replaces = force and self.path.exists()
+        self.kept_old = False
+        self._has_samples = False
+        try:
+            if self._replaces:
+                self.writing_path = self.path.with_name(f".{self.path.name}.{os.getpid()}.new")
+                self.writing_path.unlink(missing_ok=True)
+            self._file = open(self.writing_path, "xb")  # noqa: SIM115 - closed in close()
         except OSError as e:
+            self._lock.release()
             raise RecordingError(f"{self.path}: cannot create ({e.strerror})") from None
         # data-section CRC as well as chunk CRCs: it is what protects the metadata
         self._writer = Writer(
@@ -148,6 +184,14 @@ class SessionRecorder:
             os.fsync(self._file.fileno())
         self._last_flush = time.monotonic()
         self._chunk_start_ns = None
+        if self._replaces and self._has_samples:
+            self._take_place()
+
+    def _take_place(self) -> None:
+        """The new recording replaces the old file (``force``): one atomic rename."""
+        os.replace(self.writing_path, self.path)
+        self.writing_path = self.path
+        self._replaces = False
 
     # -- what a session writes ----------------------------------------------------------
     def metadata(self, name: str, data: dict[str, Any]) -> None:
@@ -171,6 +215,7 @@ class SessionRecorder:
     def imu(self, b: ImuSamples) -> None:
         if b.n == 0:
             return
+        self._has_samples = True
         ch = self._cdr_channel(topic_imu(b.name), IMU_BLOCK)
         data = IMU_BLOCK.encode(
             {
@@ -189,6 +234,7 @@ class SessionRecorder:
     def turntable(self, b: TurntableSamples) -> None:
         if b.n == 0:
             return
+        self._has_samples = True
         topic = TOPIC_TILT if b.axis == "tilt" else TOPIC_TURNTABLE
         ch = self._cdr_channel(topic, TURNTABLE_BLOCK)
         data = TURNTABLE_BLOCK.encode({f: getattr(b, f) for f in _TT_FIELDS})
@@ -234,6 +280,14 @@ class SessionRecorder:
         finally:
             self.closed = True
             self._file.close()
+            try:
+                if self._replaces and self._has_samples:
+                    self._take_place()
+                elif self._replaces:  # nothing recorded: the old file stays
+                    self.writing_path.unlink(missing_ok=True)
+                    self.writing_path, self.kept_old = self.path, True
+            finally:
+                self._lock.release()
 
 
 _TT_FIELDS = (

@@ -93,8 +93,22 @@ def test_existing_file_is_refused_unless_forced(tmp_path):
     with pytest.raises(RecordingError, match="already exists"):
         SessionRecorder(p)
     assert p.read_bytes() == b"precious"
-    SessionRecorder(p, force=True).close("completed", 0)
-    assert read_recording(p).complete
+    # forced, but the session never recorded a sample (it failed to start): kept
+    rec = SessionRecorder(p, force=True)
+    rec.close("fault: the session could not start", 0)
+    assert rec.kept_old and p.read_bytes() == b"precious"
+    assert [x.name for x in tmp_path.iterdir()] == ["s.mcap"]  # no temporary left
+    # forced, and it records: the old file stays until the first chunk reaches the disk
+    rec = SessionRecorder(p, force=True, flush_interval_s=1e9)
+    rec.imu(imu_block(0))
+    assert p.read_bytes() == b"precious"
+    rec.flush()
+    assert p.read_bytes() != b"precious"
+    rec.imu(imu_block(1))
+    rec.close("completed", 0)
+    assert not rec.kept_old and read_recording(p).complete
+    assert read_recording(p).message_counts["/imu/rotor"] == 2
+    assert [x.name for x in tmp_path.iterdir()] == ["s.mcap"]
 
 
 def test_unwritable_places_are_refused(tmp_path):

@@ -1,0 +1,69 @@
+"""Environment and command-line traps: each ends in a clear line, never a traceback."""
+
+from __future__ import annotations
+
+import pwd
+import subprocess
+import sys
+
+import pytest
+from click.testing import CliRunner
+
+from bench.cli import main
+from recordings.reader import read_recording
+
+RUN = ["run", "--sim", "--duration", "2", "--no-estimate", "-q"]
+
+
+def test_no_passwd_entry_for_the_user(tmp_path, monkeypatch):
+    def no_entry(uid):
+        raise KeyError(f"getpwuid(): uid not found: {uid}")
+
+    for name in ("LOGNAME", "USER", "LNAME", "USERNAME"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setattr(pwd, "getpwuid", no_entry)
+    out = tmp_path / "s.mcap"
+    r = CliRunner().invoke(main, [*RUN, "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    rec = read_recording(out)
+    assert rec.complete and rec.metadata["session"]["user"].startswith("uid ")
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--seed", "-1"], "--seed"),
+        (["--seed", str(2**63)], "--seed"),
+        (["--out", "x" * 300 + ".mcap"], "too long"),
+        (["--out", "sub/" + "y" * 256 + ".mcap"], "cannot be used as an output file"),
+    ],
+)
+def test_bad_arguments_are_one_line_errors(tmp_path, monkeypatch, args, words):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sub").mkdir()
+    r = CliRunner().invoke(main, [*RUN, *args])
+    assert r.exit_code == 2, r.output
+    assert words in r.output and r.exception is None or isinstance(r.exception, SystemExit)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sub"]  # nothing was made
+
+
+def test_devices_baud_is_checked():
+    r = CliRunner().invoke(main, ["devices", "--baud", "-1"])
+    assert r.exit_code == 2 and "--baud" in r.output
+
+
+def test_a_reader_that_stops_reading_is_not_an_error():
+    # `bench profiles | head -1`: the pipe closes under the writer
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys; sys.argv=['bench','profiles']; from bench.cli import main; main()",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert p.stdout is not None
+    p.stdout.close()  # (before the command has written anything: it takes a while to start)
+    assert p.wait(timeout=60) == 0
+    assert b"Traceback" not in p.stderr.read()
