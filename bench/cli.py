@@ -363,6 +363,18 @@ def run_cmd(
         if calibration is not None:
             calibration.write_text(est.calibration_toml(), encoding="utf-8")
             click.echo(f"calibration: {calibration}")
+    if result.recording_error:
+        plate = (
+            "plate stopped"
+            if result.plate_stopped
+            else f"the plate could not be stopped by the host ({result.stop_report})"
+        )
+        click.echo(
+            f"Error: {result.recording_error}; {plate}; the file holds "
+            f"{result.file_holds_s or 0.0:.1f} s",
+            err=True,
+        )
+        raise click.exceptions.Exit(EXIT_FAULT)
     if result.late_signal:
         click.echo(
             f"Error: {result.late_signal} came while the session was finishing; the "
@@ -404,9 +416,14 @@ def info_cmd(file: Path, as_json: bool) -> None:
     default=None,
     help="still-bench knowledge or none (default: what the bench file says)",
 )
+@click.option(
+    "--passive",
+    is_flag=True,
+    help="use no encoder: the rotor's turn integrated from the two gyros (passive modulation)",
+)
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--force", is_flag=True, help="replace an existing calibration file")
-def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) -> None:
+def replay_cmd(files, as_json: bool, model: str, base: str, passive, calibration, force) -> None:
     """Estimate the biases from a recording (the live estimator, fed from the file).
 
     Several FILES of the same sensors, each a session with the bench set up
@@ -419,7 +436,7 @@ def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) 
 
     if calibration is not None:
         check_writable_file(calibration, force, "--calibration", not_one_of=list(files))
-    res = replay(list(files), model=model, base=base)
+    res = replay(list(files), model=model, base=base, passive=passive)
     click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table())
     if calibration is not None:
         calibration.write_text(res.calibration_toml(), encoding="utf-8")
@@ -566,7 +583,17 @@ def _register_optional() -> None:
     main.add_command(turntable_cli.devices)
 
 
+def _register_calibration() -> None:
+    from bench import calibration_cli
+
+    for name in ("apply_cmd", "export_cmd", "report_cmd", "history_cmd"):
+        cmd = getattr(calibration_cli, name, None)
+        if cmd is not None:
+            main.add_command(cmd)
+
+
 _register_optional()
+_register_calibration()
 
 
 def run() -> None:  # pragma: no cover - console entry point helper

@@ -13,6 +13,7 @@ axis; ``T`` the plate. A sensor's ``mount`` gives its axes in ``B`` (stator) or
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -63,6 +64,7 @@ accel_range_g = 4
 gyro_range_dps = 500
 mount = "identity"
 lever_arm_m = [0.0, 0.0, 0.0]
+# serial = "SN-0001"         # the sensor's serial or label: recorded, keys the calibration history
 
 [[imu]]
 name = "rotor"
@@ -82,6 +84,7 @@ duration_s = 600.0
 output_dir = "sessions"
 
 [simulation]
+bias_drift = "gauss-markov"  # gauss-markov | flicker | both: the bias drift's shape
 seed = 1
 error_model = "realistic"    # realistic | noise-only | ideal
 """
@@ -116,6 +119,7 @@ ROLES = ("stator", "rotor")
 AXES = ("up", "down", "north", "south", "east", "west")
 BASE_MOTIONS = ("still", "vibrating", "tilting")
 ERROR_MODELS = ("realistic", "noise-only", "ideal")
+BIAS_DRIFTS = ("gauss-markov", "flicker", "both")
 # what the turntable driver has control tables and baud codes for (the driver's own
 # tables must agree: tests/test_config.py checks them against drivers.turntable)
 TURNTABLE_MODELS = ("XM430-W350", "XM430-W210", "XL430-W250")
@@ -138,6 +142,8 @@ ERROR_OVERRIDES: dict[str, tuple[str, float, float]] = {
     "accel_random_walk_ug_rts": ("ug/sqrt(s)", 0.0, 10_000.0),
     "gyro_random_walk_dph_rts": ("(deg/h)/sqrt(s)", 0.0, 1_000.0),
     "bias_correlation_s": ("s", 1.0, 1e6),
+    "accel_flicker_ug": ("ug (IEEE B: Allan floor / 0.664)", 0.0, 100_000.0),
+    "gyro_flicker_dph": ("deg/h (IEEE B: Allan floor / 0.664)", 0.0, 10_000.0),
     "accel_tempco_mg_per_c": ("mg/degC", 0.0, 10.0),
     "gyro_tempco_dps_per_c": ("dps/degC", 0.0, 10.0),
     "scale_error_pct": ("%", 0.0, 20.0),
@@ -251,6 +257,8 @@ class ImuConfig:
     gyro_range_dps: float
     mount: tuple[tuple[float, float, float], ...]  # 3x3 rows, sensor axes in B or T
     lever_arm_m: tuple[float, float, float]
+    #: the sensor's identity (a serial number or a label): recorded, keys the history
+    serial: str | None = None
 
     @property
     def mount_matrix(self) -> np.ndarray:
@@ -269,6 +277,12 @@ class SimulationConfig:
     seed: int
     error_model: str
     overrides: Mapping[str, Mapping[str, float]] = field(default_factory=dict)  # by IMU name
+    #: the bias drift's shape (``BIAS_DRIFTS``): "gauss-markov" (the bias-instability
+    #: figure as one Gauss-Markov wander), "flicker" (as 1/f flicker noise of
+    #: coefficient B, the chip's flicker figure), "both"
+    bias_drift: str = "gauss-markov"
+    #: multiplies every drift figure (Gauss-Markov, flicker, random walk)
+    drift_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -456,6 +470,24 @@ def _mount(c: _Checker, default: str) -> tuple[tuple[float, float, float], ...]:
     return tuple(tuple(float(x) for x in row) for row in m)
 
 
+#: what a serial or label may hold: it names files and keys the calibration history
+SERIAL_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._:/+-]{0,63}")
+
+
+def _serial(c: _Checker) -> str | None:
+    if "serial" not in c.table:
+        c.used.add("serial")
+        return None
+    v = c.string("serial")
+    if not SERIAL_RE.fullmatch(v):
+        raise c.fail(
+            "serial",
+            f"{v!r} is not allowed; allowed: 1 to 64 letters, digits and . _ : / + - "
+            "(starting with a letter or digit)",
+        )
+    return v
+
+
 def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
     """Validate a parsed TOML document; raise ConfigError naming source and key."""
     top = _Checker(source, doc, "")
@@ -560,6 +592,7 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
                 gyro_range_dps=c.number("gyro_range_dps", 500, allowed=GYRO_RANGES_DPS),
                 mount=_mount(c, "identity"),
                 lever_arm_m=c.vector("lever_arm_m", [0.0, 0.0, 0.0], 3, limit=0.5),  # type: ignore[arg-type]
+                serial=_serial(c),
             )
         )
         c.done()
@@ -593,6 +626,8 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
     c = _Checker(source, sim_t, "simulation")
     seed = c.number("seed", 1, lo=0, hi=2**63 - 1, integer=True)
     error_model = c.string("error_model", "realistic", allowed=ERROR_MODELS)
+    bias_drift = c.string("bias_drift", "gauss-markov", allowed=BIAS_DRIFTS)
+    drift_scale = c.number("drift_scale", 1.0, lo=0.0, hi=1000.0)
     c.used.add("imu")
     c.done()
     overrides_t = sim_t.get("imu", {})
@@ -613,7 +648,13 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         overrides[name] = {
             k: oc.number(k, None, lo=ERROR_OVERRIDES[k][1], hi=ERROR_OVERRIDES[k][2]) for k in t
         }
-    simulation = SimulationConfig(seed=seed, error_model=error_model, overrides=overrides)
+    simulation = SimulationConfig(
+        seed=seed,
+        error_model=error_model,
+        overrides=overrides,
+        bias_drift=bias_drift,
+        drift_scale=drift_scale,
+    )
 
     return BenchConfig(
         source=source,
