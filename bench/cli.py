@@ -168,7 +168,9 @@ class _Live:
         bar_n = int(pct / 5)
         line = (
             f"[{'#' * bar_n}{'.' * (20 - bar_n)}] {st.elapsed_s:7.1f}/{st.duration_s:.0f} s"
-            f"  samples: {samples}  drops {st.drops}  plate {st.angle_deg:9.1f} deg"
+            f"  samples: {samples}  gaps {st.gaps}  overflows {st.drops}"
+            f"  late {st.late_max_ms:.0f} ms  FIFO {st.fill_max_pct:.0f} %"
+            f"  plate {st.angle_deg:9.1f} deg"
             f" {st.rate_rpm:+6.2f} rpm" + (f"  {st.note}" if st.note else "")
         )
         if self.tty:
@@ -323,6 +325,10 @@ def run_cmd(
         f"{result.comm_retries} retries; final angle {result.final_angle_deg:.1f} deg"
         + (f"; tilt: {result.tilt_reads} reads" if cfg.tilt is not None else "")
     )
+    from recordings.info import timing_line
+
+    for dev, t in result.timing.items():
+        click.echo(f"  timing {dev}: {timing_line(t)}")
     click.echo(f"  duration {result.elapsed_s:.2f} s of session time in {result.wall_s:.2f} s")
     click.echo(f"  file: {plan.out}")
     if est is not None:

@@ -43,7 +43,7 @@ from estimator.filter import BiasEstimator, base_model_for
 from estimator.report import EstimateResult, result_from
 from estimator.truth import truth_of
 from recordings.background import BackgroundRecorder, BackgroundWorker, log_time_ns
-from recordings.blocks import TruthSamples
+from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
 from recordings.schemas import FORMAT_VERSION
 from recordings.writer import SessionRecorder, check_output_path
 
@@ -278,6 +278,8 @@ def run_session(
             worker = est_worker
 
             def to_estimator(block: Any) -> None:
+                if not isinstance(block, ImuSamples | TurntableSamples):
+                    return  # (all the estimator takes)
                 if worker.put(block, log_time_ns(block)) or worker.abandoned or worker.error:
                     return
                 # real time, and the estimator fell too far behind: the recording
@@ -409,6 +411,7 @@ def summary_of(r: SessionResult) -> dict[str, Any]:
             }
             for n, s in r.imu.items()
         },
+        "timing": r.timing,
         "turntable_reads": r.turntable_reads,
         "tilt_reads": r.tilt_reads,
         "commands": r.commands,

@@ -38,6 +38,7 @@ from common.config import TiltConfig
 from common.plate import PlatePlant
 from common.profiles import TILT_SETTLE_S, Command, Profile
 from recordings.blocks import ImuSamples, TruthSamples
+from recordings.timing import TimingLog, count_gaps
 
 Subscriber = Callable[[Any], None]
 
@@ -134,7 +135,7 @@ class ImuStats:
     samples: int = 0
     blocks: int = 0
     overflows: int = 0
-    gaps: int = 0  # discontinuities in the reconstructed sample times
+    gaps: int = 0  # steps of more than 1.5 periods in the sample times (recordings.timing)
     first_t_ns: int | None = None
     last_t_ns: int | None = None
     odr_hz: float = 0.0
@@ -168,6 +169,9 @@ class SessionResult:
     late_signal: str | None = None
     recording_error: str | None = None  # writing the file failed (disk full, I/O error)
     file_holds_s: float | None = None  # then: the session time the file still holds
+    #: per device (each IMU, "turntable"): lateness p50/p99/max, FIFO fill (see
+    #: recordings.timing.lateness_summary)
+    timing: dict[str, dict] = field(default_factory=dict)
     writer_max_lag_s: float = 0.0  # how far the recorder's thread fell behind at worst
     estimator_max_lag_s: float = 0.0  # and the live estimator's
 
@@ -179,11 +183,15 @@ class Status:
     elapsed_s: float
     duration_s: float
     samples: dict[str, int]
-    drops: int
+    drops: int  # FIFO overflows, all IMUs
     angle_deg: float
     rate_rpm: float
     note: str = ""  # what a subscriber adds (the live estimator's convergence)
     tilt_deg: float | None = None  # the tilt servo's angle on a two-axis bench
+    gaps: int = 0  # all IMUs, counted as the summary and `bench info` count them
+    #: over the last status interval: the latest drain or read (ms), the fullest FIFO (%)
+    late_max_ms: float = 0.0
+    fill_max_pct: float = 0.0
 
 
 class Session:
@@ -216,6 +224,12 @@ class Session:
         self._commands = 0
         self._last_angle = 0.0
         self._last_rate = 0.0
+        self.timing = {
+            name: TimingLog(name, imu.fifo_capacity_samples) for name, imu in devices.imus.items()
+        }
+        self.timing["turntable"] = TimingLog("turntable")
+        self._status_from = {name: 0 for name in self.timing}  # entries at the last status
+        self._near_full_said: dict[str, int] = {}  # session ns of the last near-full warning
 
     # -- plumbing --------------------------------------------------------------------
     def _publish(self, block: Any) -> None:
@@ -284,6 +298,7 @@ class Session:
             elapsed_s=elapsed,
             wall_s=time.perf_counter() - wall0,
             imu=self.stats,
+            timing={name: log.summary() for name, log in self.timing.items()},
             turntable_reads=self._tt_reads,
             tilt_reads=self._tilt_reads,
             commands=self._commands,
@@ -298,15 +313,16 @@ class Session:
 
     def _start(self) -> int:
         self.dev.connect()
+        # the FIFOs were started by connect(): drop what they gathered meanwhile (before
+        # the session's clock starts: the schedule's first drains are not late for it)
+        for imu in self.dev.imus.values():
+            imu.read_block()
         t0 = self.clock.now_ns()
         self._event(
             "start",
             "session started",
             {"profile": self.s.profile.name, "duration_s": self.s.duration_s},
         )
-        # the FIFOs were started by connect(): drop what they gathered meanwhile
-        for imu in self.dev.imus.values():
-            imu.read_block()
         return t0
 
     def _loop(self, t_start: int) -> None:
@@ -361,7 +377,7 @@ class Session:
                         self.on_command(self.clock.now_ns(), c)
                 self._commands += len(due)
             if now >= next_tt:
-                self._read_turntable()
+                self._read_turntable(next_tt)
                 next_tt += tt_period
                 if next_tt <= now - tt_period:  # fell far behind (a stall): resync
                     next_tt = now + tt_period
@@ -370,12 +386,13 @@ class Session:
                 next_block += int(s.turntable_block_s * 1e9)
             for n in names:
                 if now >= next_drain[n]:
-                    self._drain(n)
+                    self._drain(n, next_drain[n])
                     next_drain[n] += drain_period
                     if next_drain[n] <= now:
                         next_drain[n] = now + drain_period
             if now >= next_status:
                 self._status(now - t_start)
+                self._flush_timing()
                 next_status += int(s.status_every_s * 1e9)
             if now >= end:
                 break
@@ -389,8 +406,10 @@ class Session:
         for n in names:
             self._drain(n)
         self._flush_turntable()
+        self._flush_timing()
 
-    def _read_turntable(self) -> None:
+    def _read_turntable(self, due_ns: int) -> None:
+        self.timing["turntable"].add(due_ns, self.clock.now_ns() - due_ns)
         st, tilt = self.dev.read_servos()  # (both servos: one transaction)
         self._tt_rows.append(st)
         self._tt_reads += 1
@@ -415,20 +434,28 @@ class Session:
         for name in self.dev.imus:
             self._publish_truth(name)
 
-    def _drain(self, name: str) -> None:
+    def _flush_timing(self) -> None:
+        for log in self.timing.values():
+            b = log.block()
+            if b is not None:
+                self._publish(b)
+
+    def _drain(self, name: str, due_ns: int | None = None) -> None:
+        started = self.clock.now_ns()
         blk = self.dev.imus[name].read_block()
         drain_t = blk.t_ns if blk.t_ns is not None else self.clock.now_ns()
         st = self.stats[name]
         sc = self._clocks[name]
+        if due_ns is not None:  # (the last drain of the session is not a scheduled one)
+            log = self.timing[name]
+            if log.add(due_ns, started - due_ns, blk.n) and not blk.overflow:
+                self._near_full(name, log, blk.n, started - due_ns)
         if blk.overflow:
             st.overflows += 1
             self._event("warning", f"{name}: FIFO overflow, samples lost", {"imu": name})
         t_ns = sc.stamp(blk.n, drain_t)
         if blk.n:
-            if st.last_t_ns is not None and (
-                blk.overflow or t_ns[0] - st.last_t_ns > 1.5 * sc.period_ns
-            ):
-                st.gaps += 1
+            st.gaps += count_gaps(t_ns, sc.period_ns, st.last_t_ns)
             st.samples += blk.n
             st.blocks += 1
             st.first_t_ns = st.first_t_ns if st.first_t_ns is not None else int(t_ns[0])
@@ -448,6 +475,21 @@ class Session:
             )
         if blk.overflow or getattr(blk, "fifo_reset", False):
             sc.restart()
+
+    def _near_full(self, name: str, log: TimingLog, fill: int, late_ns: int) -> None:
+        """Warn of a drain within 25 % of an overflow (at most once per 10 s a device)."""
+        now = self.clock.now_ns()
+        last = self._near_full_said.get(name)
+        if last is not None and now - last < 10_000_000_000:
+            return
+        self._near_full_said[name] = now
+        self._event(
+            "warning",
+            f"{name}: FIFO {100 * fill / log.capacity:.0f} % full at a drain ({fill} of "
+            f"{log.capacity} samples; the drain was {late_ns * 1e-6:.1f} ms late; "
+            f"{log.near_full} such drains so far)",
+            {"imu": name, "fill": fill, "capacity": log.capacity, "late_ns": int(late_ns)},
+        )
 
     def _publish_truth(self, name: str) -> None:
         """Simulation: the truth behind the samples generated so far, decimated."""
@@ -473,6 +515,13 @@ class Session:
     def _status(self, elapsed_ns: int) -> None:
         if self.on_status is None:
             return
+        late, fill_pct = 0.0, 0.0
+        for name, log in self.timing.items():
+            lm, fm = log.recent_max(self._status_from[name])
+            self._status_from[name] = len(log)
+            late = max(late, lm)
+            if log.capacity:
+                fill_pct = max(fill_pct, 100.0 * fm / log.capacity)
         self.on_status(
             Status(
                 elapsed_s=elapsed_ns * 1e-9,
@@ -482,6 +531,9 @@ class Session:
                 angle_deg=math.degrees(self._last_angle),
                 rate_rpm=self._last_rate * 60 / (2 * math.pi),
                 tilt_deg=None if self._last_tilt is None else math.degrees(self._last_tilt),
+                gaps=sum(st.gaps for st in self.stats.values()),
+                late_max_ms=late,
+                fill_max_pct=fill_pct,
             )
         )
 
@@ -494,5 +546,6 @@ class Session:
     def _flush_turntable_safely(self) -> None:
         try:
             self._flush_turntable()
+            self._flush_timing()
         except Exception:  # a subscriber failing here must not hide the stop reason
             self._tt_rows, self._tilt_rows = [], []

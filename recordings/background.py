@@ -28,6 +28,7 @@ from collections.abc import Callable
 from typing import Any
 
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
+from recordings.timing import TimingSamples
 from recordings.writer import RecordingError, SessionRecorder
 
 
@@ -39,7 +40,7 @@ def log_time_ns(block: Any) -> int | None:
     """The session time a block belongs to (its last sample), None if it has none."""
     if isinstance(block, ImuSamples):
         return int(block.drain_t_ns)
-    if isinstance(block, TurntableSamples | TruthSamples):
+    if isinstance(block, TurntableSamples | TruthSamples | TimingSamples):
         return int(block.t_ns[-1]) if block.n else None
     return None
 

@@ -9,14 +9,12 @@ import numpy as np
 
 from recordings.blocks import TurntableSamples
 from recordings.reader import Recording, read_recording
+from recordings.timing import count_gaps, lateness_summary
 
 
 def gaps_in(t_ns: np.ndarray) -> int:
-    """Discontinuities: steps longer than 1.5 median sample periods."""
-    if t_ns.size < 3:
-        return 0
-    d = np.diff(t_ns)
-    return int(np.count_nonzero(d > 1.5 * np.median(d)))
+    """Gaps: steps longer than 1.5 sample periods (the median step), as sessions count them."""
+    return count_gaps(t_ns)
 
 
 def _read_rate(tt: TurntableSamples) -> float:
@@ -39,6 +37,7 @@ def summarize(rec: Recording) -> dict[str, Any]:
             "name": name,
             "samples": int(b.n),
             "gaps": gaps_in(b.t_ns),
+            "overflows": rec.overflows.get(name, 0),
             "rate_hz": round(float(rate), 4),
             "temperature_c": [float(b.temperature.min()), float(b.temperature.max())]
             if b.n
@@ -92,6 +91,10 @@ def summarize(rec: Recording) -> dict[str, Any]:
                 float(np.degrees(tl.angle.max())),
             ],
         }
+    # the scheduler's timing per device (files from before it was recorded: none)
+    out["timing"] = {
+        dev: lateness_summary(t.late_ns, t.fill, t.capacity) for dev, t in rec.timing.items()
+    }
     if "session" in rec.metadata:
         s = rec.metadata["session"]
         out["session"] = {
@@ -124,7 +127,7 @@ def human(s: dict[str, Any]) -> str:
     for role, d in s["imu"].items():
         lines.append(
             f"imu {role:7s} {d['name']}: {d['samples']} samples at {d['rate_hz']:.3f} Hz,"
-            f" {d['gaps']} gaps"
+            f" {d['gaps']} gaps, {d['overflows']} overflows"
         )
     if s["turntable"]:
         t = s["turntable"]
@@ -138,5 +141,23 @@ def human(s: dict[str, Any]) -> str:
             f"tilt:        {t['reads']} reads at {t['rate_hz']:.1f} Hz, angle "
             f"{t['angle_range_deg'][0]:+.1f} to {t['angle_range_deg'][1]:+.1f} deg"
         )
+    for dev, t in s.get("timing", {}).items():
+        lines.append(f"timing {dev:6s} {timing_line(t)}")
     lines.append("messages:    " + ", ".join(f"{k} {v}" for k, v in s["messages"].items()))
     return "\n".join(lines)
+
+
+def timing_line(t: dict[str, Any]) -> str:
+    """One device's timing in words (``bench info``, ``bench run``'s summary)."""
+    if not t.get("count"):
+        return "no drains or reads recorded"
+    line = (
+        f"{t['count']} {'drains' if t.get('capacity') else 'reads'}, late p50 "
+        f"{t['late_p50_ms']:.2f} / p99 {t['late_p99_ms']:.2f} / max {t['late_max_ms']:.1f} ms"
+    )
+    if t.get("capacity"):
+        line += (
+            f"; FIFO at most {t['worst_fill']} of {t['capacity']} samples "
+            f"({t['worst_fill_pct']:.0f} %), {t['near_full']} drains within 25 % of overflow"
+        )
+    return line

@@ -23,6 +23,7 @@ from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples, concat
 from recordings.schemas import (
     ESTIMATE_BLOCK,
     IMU_BLOCK,
+    TIMING_BLOCK,
     TOPIC_COMMANDS,
     TOPIC_ESTIMATE,
     TOPIC_EVENTS,
@@ -31,6 +32,7 @@ from recordings.schemas import (
     TRUTH_BLOCK,
     TURNTABLE_BLOCK,
 )
+from recordings.timing import TimingSamples
 
 
 class NotARecordingError(ValueError):
@@ -61,6 +63,9 @@ class Recording:
     events: list[dict[str, Any]] = field(default_factory=list)
     commands: list[dict[str, Any]] = field(default_factory=list)
     estimates: dict[str, EstimateTrack] = field(default_factory=dict)  # by filter kind
+    #: per device (each IMU, "turntable"): the scheduler's drain/read timings, if recorded
+    timing: dict[str, TimingSamples] = field(default_factory=dict)
+    overflows: dict[str, int] = field(default_factory=dict)  # IMU blocks after an overflow
     message_counts: dict[str, int] = field(default_factory=dict)
     file_size: int = 0
     #: topics read without decoding: the last raw message of each (see iter_records)
@@ -179,7 +184,7 @@ def _decode(ch: Channel, schema: Schema | None, data: bytes) -> Any:
     if ch.message_encoding == "json":
         return json.loads(data)
     name = schema.name if schema else ""
-    for mdef in (IMU_BLOCK, TURNTABLE_BLOCK, TRUTH_BLOCK, ESTIMATE_BLOCK):
+    for mdef in (IMU_BLOCK, TURNTABLE_BLOCK, TRUTH_BLOCK, ESTIMATE_BLOCK, TIMING_BLOCK):
         if mdef.name == name:
             return mdef.decode(data)
     return data  # an unknown channel: raw bytes
@@ -227,9 +232,11 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
     tt: list[dict[str, Any]] = []
     tilt: list[dict[str, Any]] = []
     est: dict[str, list[dict[str, Any]]] = {}
+    timing: dict[str, list[dict[str, Any]]] = {}
     for topic, d in iter_records(path, rec):
         if topic.startswith("/imu/"):
             imu.setdefault(topic[5:], []).append(_imu_block(topic[5:], d))
+            rec.overflows[topic[5:]] = rec.overflows.get(topic[5:], 0) + bool(d["overflow"])
         elif topic == TOPIC_TURNTABLE:
             tt.append(d)
         elif topic == TOPIC_TILT:
@@ -243,7 +250,19 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
             rec.commands.append(d)
         elif topic.startswith(TOPIC_ESTIMATE + "/"):
             est.setdefault(topic[len(TOPIC_ESTIMATE) + 1 :], []).append(d)
+        elif topic.startswith("/timing/"):
+            timing.setdefault(d["device"], []).append(d)
     rec.imu = {k: concat_imu(v) for k, v in imu.items()}
+    rec.timing = {
+        k: TimingSamples(
+            device=k,
+            t_ns=np.concatenate([d["t_ns"] for d in ds]),
+            late_ns=np.concatenate([d["late_ns"] for d in ds]),
+            fill=np.concatenate([d["fill"] for d in ds]),
+            capacity=int(ds[-1]["capacity"]),
+        )
+        for k, ds in timing.items()
+    }
     for k, v in tru.items():
         fields: dict[str, Any] = {}
         for f in TruthSamples.__dataclass_fields__:

@@ -101,6 +101,18 @@ COMMAND_SCHEMA = {
     "required": ["t_ns", "kind"],
 }
 
+TIMING_BLOCK = MessageDef.parse(
+    "modbench/msg/TimingBlock",
+    """\
+# How late the scheduler ran one device's drains (IMU FIFOs) or reads (the servos).
+string device           # an IMU's name, or "turntable" (the servo reads of a tick)
+int64[] t_ns            # when each drain or read was due, ns, session host clock
+int32[] late_ns         # how late it started against that (ns; >= 0)
+uint16[] fill           # samples in the FIFO at that drain (0 for servo reads)
+uint16 capacity         # the FIFO's capacity in samples (0 for servo reads)
+""",
+)
+
 TOPIC_EVENTS = "/session/events"
 TOPIC_COMMANDS = "/turntable/command"
 TOPIC_TURNTABLE = "/turntable/state"
@@ -115,6 +127,10 @@ def topic_imu(name: str) -> str:
 
 def topic_truth(name: str) -> str:
     return f"/truth/{name}"
+
+
+def topic_timing(device: str) -> str:
+    return f"/timing/{device}"
 
 
 def json_schema_bytes(schema: dict) -> bytes:

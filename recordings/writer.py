@@ -41,6 +41,7 @@ from recordings.schemas import (
     FORMAT_VERSION,
     IMU_BLOCK,
     PROFILE,
+    TIMING_BLOCK,
     TOPIC_COMMANDS,
     TOPIC_ESTIMATE,
     TOPIC_EVENTS,
@@ -50,8 +51,10 @@ from recordings.schemas import (
     TURNTABLE_BLOCK,
     json_schema_bytes,
     topic_imu,
+    topic_timing,
     topic_truth,
 )
+from recordings.timing import TimingSamples
 
 
 class RecordingError(OSError):
@@ -304,6 +307,21 @@ class SessionRecorder:
         data = TRUTH_BLOCK.encode({f: getattr(b, f) for f in _TRUTH_FIELDS})
         self._put(ch, int(b.t_ns[-1]), int(b.t_ns[0]), data)
 
+    def timing(self, b: TimingSamples) -> None:
+        if b.n == 0:
+            return
+        ch = self._cdr_channel(topic_timing(b.device), TIMING_BLOCK)
+        data = TIMING_BLOCK.encode(
+            {
+                "device": b.device,
+                "t_ns": b.t_ns,
+                "late_ns": b.late_ns,
+                "fill": b.fill,
+                "capacity": b.capacity,
+            }
+        )
+        self._put(ch, int(b.t_ns[-1]), int(b.t_ns[0]), data)
+
     def __call__(self, block: object) -> None:
         """A subscriber: record whatever block the scheduler streams."""
         if isinstance(block, ImuSamples):
@@ -312,6 +330,8 @@ class SessionRecorder:
             self.turntable(block)
         elif isinstance(block, TruthSamples):
             self.truth(block)
+        elif isinstance(block, TimingSamples):
+            self.timing(block)
 
     def estimate(self, kind: str, t_ns, state_names: list[str], x, sigma) -> None:
         """The live estimator's state (``kind``: accel or gyro filter) at times t_ns."""
