@@ -73,9 +73,19 @@ def config_default(out: Path | None, force: bool, two_axis: bool) -> None:
 
 @config_group.command("check")
 @click.argument("config", type=click.Path(path_type=Path), required=False)
-def config_check(config: Path | None) -> None:
-    """Validate CONFIG (or the built-in bench) and summarise it."""
+@click.option("--no-estimate", is_flag=True, help="for sessions run with --no-estimate")
+def config_check(config: Path | None, no_estimate: bool) -> None:
+    """Validate CONFIG (or the built-in bench) and summarise it.
+
+    It makes every check `bench run CONFIG` makes before anything moves (the
+    profile against the limits, the chips' settings, the estimator's needs, the
+    session folder), so a file it passes is one the run will not refuse.
+    """
+    from bench.request import check_output_folder, check_request
+
     cfg = load_config(config)
+    req = check_request(cfg, estimate=not no_estimate)
+    check_output_folder(Path(cfg.session.output_dir), cfg.source, create=False)
     t = cfg.turntable
     click.echo(f"{cfg.source}: ok")
     click.echo(
@@ -103,6 +113,11 @@ def config_check(config: Path | None) -> None:
             f"  imu {imu.name} ({imu.role}): {imu.chip} at 0x{imu.address:02x} on bus {imu.bus}, "
             f"{imu.odr_hz} Hz, +/-{imu.accel_range_g} g, +/-{imu.gyro_range_dps} dps"
         )
+    click.echo(
+        f"  session: {req.profile.name} for {req.duration_s:g} s "
+        f"(peak {req.dry_run.max_rate * 60 / (2 * math.pi):.2f} rpm), into "
+        f"{cfg.session.output_dir}"
+    )
 
 
 MAX_DURATION_S = 7 * 86400.0
@@ -390,9 +405,14 @@ def info_cmd(file: Path, as_json: bool) -> None:
     default=None,
     help="still-bench knowledge or none (default: what the bench file says)",
 )
+@click.option(
+    "--passive",
+    is_flag=True,
+    help="use no encoder: the rotor's turn integrated from the two gyros (passive modulation)",
+)
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--force", is_flag=True, help="replace an existing calibration file")
-def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) -> None:
+def replay_cmd(files, as_json: bool, model: str, base: str, passive, calibration, force) -> None:
     """Estimate the biases from a recording (the live estimator, fed from the file).
 
     Several FILES of the same sensors, each a session with the bench set up
@@ -405,7 +425,7 @@ def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) 
 
     if calibration is not None:
         check_writable_file(calibration, force, "--calibration", not_one_of=list(files))
-    res = replay(list(files), model=model, base=base)
+    res = replay(list(files), model=model, base=base, passive=passive)
     click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table())
     if calibration is not None:
         calibration.write_text(res.calibration_toml(), encoding="utf-8")
@@ -548,7 +568,17 @@ def _register_optional() -> None:
     main.add_command(turntable_cli.devices)
 
 
+def _register_calibration() -> None:
+    from bench import calibration_cli
+
+    for name in ("apply_cmd", "export_cmd", "report_cmd", "history_cmd"):
+        cmd = getattr(calibration_cli, name, None)
+        if cmd is not None:
+            main.add_command(cmd)
+
+
 _register_optional()
+_register_calibration()
 
 
 def run() -> None:  # pragma: no cover - console entry point helper
