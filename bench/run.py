@@ -196,12 +196,14 @@ def run_session(
     extra_subscribers: list[Callable[[Any], None]] | None = None,
     devices: BenchDevices | None = None,
     recorder: SessionRecorder | None = None,
+    wrap_estimator: Callable[[Callable[[Any], None]], Callable[[Any], None]] | None = None,
 ) -> tuple[SessionResult, EstimateResult | None]:
     """Run a planned session: record it, estimate live, close the file with its reason.
 
     ``devices`` may be given already built (tests reach the simulated devices that
     way to inject faults); by default they are built from the plan. ``recorder``
-    likewise (tests hand one writing through a faulty file).
+    likewise (tests hand one writing through a faulty file); ``wrap_estimator`` wraps
+    the live estimator's intake on its thread (tests slow it down).
     """
     if devices is None:
         devices = open_bench(
@@ -234,7 +236,7 @@ def run_session(
         if estimator is not None:
             est_worker = BackgroundWorker(
                 "live estimator",
-                estimator,
+                estimator if wrap_estimator is None else wrap_estimator(estimator),
                 max_backlog_s=ESTIMATOR_BACKLOG_S,
                 wait_when_full=virtual,
             )

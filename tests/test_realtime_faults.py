@@ -1,0 +1,128 @@
+"""Real-time sessions on the simulated bench (wall clock) with the host misbehaving:
+a recorder whose fsync blocks 500 ms once a second, an estimator step that takes
+300 ms, writes that stall 125 ms at random. The drains must not notice: zero
+overflows, zero gaps, the file complete. A few seconds of real time each."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from bench.run import plan_session, run_session
+from common.config import load_config
+from recordings.faulty_file import FaultyFile
+from recordings.info import summarize
+from recordings.reader import read_recording
+from recordings.writer import SessionRecorder
+
+SECONDS = 4.0
+
+
+def _realtime(tmp_path, *, wrap_file=None, wrap_estimator=None):
+    plan = plan_session(
+        load_config(),
+        profile="carousel",
+        duration_s=SECONDS,
+        out=tmp_path / "rt.mcap",
+        seed=None,
+        sim=True,
+        realtime=True,
+        force=False,
+    )
+    rec = SessionRecorder(plan.out, wrap_file=wrap_file)
+    result, est = run_session(plan, recorder=rec, wrap_estimator=wrap_estimator)
+    return plan.out, result, est
+
+
+def _whole(out, result) -> None:
+    assert result.ok, result.stop_reason
+    r = read_recording(out)
+    assert r.complete and r.stop_event["message"] == "completed"
+    info = summarize(r)
+    for name, st in result.imu.items():
+        assert st.overflows == 0 and st.gaps == 0, (name, result.timing[name])
+        b = r.imu[name]
+        assert b.n == st.samples  # every sample drained is in the file
+        assert b.n >= (result.elapsed_s - 0.1) * 950
+        d = np.diff(b.t_ns)
+        assert d.max() < 1.5 * np.median(d)
+        role = next(k for k, v in info["imu"].items() if v["name"] == name)
+        assert info["imu"][role]["gaps"] == 0 and info["imu"][role]["overflows"] == 0
+        assert result.timing[name]["worst_fill"] < result.timing[name]["capacity"]
+
+
+def test_an_fsync_that_blocks_500_ms_once_a_second(tmp_path):
+    files: list[FaultyFile] = []
+
+    def slow_disk(f):
+        files.append(FaultyFile(f, fsync_stall_s=0.5, fsync_every_s=1.0))
+        return files[0]
+
+    out, result, _ = _realtime(tmp_path, wrap_file=slow_disk)
+    assert files[0].stalls >= 3  # it really blocked, several times
+    _whole(out, result)
+    assert result.writer_max_lag_s >= 0.3  # the writer fell behind; the drains did not
+
+
+def test_an_estimator_step_that_takes_300_ms(tmp_path):
+    slow: list[float] = []
+
+    def slow_estimator(estimate):
+        last = [time.monotonic()]
+
+        def step(block) -> None:
+            if time.monotonic() - last[0] >= 1.0:
+                last[0] = time.monotonic()
+                slow.append(last[0])
+                time.sleep(0.3)  # (the GIL is let go, as numpy's long steps do)
+            estimate(block)
+
+        return step
+
+    out, result, est = _realtime(tmp_path, wrap_estimator=slow_estimator)
+    assert len(slow) >= 2
+    _whole(out, result)
+    assert est is not None and result.estimate_error is None  # it caught up
+    assert result.estimator_max_lag_s >= 0.2
+
+
+def test_random_125_ms_stalls_of_the_writer(tmp_path):
+    files: list[FaultyFile] = []
+
+    def stalling(f):
+        files.append(FaultyFile(f, write_stall_s=0.125, write_stall_p=0.5, seed=3))
+        return files[0]
+
+    out, result, _ = _realtime(tmp_path, wrap_file=stalling)
+    assert files[0].stalls >= 2
+    _whole(out, result)
+
+
+@pytest.mark.parametrize("stall_s", [0.5])
+def test_the_same_stall_in_the_loop_would_overflow(tmp_path, stall_s):
+    """The control: a 500 ms stall where the writer used to be, in the loop itself,
+    overflows both FIFOs (so the tests above would see it if the loop waited)."""
+    done: list[int] = []
+    plan = plan_session(
+        load_config(),
+        profile="carousel",
+        duration_s=SECONDS,
+        out=tmp_path / "loop.mcap",
+        seed=None,
+        sim=True,
+        realtime=True,
+        force=False,
+        estimate=False,
+    )
+
+    def in_loop(block) -> None:
+        if not done and time.monotonic() > t0 + 2.0:
+            done.append(1)
+            time.sleep(stall_s)
+
+    t0 = time.monotonic()
+    result, _ = run_session(plan, estimate=False, extra_subscribers=[in_loop])
+    assert done and result.ok
+    assert all(st.overflows == 1 and st.gaps >= 1 for st in result.imu.values())
