@@ -230,6 +230,11 @@ def profiles_cmd() -> None:
 @click.option("--out", type=click.Path(path_type=Path), help="output .mcap file")
 @click.option("--seed", type=int, help="simulation seed (overrides the config's)")
 @click.option("--realtime", is_flag=True, help="pace a simulated session at wall-clock speed")
+@click.option(
+    "--rt",
+    is_flag=True,
+    help="real-time priority (SCHED_FIFO) and a core of its own for the acquisition loop",
+)
 @click.option("--force", is_flag=True, help="replace an existing output file")
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--no-estimate", is_flag=True, help="record only, no live estimator")
@@ -243,6 +248,7 @@ def run_cmd(
     out,
     seed,
     realtime,
+    rt,
     force,
     calibration,
     no_estimate,
@@ -269,6 +275,7 @@ def run_cmd(
         force=force,
         estimate=not no_estimate,
         create_folder=not dry_run,
+        rt=rt,
     )
     inputs = [p for p in (config, Path(plan.profile.source)) if p is not None and p.exists()]
     for inp in inputs:
@@ -327,6 +334,8 @@ def run_cmd(
     live = _Live(quiet)
     result, est = run_session(plan, estimate=not no_estimate, on_status=live)
     live.done()
+    if result.rt_message:
+        click.echo(result.rt_message)
     if result.refused:
         raise UserError(f"{result.refused} (nothing moved; {plan.out} records the refusal)")
     click.echo(f"stop: {result.stop_reason}; turntable: {result.stop_report}")

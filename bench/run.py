@@ -36,7 +36,7 @@ from bench.session import (
     hold_signals,
     restore_signals,
 )
-from common.config import BenchConfig
+from common.config import BenchConfig, ConfigError
 from common.profiles import DryRun, Profile
 from common.specs import CHIP_SPECS, DPH
 from estimator.filter import BiasEstimator, base_model_for
@@ -78,6 +78,8 @@ class RunPlan:
     #: the pause since the previous session ended, when known (a simulated bench
     #: turned over by `bench calibrate`); recorded for replay's gap between sessions
     pause_s: float | None = None
+    #: ask for real-time priority for the acquisition loop (``--rt``)
+    rt: bool = False
 
 
 def plan_session(
@@ -94,6 +96,7 @@ def plan_session(
     create_folder: bool = True,
     elapsed_s: float = 0.0,
     pause_s: float | None = None,
+    rt: bool = False,
 ) -> RunPlan:
     """Resolve and check everything; raises ConfigError/RecordingError, moves nothing.
 
@@ -105,6 +108,11 @@ def plan_session(
         raw = copy.deepcopy(dict(cfg.raw))
         raw.setdefault("simulation", {})["seed"] = seed
         cfg = replace(cfg, simulation=replace(cfg.simulation, seed=seed), raw=raw)
+    if rt and (sim or cfg.turntable.simulated) and not realtime:
+        raise ConfigError(
+            "--rt: a simulated session runs on a virtual clock, where priority means "
+            "nothing; add --realtime to pace it on the wall clock"
+        )
     req = check_request(cfg, profile=profile, duration_s=duration_s, estimate=estimate)
     prof, dur, dry = req.profile, req.duration_s, req.dry_run
     if out is None:
@@ -128,6 +136,7 @@ def plan_session(
         dry,
         elapsed_s=float(elapsed_s),
         pause_s=pause_s,
+        rt=rt,
     )
 
 
@@ -272,7 +281,7 @@ def run_session(
 
             subs.append(to_estimator)
         subs += extra_subscribers or []
-        settings = SessionSettings(duration_s=plan.duration_s, profile=plan.profile)
+        settings = SessionSettings(duration_s=plan.duration_s, profile=plan.profile, rt=plan.rt)
         status_cb = on_status
         if estimator is not None and est_worker is not None and on_status is not None:
             notes = {"last": ""}

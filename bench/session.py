@@ -128,6 +128,8 @@ class SessionSettings:
     # fall where the plate does not turn and cost nothing (capped at a tenth of a
     # short session)
     settle_s: float = 2.0
+    #: ask for a real-time scheduling class and a core of its own (``bench.priority``)
+    rt: bool = False
 
 
 @dataclass
@@ -173,6 +175,7 @@ class SessionResult:
     #: recordings.timing.lateness_summary)
     timing: dict[str, dict] = field(default_factory=dict)
     writer_max_lag_s: float = 0.0  # how far the recorder's thread fell behind at worst
+    rt_message: str | None = None  # with --rt: what the OS granted, in one line
     estimator_max_lag_s: float = 0.0  # and the live estimator's
 
 
@@ -230,6 +233,7 @@ class Session:
         self.timing["turntable"] = TimingLog("turntable")
         self._status_from = {name: 0 for name in self.timing}  # entries at the last status
         self._near_full_said: dict[str, int] = {}  # session ns of the last near-full warning
+        self.rt_message: str | None = None  # what --rt got (bench.priority)
 
     # -- plumbing --------------------------------------------------------------------
     def _publish(self, block: Any) -> None:
@@ -261,6 +265,13 @@ class Session:
                 old_handlers[sig] = signal.signal(sig, self._on_signal)
         reason, fault, ok, refused = "completed", None, True, None
         t_start = self.clock.now_ns()
+        prio = None
+        if self.s.rt:
+            from bench.priority import request_realtime
+
+            prio = request_realtime()
+            self.rt_message = prio.message
+            self._event("realtime", prio.message, {"granted": prio.granted})
         try:
             t_start = self._start()
             self._loop(t_start)
@@ -280,6 +291,8 @@ class Session:
             try:
                 stopped, stop_said, stop_problems = self._shutdown()
             finally:
+                if prio is not None:
+                    prio.restore()
                 if not keep_holding:
                     restore_signals(held)
                 # what to put back in the end: the handlers from before the session
@@ -309,6 +322,7 @@ class Session:
             plate_stopped=stopped,
             stop_report=stop_said,
             held=held if keep_holding else None,
+            rt_message=self.rt_message,
         )
 
     def _start(self) -> int:
