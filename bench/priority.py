@@ -11,6 +11,7 @@ says so plainly. What was granted is put back when the session ends.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass, field
 
@@ -31,16 +32,12 @@ class Priority:
     def restore(self) -> None:
         """The calling thread's scheduling class and cores as they were."""
         if self._policy is not None:
-            try:
+            with contextlib.suppress(OSError):
                 os.sched_setscheduler(0, self._policy[0], os.sched_param(self._policy[1]))
-            except OSError:
-                pass
             self._policy = None
         if self._affinity is not None:
-            try:
+            with contextlib.suppress(OSError):
                 os.sched_setaffinity(0, self._affinity)
-            except OSError:
-                pass
             self._affinity = None
 
 
