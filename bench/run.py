@@ -388,6 +388,7 @@ def summary_of(r: SessionResult) -> dict[str, Any]:
     return {
         "elapsed_s": round(r.elapsed_s, 6),
         "wall_s": round(r.wall_s, 3),
+        "cpu_s": round(r.cpu_s, 3),
         "imu": {
             n: {
                 "samples": s.samples,

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import resource
 import signal
 import time
 from collections.abc import Callable
@@ -41,6 +42,11 @@ from recordings.blocks import ImuSamples, TruthSamples
 from recordings.timing import TimingLog, count_gaps
 
 Subscriber = Callable[[Any], None]
+
+
+def _cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
 
 
 #: the signals that end a session; while the plate is being stopped they are held off
@@ -156,6 +162,7 @@ class SessionResult:
     elapsed_s: float  # session time
     wall_s: float
     imu: dict[str, ImuStats] = field(default_factory=dict)
+    cpu_s: float = 0.0  # the process's CPU time (user + system, all threads) meanwhile
     turntable_reads: int = 0
     tilt_reads: int = 0  # a two-axis bench: reads of the tilt servo
     commands: int = 0
@@ -257,6 +264,7 @@ class Session:
         land between the stop and the file's close.
         """
         wall0 = time.perf_counter()
+        cpu0 = _cpu_s()
         # SIGTERM (a service manager) and SIGHUP (the technician's terminal closed)
         # end the session like Ctrl-C does: through the stop below
         old_handlers: dict[int, Any] = {}
@@ -310,6 +318,7 @@ class Session:
             ok=ok,
             elapsed_s=elapsed,
             wall_s=time.perf_counter() - wall0,
+            cpu_s=_cpu_s() - cpu0,
             imu=self.stats,
             timing={name: log.summary() for name, log in self.timing.items()},
             turntable_reads=self._tt_reads,

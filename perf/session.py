@@ -55,34 +55,70 @@ def jitter(path: Path) -> dict[str, tuple[float, float, float]]:
     return out
 
 
-def realtime_cpu(seconds: float) -> tuple[float, float]:
-    """(CPU % of one core, wall s) of a --realtime simulated session in a child process."""
+def realtime_run(seconds: float, extra: tuple[str, ...] = ()) -> dict:
+    """A --realtime simulated session (recording, live estimator) in a child process:
+    its CPU share of one core (user + system over wall: the whole process, and the
+    session alone, without Python's start-up), and the file's gaps, overflows,
+    lateness and FIFO fill as `bench info --json` gives them."""
+    import json
+
     with tempfile.TemporaryDirectory() as d:
         env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+        out = Path(d) / "rt.mcap"
         t0 = time.perf_counter()
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "bench",
-                "run",
-                "--sim",
-                "--realtime",
-                "--duration",
-                str(seconds),
-                "--out",
-                str(Path(d) / "rt.mcap"),
-                "-q",
-            ],
-            check=True,
-            env=env,
-            stdout=subprocess.DEVNULL,
-        )
+        cmd = [sys.executable, "-m", "bench", "run", "--sim", "--realtime"]
+        cmd += ["--duration", str(seconds), "--out", str(out), "-q", *extra]
+        subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         wall = time.perf_counter() - t0
         cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return 100.0 * cpu / wall, wall
+        info = subprocess.run(
+            [sys.executable, "-m", "bench", "info", str(out), "--json"],
+            check=True,
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+        s = json.loads(info.stdout)
+        rec = read_recording(out, truth=False)
+        end = rec.metadata["session_end"]
+        s_cpu, s_wall = float(end["cpu_s"]), float(end["wall_s"])
+    return {
+        "cpu_pct": 100.0 * cpu / wall,
+        "session_cpu_pct": 100.0 * s_cpu / s_wall,
+        "wall_s": wall,
+        "info": s,
+    }
+
+
+def realtime_figures(loop: float, seconds: float = 30.0) -> None:
+    """The issue's figure: CPU share, gaps, overflows, p99 lateness, worst FIFO fill;
+    at normal priority and with --rt (where this host permits it)."""
+    target = 10.0 * loop / 1.3  # 10 % of one core where the loop takes 1.3 s
+    for extra in ((), ("--rt",)):
+        r = realtime_run(seconds, extra)
+        info = r["info"]
+        gaps = sum(v["gaps"] for v in info["imu"].values())
+        over = sum(v["overflows"] for v in info["imu"].values())
+        print(
+            f"  --realtime {' '.join(extra)} two-IMU session with recording and live estimator, "
+            f"{seconds:g} s: CPU {r['cpu_pct']:.1f} % of one core for the whole process "
+            f"({r['session_cpu_pct']:.1f} % for the session itself, without Python's start-up);"
+            f" target at this loop ({loop:.2f} s): {target:.1f} % (10 % where the loop takes "
+            f"1.3 s); {gaps} gaps, {over} overflows"
+        )
+        for dev, t in info["timing"].items():
+            fill = (
+                f", worst FIFO fill {t['worst_fill']} of {t['capacity']} "
+                f"({t['worst_fill_pct']:.0f} %)"
+                if t.get("capacity")
+                else ""
+            )
+            print(
+                f"    {dev}: p99 lateness {t['late_p99_ms']:.2f} ms (max "
+                f"{t['late_max_ms']:.1f})" + fill
+            )
 
 
 def main() -> None:
@@ -129,11 +165,9 @@ def main() -> None:
                 f"  sample times vs truth, {name}: mean {mean:+.1f} us, std {std:.1f} us "
                 f"(after 10 s), worst {worst:.0f} us"
             )
-    cpu, wall = realtime_cpu(20.0)
-    print(
-        f"  --realtime simulated session, 20 s: {cpu:.1f} % of one core (target < 15 %; the "
-        "simulation of the world runs in the same process)"
-    )
+    from perf.__main__ import the_loop
+
+    realtime_figures(the_loop())
 
 
 if __name__ == "__main__":
