@@ -222,7 +222,11 @@ def run_session(
     virtual = _is_virtual(devices)
     if recorder is None:
         recorder = SessionRecorder(plan.out, force=plan.force)
-    rec = BackgroundRecorder(recorder, max_backlog_s=WRITER_BACKLOG_S, wait_when_full=virtual)
+    # (on a virtual clock nothing can be late: the work is done in the loop's thread,
+    # which costs less CPU than two threads taking turns, and stays deterministic)
+    rec = BackgroundRecorder(
+        recorder, max_backlog_s=WRITER_BACKLOG_S, wait_when_full=virtual, inline=virtual
+    )
     est_worker: BackgroundWorker | None = None
     try:
         clock_kind = (
@@ -248,6 +252,7 @@ def run_session(
                 estimator if wrap_estimator is None else wrap_estimator(estimator),
                 max_backlog_s=ESTIMATOR_BACKLOG_S,
                 wait_when_full=virtual,
+                inline=virtual,
             )
         truth_last: dict[str, TruthSamples] = {}
 

@@ -5,6 +5,8 @@ overflows, zero gaps, the file complete. A few seconds of real time each."""
 
 from __future__ import annotations
 
+import errno
+import json
 import time
 
 import numpy as np
@@ -126,3 +128,18 @@ def test_the_same_stall_in_the_loop_would_overflow(tmp_path, stall_s):
     result, _ = run_session(plan, estimate=False, extra_subscribers=[in_loop])
     assert done and result.ok
     assert all(st.overflows == 1 and st.gaps >= 1 for st in result.imu.values())
+
+
+def test_a_disk_full_in_real_time_is_raised_in_the_loop_and_stops_the_plate(tmp_path):
+    """The writer's thread hits ENOSPC; the loop learns it at its next block."""
+    out, result, est = _realtime(
+        tmp_path, wrap_file=lambda f: FaultyFile(f, fail_after=150_000, fail_errno=errno.ENOSPC)
+    )
+    assert not result.ok and est is None
+    assert result.recording_error.startswith(f"disk full writing {out} after ")
+    assert result.plate_stopped and result.elapsed_s < SECONDS
+    r = read_recording(out)
+    assert not r.complete and r.stop_event["message"] == result.stop_reason
+    assert json.loads(r.metadata["session_end"]["file_holds_s"]) == pytest.approx(
+        result.file_holds_s, abs=1e-3
+    )
