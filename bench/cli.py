@@ -197,7 +197,9 @@ class _Live:
         bar_n = int(pct / 5)
         line = (
             f"[{'#' * bar_n}{'.' * (20 - bar_n)}] {st.elapsed_s:7.1f}/{st.duration_s:.0f} s"
-            f"  samples: {samples}  drops {st.drops}  plate {st.angle_deg:9.1f} deg"
+            f"  samples: {samples}  gaps {st.gaps}  overflows {st.drops}"
+            f"  late {st.late_max_ms:.0f} ms  FIFO {st.fill_max_pct:.0f} %"
+            f"  plate {st.angle_deg:9.1f} deg"
             f" {st.rate_rpm:+6.2f} rpm" + (f"  {st.note}" if st.note else "")
         )
         wall = now - self.t0
@@ -287,6 +289,11 @@ def _record_history(result, calibration: Path | None, configured: str = "") -> N
     help="simulation seed, 0 to 2^63-1 (overrides the config's)",
 )
 @click.option("--realtime", is_flag=True, help="pace a simulated session at wall-clock speed")
+@click.option(
+    "--rt",
+    is_flag=True,
+    help="real-time priority (SCHED_FIFO) and a core of its own for the acquisition loop",
+)
 @click.option("--force", is_flag=True, help="replace an existing output file")
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--no-estimate", is_flag=True, help="record only, no live estimator")
@@ -301,6 +308,7 @@ def run_cmd(
     out,
     seed,
     realtime,
+    rt,
     force,
     calibration,
     no_estimate,
@@ -328,6 +336,7 @@ def run_cmd(
         force=force,
         estimate=not no_estimate,
         create_folder=not dry_run,
+        rt=rt,
     )
     inputs = [p for p in (config, Path(plan.profile.source)) if p is not None and p.exists()]
     for inp in inputs:
@@ -390,6 +399,8 @@ def run_cmd(
     live = _Live(quiet)
     result, est = run_session(plan, estimate=not no_estimate, on_status=live)
     live.done()
+    if result.rt_message:
+        click.echo(result.rt_message)
     if result.refused:
         kept = f"the old {plan.out} was kept" if result.kept_old_file else None
         raise UserError(
@@ -406,6 +417,10 @@ def run_cmd(
         f"{result.comm_retries} retries; final angle {result.final_angle_deg:.1f} deg"
         + (f"; tilt: {result.tilt_reads} reads" if cfg.tilt is not None else "")
     )
+    from recordings.info import timing_line
+
+    for dev, t in result.timing.items():
+        click.echo(f"  timing {dev}: {timing_line(t)}")
     click.echo(f"  duration {result.elapsed_s:.2f} s of session time in {result.wall_s:.2f} s")
     click.echo(
         f"  file: {plan.out}"
