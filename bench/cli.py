@@ -32,13 +32,20 @@ class BenchGroup(click.Group):
     """Turns the project's own error types into one-line messages."""
 
     def invoke(self, ctx: click.Context):  # type: ignore[override]
+        from common.locks import LockedError
         from recordings.reader import NotARecordingError
         from recordings.writer import RecordingError
 
         try:
             return super().invoke(ctx)
-        except (ConfigError, RecordingError, NotARecordingError) as e:
+        except (ConfigError, RecordingError, NotARecordingError, LockedError) as e:
             raise UserError(str(e)) from None
+        except BrokenPipeError:
+            # a reader that stopped reading (`bench profiles | head`) is not an error:
+            # the rest of the output has nowhere to go, drop it quietly
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            raise click.exceptions.Exit(0) from None
 
 
 @click.group(cls=BenchGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -190,7 +197,9 @@ class _Live:
         bar_n = int(pct / 5)
         line = (
             f"[{'#' * bar_n}{'.' * (20 - bar_n)}] {st.elapsed_s:7.1f}/{st.duration_s:.0f} s"
-            f"  samples: {samples}  drops {st.drops}  plate {st.angle_deg:9.1f} deg"
+            f"  samples: {samples}  gaps {st.gaps}  overflows {st.drops}"
+            f"  late {st.late_max_ms:.0f} ms  FIFO {st.fill_max_pct:.0f} %"
+            f"  plate {st.angle_deg:9.1f} deg"
             f" {st.rate_rpm:+6.2f} rpm" + (f"  {st.note}" if st.note else "")
         )
         wall = now - self.t0
@@ -274,8 +283,17 @@ def _record_history(result, calibration: Path | None, configured: str = "") -> N
 @click.option("--profile", help="built-in profile (NAME or NAME:k=v,...) or a profile .toml")
 @click.option("--duration", help="session length: seconds, or 90s, 10m, 1h")
 @click.option("--out", type=click.Path(path_type=Path), help="output .mcap file")
-@click.option("--seed", type=int, help="simulation seed (overrides the config's)")
+@click.option(
+    "--seed",
+    type=click.IntRange(0, 2**63 - 1),
+    help="simulation seed, 0 to 2^63-1 (overrides the config's)",
+)
 @click.option("--realtime", is_flag=True, help="pace a simulated session at wall-clock speed")
+@click.option(
+    "--rt",
+    is_flag=True,
+    help="real-time priority (SCHED_FIFO) and a core of its own for the acquisition loop",
+)
 @click.option("--force", is_flag=True, help="replace an existing output file")
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--no-estimate", is_flag=True, help="record only, no live estimator")
@@ -290,6 +308,7 @@ def run_cmd(
     out,
     seed,
     realtime,
+    rt,
     force,
     calibration,
     no_estimate,
@@ -317,6 +336,7 @@ def run_cmd(
         force=force,
         estimate=not no_estimate,
         create_folder=not dry_run,
+        rt=rt,
     )
     inputs = [p for p in (config, Path(plan.profile.source)) if p is not None and p.exists()]
     for inp in inputs:
@@ -379,8 +399,13 @@ def run_cmd(
     live = _Live(quiet)
     result, est = run_session(plan, estimate=not no_estimate, on_status=live)
     live.done()
+    if result.rt_message:
+        click.echo(result.rt_message)
     if result.refused:
-        raise UserError(f"{result.refused} (nothing moved; {plan.out} records the refusal)")
+        kept = f"the old {plan.out} was kept" if result.kept_old_file else None
+        raise UserError(
+            f"{result.refused} (nothing moved; {kept or f'{plan.out} records the refusal'})"
+        )
     click.echo(f"stop: {result.stop_reason}; turntable: {result.stop_report}")
     for name, st in result.imu.items():
         click.echo(
@@ -392,8 +417,15 @@ def run_cmd(
         f"{result.comm_retries} retries; final angle {result.final_angle_deg:.1f} deg"
         + (f"; tilt: {result.tilt_reads} reads" if cfg.tilt is not None else "")
     )
+    from recordings.info import timing_line
+
+    for dev, t in result.timing.items():
+        click.echo(f"  timing {dev}: {timing_line(t)}")
     click.echo(f"  duration {result.elapsed_s:.2f} s of session time in {result.wall_s:.2f} s")
-    click.echo(f"  file: {plan.out}")
+    click.echo(
+        f"  file: {plan.out}"
+        + (" (the old file, kept: this session recorded nothing)" if result.kept_old_file else "")
+    )
     if est is not None:
         click.echo("")
         click.echo(est.table())
@@ -502,6 +534,48 @@ def replay_cmd(
         _record_history(res, calibration)
 
 
+@main.command("noise")
+@click.argument("files", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="machine-readable output (SI units)")
+@click.option("--plot", type=click.Path(path_type=Path), help="write the Allan deviations (.png)")
+@click.option("--force", is_flag=True, help="replace an existing --plot file")
+@click.option(
+    "--ci-level",
+    type=click.FloatRange(0.5, 0.999),
+    default=0.95,
+    show_default=True,
+    help="two-sided confidence level of the intervals",
+)
+def noise_cmd(files, as_json: bool, plot: Path | None, force: bool, ci_level: float) -> None:
+    """Allan deviation and IEEE noise terms of every sensor, from still data.
+
+    Uses the stator and every still stretch of the rotor (a stationary session,
+    `bench run --profile stationary --duration 3h`, is best). Several FILES of the
+    same sensors are pooled. --json gives a noise profile for `--noise`.
+    """
+    import json
+
+    from estimator.noise import analyse_recordings, format_noise, noise_result, plot_noise
+
+    if plot is not None:
+        if plot.suffix.lower() != ".png":
+            raise UserError(f"--plot {plot}: give a .png file name")
+        check_writable_file(plot, force, "--plot", not_one_of=list(files))
+    try:
+        sensors, truth, warnings = analyse_recordings(list(files), ci_level)
+    except RuntimeError as e:  # allantools missing
+        raise UserError(str(e)) from None
+    if as_json:
+        res = noise_result(sensors, truth, warnings, [str(f) for f in files], ci_level=ci_level)
+        click.echo(json.dumps(res, indent=2))
+    else:
+        click.echo(format_noise(sensors, truth, warnings, ci_level))
+    if plot is not None:
+        plot_noise(sensors, plot, ci_level)
+        if not as_json:
+            click.echo(f"plot: {plot}")
+
+
 @main.command("calibrate")
 @click.argument("config", type=click.Path(path_type=Path), required=False)
 @click.option("--sim", is_flag=True, help="run on the simulated bench (no hardware)")
@@ -512,7 +586,11 @@ def replay_cmd(
     type=click.Path(path_type=Path),
     help="folder for the recordings, calibration and summary (default: a new one)",
 )
-@click.option("--seed", type=int, help="simulation seed (overrides the config's)")
+@click.option(
+    "--seed",
+    type=click.IntRange(0, 2**63 - 1),
+    help="simulation seed, 0 to 2^63-1 (overrides the config's)",
+)
 @click.option("--json", "as_json", is_flag=True, help="print the estimate as replay --json does")
 @click.option(
     "--resume", type=click.Path(path_type=Path), help="go on with the calibration in this folder"
