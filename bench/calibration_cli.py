@@ -63,9 +63,15 @@ def apply_cmd(calibration: Path, recording: Path, out: Path, as_csv, frame, forc
     type=click.Path(path_type=Path),
     help="with --ros2: correct the samples with this calibration",
 )
+@click.option(
+    "--noise",
+    type=click.Path(path_type=Path),
+    help="measured noise figures: a `bench noise --json` file (else the calibration's or "
+    "the datasheet's)",
+)
 @click.option("--out", type=click.Path(path_type=Path), help="output file (default: printed)")
 @click.option("--force", is_flag=True, help="replace an existing output")
-def export_cmd(source: Path, fmt, ros2, sensor, topic, calibration, out, force) -> None:
+def export_cmd(source: Path, fmt, ros2, sensor, topic, calibration, noise, out, force) -> None:
     """Export a calibration (SOURCE a calibration TOML, --format ...) or a recording
     (SOURCE an .mcap, --ros2 --out FILE.mcap) for other tools.
 
@@ -82,9 +88,9 @@ def export_cmd(source: Path, fmt, ros2, sensor, topic, calibration, out, force) 
             raise _user_error("--ros2 needs --out FILE.mcap")
         if sensor or topic:
             raise _user_error("--sensor and --topic go with --format; --ros2 exports every IMU")
-        inputs = [source] + ([calibration] if calibration is not None else [])
+        inputs = [source] + [p for p in (calibration, noise) if p is not None]
         check_writable_file(out, force, "--out", not_one_of=inputs)
-        res = export_ros2(source, out, calibration=calibration, force=force)
+        res = export_ros2(source, out, calibration=calibration, force=force, noise=noise)
         for name, n in res.messages.items():
             click.echo(
                 f"{res.topics[name]}: {n} sensor_msgs/msg/Imu messages "
@@ -96,8 +102,8 @@ def export_cmd(source: Path, fmt, ros2, sensor, topic, calibration, out, force) 
     if calibration is not None:
         raise _user_error("--calibration goes with --ros2")
     if out is not None:
-        check_writable_file(out, force, "--out", not_one_of=[source])
-    text, s = export_calibration(source, fmt, sensor=sensor, topic=topic)
+        check_writable_file(out, force, "--out", not_one_of=[source, *([noise] if noise else [])])
+    text, s = export_calibration(source, fmt, sensor=sensor, topic=topic, noise=noise)
     if out is None:
         click.echo(text, nl=False)
         return

@@ -19,6 +19,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -41,12 +42,70 @@ class NoiseFigure:
     source: str  # "measured (...)" or "datasheet default (...)"
 
 
-def noise_figures(cal: Calibration, s: SensorCalibration) -> dict[str, NoiseFigure]:
-    """The four noise figures of one sensor, SI, each with where it came from."""
+#: `bench noise --json` terms -> ours
+NOISE_TERMS = {"white_noise_density": "noise_density", "rate_random_walk": "random_walk"}
+
+
+def load_noise_profile(path: str | Path) -> dict[str, Any]:
+    """A `bench noise --json` file (format ``modbench noise 1``)."""
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise CalibrationError(f"{p}: no such noise file") from None
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise CalibrationError(f"{p}: not a noise profile (bench noise --json): {e}") from None
+    if not isinstance(doc, dict) or doc.get("format") != "modbench noise 1":
+        fmt = doc.get("format") if isinstance(doc, dict) else None
+        raise CalibrationError(
+            f"{p}: format: {fmt!r} is not allowed; allowed: 'modbench noise 1' (bench noise --json)"
+        )
+    doc["_source"] = str(p)
+    return doc
+
+
+def _profile_figures(profile: dict[str, Any], role: str, name: str) -> dict[str, NoiseFigure]:
+    """What a noise profile measured of this sensor: per figure, the largest of the axes
+    whose term it resolved (a conservative scalar, as Kalibr takes one per triad)."""
+    sensors = profile.get("sensors", {})
+    entry = sensors.get(role)
+    if entry is None:
+        entry = next((v for v in sensors.values() if v.get("name") == name), None)
+    out: dict[str, NoiseFigure] = {}
+    if not isinstance(entry, dict):
+        return out
+    for kind in ("accel", "gyro"):
+        k = entry.get(kind)
+        if not isinstance(k, dict):
+            continue
+        for term, ours in NOISE_TERMS.items():
+            vals, res = k.get(term, []), k.get(f"{term}_resolved", [])
+            good = [
+                float(v)
+                for v, r in zip(vals, res, strict=False)
+                if r and isinstance(v, int | float) and math.isfinite(v) and v > 0
+            ]
+            if good:
+                out[f"{kind}_{ours}"] = NoiseFigure(
+                    max(good), f"measured (bench noise, {profile['_source']}; largest axis)"
+                )
+    return out
+
+
+def noise_figures(
+    cal: Calibration, s: SensorCalibration, profile: dict[str, Any] | None = None
+) -> dict[str, NoiseFigure]:
+    """The four noise figures of one sensor, SI, each with where it came from: a noise
+    profile (`bench noise --json`) where it resolved the term, else the calibration's
+    ``[<role>.noise]``, else the datasheet."""
     measured = s.noise
+    from_profile = _profile_figures(profile, s.role, s.name) if profile is not None else {}
     out: dict[str, NoiseFigure] = {}
     spec = CHIP_SPECS.get(s.chip or "")
     for ours, _unit, _what in KALIBR_KEYS.values():
+        if ours in from_profile:
+            out[ours] = from_profile[ours]
+            continue
         if ours in measured:
             out[ours] = NoiseFigure(measured[ours], f"measured ({cal.source})")
             continue
@@ -88,8 +147,8 @@ def _header(cal: Calibration, s: SensorCalibration, what: str) -> list[str]:
     ]
 
 
-def kalibr_yaml(cal: Calibration, s: SensorCalibration, topic: str) -> str:
-    noise = noise_figures(cal, s)
+def kalibr_yaml(cal: Calibration, s: SensorCalibration, topic: str, profile=None) -> str:
+    noise = noise_figures(cal, s, profile)
     out = _header(cal, s, "Kalibr imu.yaml")
     out.append(f"rostopic: {topic}")
     out.append(f"update_rate: {s.odr_hz or 1000.0:g}  # Hz")
@@ -100,8 +159,8 @@ def kalibr_yaml(cal: Calibration, s: SensorCalibration, topic: str) -> str:
     return "\n".join(out) + "\n"
 
 
-def openvins_yaml(cal: Calibration, s: SensorCalibration, topic: str) -> str:
-    noise = noise_figures(cal, s)
+def openvins_yaml(cal: Calibration, s: SensorCalibration, topic: str, profile=None) -> str:
+    noise = noise_figures(cal, s, profile)
     out = ["%YAML:1.0", *_header(cal, s, "OpenVINS kalibr_imu_chain.yaml")]
     estimated = bool(np.any(s.accel.E) or np.any(s.gyro.E))
     out.append(
@@ -136,7 +195,7 @@ def openvins_yaml(cal: Calibration, s: SensorCalibration, topic: str) -> str:
 IMUCAL_FORMAT_VERSION = "2.0.0"
 
 
-def imucal_json(cal: Calibration, s: SensorCalibration, topic: str = "") -> str:
+def imucal_json(cal: Calibration, s: SensorCalibration, topic: str = "", profile=None) -> str:
     """imucal's TurntableCalibrationInfo: acc = R_a^-1 K_a^-1 (acc - b_a), likewise the
     gyro (deg/s, imucal's own unit) with K_ga = 0; K R = I + E, K the row norms."""
     deg = 180 / math.pi
@@ -186,6 +245,7 @@ def export_calibration(
     sensor: str | None = None,
     out: Path | None = None,
     topic: str | None = None,
+    noise: str | Path | None = None,
 ) -> tuple[str, SensorCalibration]:
     """The text of one sensor's calibration in ``fmt`` (default sensor: the rotor, else
     the only one)."""
@@ -195,7 +255,8 @@ def export_calibration(
     if sensor is None:
         sensor = "rotor" if "rotor" in cal.sensors else next(iter(cal.sensors))
     s = cal.sensor(sensor)
-    return WRITERS[fmt][0](cal, s, topic or f"/{s.name}/imu/data_raw"), s
+    profile = load_noise_profile(noise) if noise is not None else None
+    return WRITERS[fmt][0](cal, s, topic or f"/{s.name}/imu/data_raw", profile), s
 
 
 def write_atomically(path: Path, text: str) -> None:
@@ -225,6 +286,7 @@ def export_ros2(
     *,
     calibration: str | Path | None = None,
     force: bool = False,
+    noise: str | Path | None = None,
 ) -> Ros2Result:
     """Every IMU sample of a recording as a ``sensor_msgs/msg/Imu`` message on
     ``/<name>/imu/data_raw`` (frame ``<name>``), stamped on the wall clock (the
@@ -237,6 +299,7 @@ def export_ros2(
     from recordings.ros2_imu import SCHEMA_NAME, SCHEMA_TEXT, encode_imu
 
     cal = load_calibration(calibration) if calibration is not None else None
+    profile = load_noise_profile(noise) if noise is not None else None
     rec_path = Path(recording)
     state = Recording(rec_path)
     res = Ros2Result(Path(out), {}, {}, cal is not None, {})
@@ -247,10 +310,15 @@ def export_ros2(
         role, serial = sensor_identity(state, name)
         s = cal.for_imu(name, role, serial) if cal is not None else None
         odr = _recorded(state, name, "odr_hz", 1000.0)
+        measured = _profile_figures(profile, role, name) if profile is not None else {}
         if s is not None and cal is not None:
-            nf = noise_figures(cal, s)
+            nf = noise_figures(cal, s, profile)
             src = nf["gyro_noise_density"].source
             gnd, and_ = nf["gyro_noise_density"].value, nf["accel_noise_density"].value
+        elif "gyro_noise_density" in measured and "accel_noise_density" in measured:
+            src = measured["gyro_noise_density"].source
+            gnd = measured["gyro_noise_density"].value
+            and_ = measured["accel_noise_density"].value
         else:
             chip = _recorded(state, name, "chip", "")
             spec = CHIP_SPECS.get(chip)

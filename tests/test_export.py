@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from bench.export import export_calibration, rq
-from common.calibration import load_calibration
+from common.calibration import CalibrationError, load_calibration
 from common.specs import CHIP_SPECS
 from recordings.reader import read_recording
 
@@ -240,3 +240,33 @@ def test_foxglove_s_own_decoder_reads_the_ros2_export(short_session):
         )
         assert m and m.group(1) == m.group(2) and int(m.group(1)) > 1000, r.stdout
     assert "FAILED" not in r.stdout
+
+
+def test_measured_noise_from_bench_noise_json_where_resolved(tmp_path):
+    cal_path = two_axis_like(tmp_path)
+    profile = {
+        "format": "modbench noise 1",
+        "sensors": {
+            "rotor": {
+                "name": "rotor",
+                "gyro": {
+                    "white_noise_density": [3.0e-5, 3.2e-5, 9.9e-5],
+                    "white_noise_density_resolved": [True, True, False],
+                    "rate_random_walk": [1e-7, 2e-7, 3e-7],
+                    "rate_random_walk_resolved": [False, False, False],
+                },
+            }
+        },
+    }
+    (tmp_path / "noise.json").write_text(json.dumps(profile))
+    text, _ = export_calibration(cal_path, "kalibr", noise=tmp_path / "noise.json")
+    doc = yaml.safe_load(text)
+    assert doc["gyroscope_noise_density"] == pytest.approx(3.2e-5)  # largest resolved axis
+    lines = {ln.split(":")[0]: ln for ln in text.splitlines() if not ln.startswith("#")}
+    assert "measured (bench noise" in lines["gyroscope_noise_density"]
+    # not resolved by the profile: the calibration's own, then the datasheet
+    assert "datasheet default" in lines["gyroscope_random_walk"]
+    assert "datasheet default" in lines["accelerometer_noise_density"]
+    (tmp_path / "bad.json").write_text(json.dumps({"format": "other"}))
+    with pytest.raises(CalibrationError, match="bad.json: format: 'other' is not allowed"):
+        export_calibration(cal_path, "kalibr", noise=tmp_path / "bad.json")
