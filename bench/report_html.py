@@ -7,7 +7,9 @@ resolved and what is prior-limited, and the observability in words; per sensor
 and triad the bias and its 1-sigma over time (the live filter's track, with the
 truth in simulation); residuals (the estimate's error in sigmas, in simulation;
 the calibrated stator's |f| - g and |w| - |Earth rate|, always); the plate's angle
-and rate (and the tilt's); temperatures; the still sensor's Allan deviation.
+and rate (and the tilt's); temperatures; the Allan deviation of the still data with
+the IEEE terms fitted by `bench noise`'s analysis (estimator.noise; without
+allantools, the stator's raw curve against its datasheet's white noise).
 
 matplotlib because it renders static images headless, which is what a mailed
 file needs (an interactive library would need its script inline, megabytes of it).
@@ -355,6 +357,72 @@ def allan_deviation(x: np.ndarray, rate_hz: float, taus_s: np.ndarray) -> np.nda
     return out
 
 
+def fitted_allan_figure(plt, paths: list[Path]) -> Figure | None:
+    """The noise analysis of `bench noise` (estimator.noise: still stretches, IEEE terms
+    fitted with intervals), where its allantools is installed and there is still data."""
+    try:
+        from common.noise_model import term_avar
+        from estimator.noise import analyse_recordings
+    except ImportError:
+        return None
+    try:
+        sensors, _truth, _warnings = analyse_recordings(paths)
+    except (RuntimeError, ValueError, ImportError):  # allantools missing, nothing still
+        return None
+    roles = [r for r, sn in sensors.items() if sn.fits]
+    if not roles:
+        return None
+    fig, axs = plt.subplots(len(roles), 2, figsize=(8, 3.2 * len(roles)), squeeze=False)
+    terms_text = []
+    for i, role in enumerate(roles):
+        sn = sensors[role]
+        for j, kind in enumerate(KINDS):
+            ax = axs[i][j]
+            scale, unit = (1e-6 * 9.80665, "ug") if kind == "accel" else (DPH_, "deg/h")
+            for a, (c, fit) in enumerate(zip(sn.curves[kind], sn.fits[kind], strict=True)):
+                pts = ax.loglog(c.tau_s, c.adev / scale, "o", ms=2.5, label="xyz"[a])
+                ax.loglog(c.tau_s, np.sqrt(term_avar(c.tau_s, fit.coeffs)) / scale, "-",
+                          lw=0.9, color=pts[0].get_color())  # fmt: skip
+            ax.set_xlabel("tau (s)")
+            ax.set_ylabel(f"Allan deviation ({unit})")
+            ax.grid(alpha=0.3, which="both")
+            ax.set_title(f"{role} {kind} ({sn.samples / sn.fs:.0f} s still)", fontsize=9)
+            for term, (tsc, tunit) in _TERM_UNITS[kind].items():
+                vals = [
+                    f"{f.coeffs[term] / tsc:.3g}"
+                    if f.resolved[term]
+                    else f"<= {f.ci[term][1] / tsc:.2g}"
+                    for f in sn.fits[kind]
+                ]
+                terms_text.append(f"{role} {kind} {term} {tunit}: {', '.join(vals)}")
+        axs[i][0].legend(fontsize=7)
+    fig.suptitle("Allan deviation of the still data, with the fitted IEEE terms")
+    return Figure(
+        "fig-allan",
+        fig.get_suptitle(),
+        "Points: overlapping Allan deviation of every still stretch (bench noise); lines: "
+        "the fitted terms' sum. Fitted (x, y, z; <= an upper bound: the record did not "
+        "resolve the term): " + "; ".join(terms_text),
+        _png(fig),
+    )
+
+
+DPH_ = math.pi / 180 / 3600
+#: the terms the report lists, in the units people quote
+_TERM_UNITS = {
+    "accel": {
+        "white_noise_density": (1e-6 * 9.80665, "ug/sqrt(Hz)"),
+        "bias_instability": (1e-6 * 9.80665, "ug"),
+        "rate_random_walk": (1e-6 * 9.80665, "ug/sqrt(s)"),
+    },
+    "gyro": {
+        "white_noise_density": (math.pi / 180 / 60, "deg/sqrt(h)"),
+        "bias_instability": (DPH_, "deg/h"),
+        "rate_random_walk": (DPH_ / 60, "deg/h/sqrt(h)"),
+    },
+}
+
+
 def allan_figure(plt, sessions: list[_Session]) -> Figure | None:
     from common.specs import CHIP_SPECS
 
@@ -393,7 +461,7 @@ def allan_figure(plt, sessions: list[_Session]) -> Figure | None:
         fig.get_suptitle(),
         "Overlapping Allan deviation of the raw samples; dashed: the datasheet's white "
         "noise, N / sqrt(tau) with N = ND / sqrt(2) (ND the datasheet's one-sided "
-        "density). No fitted terms here: `bench noise` fits them where built.",
+        "density). No fitted terms: the noise analysis needs allantools (the noise extra).",
         _png(fig),
     )
 
@@ -578,7 +646,11 @@ def make_report(
         lambda: residual_figures(plt, sessions, result, apply),
         lambda: [plate_figure(plt, sessions)],
         lambda: [temperature_figure(plt, sessions)],
-        lambda: [f for f in [allan_figure(plt, sessions)] if f is not None],
+        lambda: [
+            f
+            for f in [fitted_allan_figure(plt, paths) or allan_figure(plt, sessions)]
+            if f is not None
+        ],
     ]
     for k, step in enumerate(steps):
         say("drawing the figures", 0.3 + 0.65 * k / len(steps))
