@@ -25,6 +25,8 @@ demo: $(STAMP)
 	@mkdir -p sessions
 	$(BIN)/bench run --sim --duration 10m --out $(DEMO_OUT) --calibration $(DEMO_OUT:.mcap=.toml)
 	$(BIN)/bench info $(DEMO_OUT)
+	@echo "next: open the report   xdg-open $(DEMO_OUT:.mcap=.html)"
+	@echo "      a Kalibr imu.yaml $(BIN)/bench export $(DEMO_OUT:.mcap=.toml) --format kalibr --out imu.yaml"
 
 test: $(STAMP) $(NODE_TOOLS)
 	$(BIN)/pytest -q -n 2 --dist loadfile
