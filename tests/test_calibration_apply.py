@@ -1,5 +1,8 @@
 """The calibration file as a product: its model, loading it, applying it to a recording.
 
+Two round trips: a one-axis session (below) and a two-axis one (slow: the whole model,
+E included, against the true specific force and rate).
+
 The round trip: a simulated session (axis north, so the rotor's accelerometer is
 resolved across the axis and prior-limited along it) writes its calibration; `bench
 apply` corrects the recording's raw counts with it; the corrected stream's residual
@@ -281,3 +284,36 @@ def test_the_table_marks_status_picks_units_by_size_and_adds_bench_rows():
     assert all("(deg/s)" in r and "resolved" in r for r in gyro)
     forced = res.table({"accel": "mg", "gyro": "deg/h"})
     assert "accel (mg)" in forced and "gyro (deg/h)" in forced and "(ug)" not in forced
+
+
+@pytest.mark.slow
+def test_a_two_axis_calibration_applied_leaves_its_own_sigma_against_the_truth(tmp_path):
+    """The whole model, E included: the corrected stream against the true specific force
+    and rate turned into the nominal sensor axes (M^T M_true), over the last 30 s."""
+    import json
+
+    r = bench("calibrate", "--two-axis", "--duration", "3m", "--out", "c", "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    cal = load_calibration(tmp_path / "c" / "calibration.toml")
+    rec = read_recording(tmp_path / "c" / "1-two-axis.mcap")
+    consts = {k: json.loads(v) for k, v in rec.metadata["truth"].items()}
+    for name, imu in rec.imu.items():
+        s = cal.sensor(name)
+        assert np.any(s.accel.E) and np.any(s.gyro.E)  # a two-axis file carries E
+        tr = rec.truth[name]
+        R = s.mount.T @ np.array(consts[name]["mount_true"])
+        idx = np.searchsorted(imu.t_ns, tr.t_ns)
+        ok = idx < imu.n
+        a, g = s.apply(imu.accel[idx[ok]], imu.gyro[idx[ok]])
+        last = tr.t_ns[ok] > tr.t_ns[-1] - 30e9
+        for kind, c, truth in (("accel", a, tr.specific_force), ("gyro", g, tr.rate)):
+            tri = s.triad(kind)
+            ref = truth[ok] @ R.T
+            resid = (c - ref)[last].mean(axis=0)
+            # the bias's sigma and E's, each term as if independent, at this window's v
+            sig = np.sqrt(tri.sigma**2 + tri.E_sigma**2 @ (ref[last] ** 2).mean(axis=0))
+            assert np.all(np.abs(resid) < 4 * sig), (name, kind, resid / sig)
+            if name == "rotor":  # and it corrected: uncorrected, bias and E v are far larger
+                z = (imu.accel if kind == "accel" else imu.gyro)[idx[ok]]
+                before = (z - ref)[last].mean(axis=0)
+                assert np.linalg.norm(resid) < 0.2 * np.linalg.norm(before), (resid, before)
