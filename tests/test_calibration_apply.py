@@ -3,7 +3,7 @@
 Two round trips: a one-axis session (below) and a two-axis one (slow: the whole model,
 E included, against the true specific force and rate).
 
-The round trip: a simulated session (axis north, so the rotor's accelerometer is
+The one-axis round trip: a simulated session (axis north, so the rotor's accelerometer is
 resolved across the axis and prior-limited along it) writes its calibration; `bench
 apply` corrects the recording's raw counts with it; the corrected stream's residual
 bias, against the simulation's true bias, is within the file's own sigma.
