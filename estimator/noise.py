@@ -416,6 +416,10 @@ def plot_noise(sensors: dict[str, SensorNoise], path: Path, ci_level: float = CI
     from common.noise_model import term_avar
 
     roles = [r for r, s in sensors.items() if s.fits]
+    if not roles:
+        raise ConfigError(
+            f"{path}: nothing to plot: no sensor had a still stretch long enough to fit"
+        )
     fig, axs = plt.subplots(len(roles), 2, figsize=(11, 4 * len(roles)), squeeze=False)
     for i, role in enumerate(roles):
         s = sensors[role]

@@ -39,9 +39,15 @@ def test_readme_walkthrough_runs(tmp_path):
     for cmd in cmds:
         args = shlex.split(cmd)[1:]
         if args[0] == "run" and "--sim" not in args:
-            # the real-bench example: run it on the simulated bench the file describes
-            continue
-        args = [re.sub(r"^\d+m$", "5s", a) for a in args]
+            # a real-bench example: run it on the built-in simulated bench instead
+            args = ["run", "--sim", *(a for a in args[1:] if not a.endswith(".toml"))]
+        # durations shortened; a stationary record keeps enough still time for bench noise
+        short = "30s" if "stationary" in args else "5s"
+        args = [re.sub(r"^\d+[mh]$", short, a) for a in args]
+        redirect = None
+        if ">" in args:  # `bench ... > FILE`: the shell's redirection, done here
+            i = args.index(">")
+            args, redirect = args[:i], args[i + 1]
         r = subprocess.run(
             [sys.executable, "-m", "bench", *args],
             cwd=tmp_path,
@@ -51,3 +57,5 @@ def test_readme_walkthrough_runs(tmp_path):
             timeout=120,
         )
         assert r.returncode == 0, (cmd, r.stdout, r.stderr)
+        if redirect is not None:
+            (tmp_path / redirect).write_text(r.stdout)
