@@ -663,6 +663,9 @@ class Outcome:
     estimate: EstimateResult
     calibration: Path
     summary: Path
+    #: the joint estimate's track after each window of its first pass, per (file index,
+    #: kind): what the report draws (the sessions ran without a live estimator)
+    tracks: dict[tuple[int, str], list] = field(default_factory=dict)
 
 
 def _raise_stop(signum: int, _frame: Any) -> None:
@@ -735,8 +738,13 @@ def run_calibration(
                 step.record["orientation_check"] = check.to_json()
             _run_step(plan, step, io, devices_for, elapsed or 0.0, pause, on_status, on_session_end)
         io.say("estimating the sessions together..." if len(plan.steps) > 1 else "estimating...")
+        tracks: dict[tuple[int, str], list] = {}
+
+        def keep(idx: int, kind: str, t_ns: int, names, x, sigma) -> None:
+            tracks.setdefault((idx, kind), []).append((t_ns, names, x, sigma))
+
         try:
-            est = replay([plan.folder / s.file for s in plan.steps])
+            est = replay([plan.folder / s.file for s in plan.steps], on_estimate=keep)
         except KeyboardInterrupt:
             raise
         except Exception as e:
@@ -748,7 +756,7 @@ def run_calibration(
         summ.write_text(json.dumps(summary_of(plan, est), indent=2) + "\n", encoding="utf-8")
         plan.estimated = True
         write_state(plan)
-        return Outcome(plan, est, cal, summ)
+        return Outcome(plan, est, cal, summ, tracks)
     except KeyboardInterrupt:
         raise CalibrationInterruptedError("Ctrl-C") from None
     finally:

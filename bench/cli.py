@@ -248,7 +248,9 @@ NO_REPORT = click.option(
 )
 
 
-def _write_report(files: list[Path], out: Path, result, quiet: bool, say=click.echo) -> None:
+def _write_report(
+    files: list[Path], out: Path, result, quiet: bool, say=click.echo, tracks=None
+) -> None:
     """The report after a session; a report that cannot be made is a note, not a fault
     (the recording and the calibration are what count)."""
     from bench.progress import Progress
@@ -256,7 +258,7 @@ def _write_report(files: list[Path], out: Path, result, quiet: bool, say=click.e
 
     prog = Progress("report", quiet=quiet)
     try:
-        rep = make_report(files, out, result=result, force=True, progress=prog)
+        rep = make_report(files, out, result=result, force=True, progress=prog, tracks=tracks)
     except (ReportError, OSError, ValueError) as e:
         prog.done()
         click.echo(f"note: no report ({e}); bench report {' '.join(map(str, files))}", err=True)
@@ -707,7 +709,9 @@ def calibrate_cmd(
     _record_history(outcome.estimate, outcome.calibration, plan.cfg.session.history)
     if not no_report:
         files = [plan.folder / s.file for s in plan.steps if s.done]
-        _write_report(files, plan.folder / "report.html", outcome.estimate, quiet, say)
+        _write_report(
+            files, plan.folder / "report.html", outcome.estimate, quiet, say, outcome.tracks
+        )
 
 
 def _register_optional() -> None:

@@ -600,6 +600,7 @@ def make_report(
     spec_path: str | Path | None = None,
     force: bool = False,
     progress: Callable[[str, float], None] | None = None,
+    tracks: dict[tuple[int, str], list] | None = None,
 ) -> Report:
     """Write the HTML report of one calibration's recordings to ``out``."""
     from bench.spec import evaluate, load_spec
@@ -612,20 +613,22 @@ def make_report(
     say = progress or (lambda what, frac: None)
     say("reading the recordings", 0.0)
     sessions = _sessions(paths)
+    if tracks:  # the estimate's own track, from whoever estimated (bench calibrate)
+        _attach_tracks(sessions, tracks)
     if result is None or not any(s.rec.estimates for s in sessions):
         # no result given, or no live track in the files (`bench calibrate` estimates
         # after its sessions): the replay's first pass is the track
         from estimator.replay import replay
 
         say("estimating (replay)", 0.1)
-        tracks: dict[tuple[int, str], list] = {}
+        kept: dict[tuple[int, str], list] = {}
 
         def keep(idx: int, kind: str, t_ns: int, names, x, sigma) -> None:
-            tracks.setdefault((idx, kind), []).append((t_ns, names, x, sigma))
+            kept.setdefault((idx, kind), []).append((t_ns, names, x, sigma))
 
         replayed = replay(paths, on_estimate=keep)
         result = result if result is not None else replayed
-        _attach_tracks(sessions, tracks)
+        _attach_tracks(sessions, kept)
     rep = Report(Path(out))
     checks = evaluate(spec, result) if spec is not None else None
     rep.checks = checks or []
