@@ -2,9 +2,9 @@
 
 The model, per sensor and per triad (accelerometer, gyro), in the sensor's nominal
 axes: the sensor reads ``z = (I + E) v + b`` (``z`` raw counts times the LSB, SI),
-so the corrected value is ``v = (I + E)^-1 (z - b)``; ``mount`` (rows: the sensor's
-axes in the bench's frame) turns ``v`` into the bench's frame. ``b`` holds only what
-the sessions measured: a prior-limited direction is not in it (the file's
+so the corrected value is ``v = (I + E)^-1 (z - b)``; ``mount`` M (its columns: the
+sensor's axes in the bench's frame) turns ``v`` into the bench's frame, ``M v``.
+``b`` holds only what the sessions measured: a prior-limited direction is not in it (the file's
 ``*_bias_estimate_*`` keys keep the filter's whole estimate for the record).
 
 Format 1 files (before the format key: the biases, sigmas and, from a two-axis

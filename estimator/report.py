@@ -33,7 +33,8 @@ class SensorResult:
     gyro_bias: np.ndarray
     gyro_cov: np.ndarray
     temperature_c: float | None
-    #: the sensor's identity and nominal mount (sensor axes in the bench frame: rows)
+    #: the sensor's identity and nominal mount M (columns: the sensor's axes in the bench's
+    #: frame; a bench vector v reads M^T v in the sensor's axes)
     name: str = ""
     serial: str | None = None
     chip: str = ""
@@ -114,7 +115,8 @@ def resolution_of(
     mount: np.ndarray | None = None,
 ) -> Resolution:
     """Split bias ``b`` (posterior P, prior P0, prior-limited rows U, sensor axes);
-    with ``mount`` (rows: sensor axes in the bench frame) in the bench's axes."""
+    with ``mount`` (M: the sensor's axes as its columns, in the bench frame) in the
+    bench's axes."""
     U = np.asarray(U, dtype=float).reshape(-1, 3)
     if mount is not None:
         M = np.asarray(mount, dtype=float)
@@ -375,9 +377,7 @@ class EstimateResult:
                 out.append(f"chip = {_q(s.chip)}")
             if s.odr_hz:
                 out.append(f"odr_hz = {s.odr_hz:g}")
-            out.append(
-                "frame = \"sensor\"  # the sensor's nominal axes; mount: rows in the bench's"
-            )
+            out.append('frame = "sensor"  # the sensor\'s nominal axes; mount M: v_bench = M v')
             out.append(f"mount = {_mat(s.mount)}")
             for kind, unit in (("accel", "mps2"), ("gyro", "rad_s")):
                 r = s.resolution(kind)
