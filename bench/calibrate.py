@@ -131,6 +131,9 @@ class CalibrationPlan:
     created_utc: str = ""
     resumed: bool = False
     estimated: bool = False
+    #: the chips' noise profile for the joint estimate (`--noise`; not kept for
+    #: --resume: give it again)
+    noise_path: Path | None = None
 
     @property
     def two_axis(self) -> bool:
@@ -736,7 +739,7 @@ def run_calibration(
             _run_step(plan, step, io, devices_for, elapsed or 0.0, pause, on_status, on_session_end)
         io.say("estimating the sessions together..." if len(plan.steps) > 1 else "estimating...")
         try:
-            est = replay([plan.folder / s.file for s in plan.steps])
+            est = replay([plan.folder / s.file for s in plan.steps], noise=plan.noise_path)
         except KeyboardInterrupt:
             raise
         except Exception as e:

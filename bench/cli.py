@@ -218,6 +218,9 @@ def profiles_cmd() -> None:
 @click.option("--no-estimate", is_flag=True, help="record only, no live estimator")
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
 @click.option("--dry-run", is_flag=True, help="check and print the plan; move nothing")
+@click.option(
+    "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
+)
 def run_cmd(
     config,
     sim,
@@ -231,12 +234,16 @@ def run_cmd(
     no_estimate,
     quiet,
     dry_run,
+    noise,
 ) -> None:
     """Run a calibration session: turn the plate through a profile, record to MCAP.
 
     With no CONFIG and --sim it runs the built-in simulated bench.
     """
+    from dataclasses import replace
+
     from bench.run import plan_session, run_session
+    from estimator.noise_profile import load_noise_profile
 
     if config is None and not sim:
         raise UserError("give a bench CONFIG file, or --sim for the built-in simulated bench")
@@ -253,7 +260,11 @@ def run_cmd(
         estimate=not no_estimate,
         create_folder=not dry_run,
     )
-    inputs = [p for p in (config, Path(plan.profile.source)) if p is not None and p.exists()]
+    if noise is not None:
+        if no_estimate:
+            raise UserError("--noise is for the estimator; drop --no-estimate")
+        plan = replace(plan, noise=load_noise_profile(noise, plan.cfg))
+    inputs = [p for p in (config, Path(plan.profile.source), noise) if p is not None and p.exists()]
     for inp in inputs:
         if plan.out.resolve() == inp.resolve():
             raise UserError(
@@ -374,7 +385,10 @@ def info_cmd(file: Path, as_json: bool) -> None:
 )
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--force", is_flag=True, help="replace an existing calibration file")
-def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) -> None:
+@click.option(
+    "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
+)
+def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force, noise) -> None:
     """Estimate the biases from a recording (the live estimator, fed from the file).
 
     Several FILES of the same sensors, each a session with the bench set up
@@ -387,7 +401,7 @@ def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force) 
 
     if calibration is not None:
         check_writable_file(calibration, force, "--calibration", not_one_of=list(files))
-    res = replay(list(files), model=model, base=base)
+    res = replay(list(files), model=model, base=base, noise=noise)
     click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table())
     if calibration is not None:
         calibration.write_text(res.calibration_toml(), encoding="utf-8")
@@ -454,7 +468,10 @@ def noise_cmd(files, as_json: bool, plot: Path | None, force: bool, ci_level: fl
 )
 @click.option("--force", is_flag=True, help="replace the files of an existing --out folder")
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
-def calibrate_cmd(config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet):
+@click.option(
+    "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
+)
+def calibrate_cmd(config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet, noise):
     """A complete calibration: every session the bench needs, then the estimate.
 
     A two-axis bench ([tilt]) runs one session of its scheme. A one-axis bench runs
@@ -519,6 +536,11 @@ def calibrate_cmd(config, sim, two_axis, duration, out, seed, as_json, resume, f
             )
     except cal.CalibrateError as e:
         raise UserError(str(e)) from None
+    if noise is not None:  # checked against the bench before anything moves
+        from estimator.noise_profile import load_noise_profile
+
+        load_noise_profile(noise, plan.cfg)
+        plan.noise_path = noise
     for line in plan.describe():
         say(line)
     live = _Live(quiet)

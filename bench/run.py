@@ -37,6 +37,7 @@ from common.config import BenchConfig, ConfigError
 from common.profiles import DryRun, Profile, check_limits, resolve_profile
 from common.specs import CHIP_SPECS, DPH
 from estimator.filter import BiasEstimator, base_model_for
+from estimator.noise_profile import NoiseProfile
 from estimator.report import EstimateResult, result_from
 from estimator.truth import truth_of
 from recordings.blocks import TruthSamples
@@ -67,6 +68,8 @@ class RunPlan:
     #: the pause since the previous session ended, when known (a simulated bench
     #: turned over by `bench calibrate`); recorded for replay's gap between sessions
     pause_s: float | None = None
+    #: the chips' noise profile for the live estimator (`--noise`), or None: datasheet
+    noise: NoiseProfile | None = None
 
 
 def plan_session(
@@ -192,6 +195,8 @@ def _metadata(plan: RunPlan, clock_kind: str, world: Any) -> dict[str, dict[str,
     }
     if plan.pause_s is not None:
         meta["session"]["pause_before_s"] = plan.pause_s
+    if plan.noise is not None:  # the live estimate's noise model (replay takes --noise)
+        meta["session"]["noise_profile"] = plan.noise.source
     if world is not None:
         meta["session"]["world_elapsed_s"] = world.elapsed_s
         from drivers.mock.world import describe_truth_constants
@@ -233,7 +238,12 @@ def run_session(
             recorder.estimate(kind, [t_ns], names, x, sigma)
 
         estimator = (
-            BiasEstimator(plan.cfg, base=base_model_for(plan.cfg), on_estimate=on_estimate)
+            BiasEstimator(
+                plan.cfg,
+                base=base_model_for(plan.cfg),
+                on_estimate=on_estimate,
+                noise=plan.noise,
+            )
             if estimate
             else None
         )

@@ -16,6 +16,7 @@ import numpy as np
 from common.config import BenchConfig
 from estimator.kalman import ExtendedKalmanFilter, numerical_jacobian
 from estimator.models import AccelModel, GyroModel
+from estimator.noise_profile import NoiseProfile
 from estimator.two_axis import TwoAxisAccelModel, TwoAxisGyroModel
 from estimator.windows import Window, WindowBuilder
 
@@ -44,11 +45,17 @@ class FilterTrack:
     sigma: list[np.ndarray] = field(default_factory=list)
 
 
-def models_for(cfg: BenchConfig, base: str, single: bool) -> tuple[AccelModel, GyroModel]:
-    """The accelerometer and gyro models of a bench: one axis, or two with [tilt]."""
+def models_for(
+    cfg: BenchConfig, base: str, single: bool, noise: NoiseProfile | None = None
+) -> tuple[AccelModel, GyroModel]:
+    """The accelerometer and gyro models of a bench: one axis, or two with [tilt];
+    ``noise``: a chip's noise profile (else the datasheet figures)."""
     if cfg.tilt is not None:
-        return TwoAxisAccelModel(cfg, base, single), TwoAxisGyroModel(cfg, base, single)
-    return AccelModel(cfg, base, single), GyroModel(cfg, base, single)
+        return (
+            TwoAxisAccelModel(cfg, base, single, noise),
+            TwoAxisGyroModel(cfg, base, single, noise),
+        )
+    return AccelModel(cfg, base, single, noise), GyroModel(cfg, base, single, noise)
 
 
 def window_builder(cfg: BenchConfig, window_s: float, sensors: set[str]) -> WindowBuilder:
@@ -72,7 +79,11 @@ class BiasEstimator:
         window_s: float = DEFAULT_WINDOW_S,
         on_estimate: Callable[[str, int, list[str], np.ndarray, np.ndarray], None] | None = None,
         linearize_at: dict[str, np.ndarray] | None = None,
+        noise: NoiseProfile | None = None,
     ) -> None:
+        """``noise``: a chip's noise profile (``estimator.noise_profile``, `--noise`):
+        the white noise, flicker and random walk of each sensor, per axis; without
+        one, the datasheet's figures."""
         if model not in ("two-sensor", "single-sensor"):
             raise ValueError(f"model {model!r}: allowed: two-sensor, single-sensor")
         if base not in ("still", "moving"):
@@ -83,7 +94,8 @@ class BiasEstimator:
         self.model_name = "single-sensor" if single else "two-sensor"
         self.base = base
         self.window_s = window_s
-        self.accel, self.gyro = models_for(cfg, base, single)
+        self.noise = noise
+        self.accel, self.gyro = models_for(cfg, base, single, noise)
         xa, Pa = self.accel.prior()
         xg, Pg = self.gyro.prior()
         self.prior = {"accel": (xa.copy(), Pa.copy()), "gyro": (xg.copy(), Pg.copy())}
@@ -225,7 +237,7 @@ class BiasEstimator:
 
     def _use_session(self, cfg: BenchConfig) -> None:
         single = self.model_name == "single-sensor"
-        accel, gyro = models_for(cfg, self.base, single)
+        accel, gyro = models_for(cfg, self.base, single, self.noise)
         self.cfg, self.accel, self.gyro = cfg, accel, gyro
         self.builder = window_builder(cfg, self.window_s, {imu.name for _, imu in accel.sensors()})
 
@@ -318,6 +330,9 @@ class BiasEstimator:
         model = self.accel if kind == "accel" else self.gyro
         x_lin = self._lin[kind]
         sd = np.sqrt(np.diag(self.prior[kind][1]))
+        # a state with no prior spread (a noise profile's flicker of 0 on some axis)
+        # still needs a difference step; the model is linear in the bias states
+        sd = np.where(sd > 0, sd, 1e-3)
         if kind == "gyro":  # augmented with the far boundaries' encoder errors
             names, sigmas = model.BOUNDARIES, model.boundary_sigmas()
             nb = len(names)
@@ -356,7 +371,9 @@ class BiasEstimator:
             hs.append(rho @ A)
             Hs.append(np.tensordot(rho, J, axes=1))
             vs.append(var)
-        return (np.concatenate(zs), np.concatenate(hs), np.vstack(Hs), np.diag(np.repeat(vs, 3)))
+        # one variance for all three axes, or one per axis (a noise profile)
+        var = np.concatenate([np.broadcast_to(np.asarray(v, float), 3) for v in vs])
+        return (np.concatenate(zs), np.concatenate(hs), np.vstack(Hs), np.diag(var))
 
     def _update_with_new_boundary(
         self, kf: ExtendedKalmanFilter, rows, renewed: tuple[bool, ...]

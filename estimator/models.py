@@ -28,7 +28,11 @@ known from the latitude and its horizontal part (heading) left free. With
 
 Priors come from the chip specs (``common.specs``): turn-on bias bounds, scale and
 cross-axis tolerances, mount misalignment. Bias drift (instability and random walk)
-is the process noise of the bias states.
+is the process noise of the bias states: the bias is a constant that random-walks
+plus a wander of Gauss-Markov states, one (the datasheet's bias instability,
+correlation ``bias_correlation_s``) or a bank that together is flicker (a noise
+profile from `bench noise`, ``estimator.noise_profile``; or the datasheet's flicker
+figure when the bench file's ``[simulation] bias_drift`` says its chips drift so).
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ import numpy as np
 from common.config import BenchConfig, ImuConfig
 from common.site import base_attitude, earth_rate_enu, normal_gravity
 from common.specs import CHIP_SPECS, DPH, GM_ADEV_PEAK
+from estimator.noise_profile import NoiseProfile, datasheet_noise
 from estimator.windows import EDGE_ACCEL_NOISE, SensorWindow, Window
 
 #: one-sigma prior of the base's level (tilt) on a bench set up with a spirit level
@@ -158,9 +163,13 @@ class _Model:
 
     kind = ""
 
-    def __init__(self, cfg: BenchConfig, base: str, single_sensor: bool) -> None:
+    def __init__(
+        self, cfg: BenchConfig, base: str, single_sensor: bool, noise: NoiseProfile | None = None
+    ) -> None:
         self.cfg = cfg
         self.base = base
+        #: a chip's noise profile (``estimator.noise_profile``), or None: datasheet figures
+        self.noise = noise
         self.rotor: ImuConfig = cfg.rotor  # type: ignore[assignment]
         if self.rotor is None:
             raise ValueError("the estimator needs a rotor IMU in the config")
@@ -198,18 +207,58 @@ class _Model:
         return rows
 
     # -- biases: a constant (turn-on, random walk) plus a Gauss-Markov wander ----------
+    # (with a noise profile: a bank of Gauss-Markov states that together are flicker)
     @property
     def _p(self) -> str:
         return "d" if self.kind == "accel" else "b"
 
+    def _profile(self, imu: ImuConfig):
+        """The noise profile's figures of this sensor and kind, or None."""
+        if self.noise is None:
+            return None
+        return self.noise.sensors.get(imu.role, {}).get(self.kind)
+
+    def _components(self, imu: ImuConfig) -> tuple[np.ndarray, np.ndarray]:
+        """(correlation times (m,), sigmas (m, 3)) of the sensor's wander states."""
+        prof = self._profile(imu)
+        if prof is not None:
+            return prof.bank()
+        # the datasheet's figures, in the drift shape the bench file names
+        # ([simulation] bias_drift; a real bench's file leaves it at gauss-markov)
+        _on, gm, tau, _k = self._bias_figures(imu)
+        drift = self.cfg.simulation.bias_drift
+        taus, sig = np.zeros(0), np.zeros((0, 3))
+        if drift in ("gauss-markov", "both"):
+            taus, sig = np.array([tau]), np.full((1, 3), gm)
+        if drift in ("flicker", "both"):
+            b = CHIP_SPECS[imu.chip].si()[f"{self.kind}_flicker"]
+            ft, fs = datasheet_noise(b).bank()
+            taus, sig = np.concatenate([taus, ft]), np.vstack([sig, fs])
+        return taus, sig
+
+    def _random_walk(self, imu: ImuConfig) -> np.ndarray:
+        prof = self._profile(imu)
+        return prof.random_walk if prof is not None else np.full(3, self._bias_figures(imu)[3])
+
+    def _white_sigma(self, imu: ImuConfig) -> np.ndarray | float:
+        """One sample's white-noise sigma per axis (datasheet: ND sqrt(ODR / 2), the
+        one-sided density; a profile's IEEE N: N sqrt(ODR))."""
+        prof = self._profile(imu)
+        if prof is not None:
+            return prof.white * math.sqrt(imu.odr_hz)
+        si = CHIP_SPECS[imu.chip].si()
+        return si[f"{self.kind}_noise_density"] * math.sqrt(imu.odr_hz / 2)
+
     def _add_bias_blocks(self) -> None:
         for r, _imu in self.sensors():
             self.L.add(f"{self._p}_{r}", 3)  # turn-on offset, slowly random-walking
-        for r, _imu in self.sensors():
-            self.L.add(f"{self._p}w_{r}", 3)  # bias-instability wander (Gauss-Markov)
+        for r, imu in self.sensors():
+            m = self._components(imu)[0].size  # bias-instability wander (Gauss-Markov)
+            self.L.add(f"{self._p}w_{r}", 3 * m)  # component-major: [c0 xyz, c1 xyz, ...]
 
     def _bias_figures(self, imu: ImuConfig) -> tuple[float, float, float, float]:
-        """(turn-on sigma, GM sigma, GM correlation time, random-walk intensity), SI."""
+        """(turn-on sigma, GM sigma, GM correlation time, random-walk intensity), SI,
+        from the datasheet."""
         si = CHIP_SPECS[imu.chip].si()
         k = self.kind
         return (
@@ -221,40 +270,50 @@ class _Model:
 
     def _bias_prior(self, P: np.ndarray) -> None:
         for r, imu in self.sensors():
-            on, gm, _tau, _k = self._bias_figures(imu)
+            on = self._bias_figures(imu)[0]
+            _taus, sig = self._components(imu)
             P[self.L[f"{self._p}_{r}"], self.L[f"{self._p}_{r}"]] = np.eye(3) * on**2
-            P[self.L[f"{self._p}w_{r}"], self.L[f"{self._p}w_{r}"]] = np.eye(3) * gm**2
+            P[self.L[f"{self._p}w_{r}"], self.L[f"{self._p}w_{r}"]] = np.diag(sig.ravel() ** 2)
 
     def _bias_noise(self, q: np.ndarray, dt: float) -> None:
         for r, imu in self.sensors():
-            _on, gm, tau, k = self._bias_figures(imu)
-            q[self.L[f"{self._p}_{r}"]] = k**2 * dt
-            q[self.L[f"{self._p}w_{r}"]] = gm**2 * (1 - math.exp(-2 * dt / tau))
+            taus, sig = self._components(imu)
+            q[self.L[f"{self._p}_{r}"]] = self._random_walk(imu) ** 2 * dt
+            decay = 1 - np.exp(-2 * dt / taus)
+            q[self.L[f"{self._p}w_{r}"]] = (sig**2 * decay[:, None]).ravel()
 
     def transition(self, dt: float) -> np.ndarray:
         """The diagonal of the state transition over dt (the Gauss-Markov decay)."""
         F = np.ones(self.L.size)
         for r, imu in self.sensors():
-            tau = self._bias_figures(imu)[2]
-            F[self.L[f"{self._p}w_{r}"]] = math.exp(-dt / tau)
+            taus = self._components(imu)[0]
+            F[self.L[f"{self._p}w_{r}"]] = np.repeat(np.exp(-dt / taus), 3)
         return F
 
     def bias_selector(self, role: str) -> np.ndarray:
         """G (3 x n): one sensor's current bias is G @ x (constant plus wander)."""
         G = np.zeros((3, self.L.size))
-        for name in (f"{self._p}_{role[0]}", f"{self._p}w_{role[0]}"):
-            G[:, self.L[name]] = np.eye(3)
+        G[:, self.L[f"{self._p}_{role[0]}"]] = np.eye(3)
+        blk = self.L.blocks[f"{self._p}w_{role[0]}"]
+        G[:, blk.sl] = np.tile(np.eye(3), blk.size // 3)
         return G
 
     def bias_value(self, x: np.ndarray, r: str) -> np.ndarray:
-        return x[self.L[f"{self._p}_{r}"]] + x[self.L[f"{self._p}w_{r}"]]
+        wander = x[self.L[f"{self._p}w_{r}"]].reshape(-1, 3).sum(axis=0)
+        return x[self.L[f"{self._p}_{r}"]] + wander
 
 
 class AccelModel(_Model):
     kind = "accel"
 
-    def __init__(self, cfg: BenchConfig, base: str = "still", single_sensor: bool = False) -> None:
-        super().__init__(cfg, base, single_sensor)
+    def __init__(
+        self,
+        cfg: BenchConfig,
+        base: str = "still",
+        single_sensor: bool = False,
+        noise: NoiseProfile | None = None,
+    ) -> None:
+        super().__init__(cfg, base, single_sensor, noise)
         L = self.L
         if base == "still":
             L.add("tilt", 2)  # the base's tilt: gravity's direction off nominal, 2 angles
@@ -335,14 +394,14 @@ class AccelModel(_Model):
             return [_window()]
         return [_window(), _window(c=1.0), _window(s=1.0), _window(r2=1.0), _window(acc=1.0)]
 
-    def variance(self, imu: ImuConfig, w: SensorWindow) -> float:
-        """Per-axis variance of the window's mean accelerometer sample.
+    def variance(self, imu: ImuConfig, w: SensorWindow) -> float | np.ndarray:
+        """Per-axis variance of the window's mean accelerometer sample (one number for
+        all three, or three with a noise profile).
 
         A vibrating base adds its own acceleration noise (taken as white: its
         window mean shrinks at least that fast for vibration well above 1 Hz).
         """
-        si = CHIP_SPECS[imu.chip].si()
-        sigma = si["accel_noise_density"] * math.sqrt(imu.odr_hz / 2)
+        sigma = self._white_sigma(imu)
         vib = self.cfg.base.vibration_rms_mps2 if self.cfg.base.motion == "vibrating" else 0.0
         var = (sigma**2 + vib**2) / w.n
         if imu.role == "rotor" and w.span_s > 0:
@@ -367,8 +426,14 @@ class GyroModel(_Model):
     #: (the spin encoder's angle error there: consecutive windows share it)
     BOUNDARIES: tuple[str, ...] = ("e",)
 
-    def __init__(self, cfg: BenchConfig, base: str = "still", single_sensor: bool = False) -> None:
-        super().__init__(cfg, base, single_sensor)
+    def __init__(
+        self,
+        cfg: BenchConfig,
+        base: str = "still",
+        single_sensor: bool = False,
+        noise: NoiseProfile | None = None,
+    ) -> None:
+        super().__init__(cfg, base, single_sensor, noise)
         L = self.L
         L.add("w", 3)
         self._add_bias_blocks()
@@ -445,10 +510,9 @@ class GyroModel(_Model):
             _window(span=1.0, acc=1.0),
         ]
 
-    def variance(self, imu: ImuConfig, w: SensorWindow) -> float:
-        """Per-axis variance of the window's gyro integral."""
-        si = CHIP_SPECS[imu.chip].si()
-        sigma = si["gyro_noise_density"] * math.sqrt(imu.odr_hz / 2)
+    def variance(self, imu: ImuConfig, w: SensorWindow) -> float | np.ndarray:
+        """Per-axis variance of the window's gyro integral (one or three numbers)."""
+        sigma = self._white_sigma(imu)
         period = w.span_s / w.n
         return (sigma * period) ** 2 * w.n
 

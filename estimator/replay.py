@@ -14,6 +14,7 @@ from pathlib import Path
 
 from common.config import BenchConfig, ConfigError, parse_config
 from estimator.filter import DEFAULT_GAP_S, BiasEstimator, base_model_for
+from estimator.noise_profile import load_noise_profile
 from estimator.report import EstimateResult, result_from
 from estimator.truth import truth_of
 from recordings.reader import NotARecordingError, Recording, iter_blocks, last_truth
@@ -81,9 +82,13 @@ def _check_same_world(opened: list) -> None:
 
 
 def replay(
-    paths: str | Path | list[str | Path], model: str = "two-sensor", base: str | None = None
+    paths: str | Path | list[str | Path],
+    model: str = "two-sensor",
+    base: str | None = None,
+    noise: str | Path | None = None,
 ) -> EstimateResult:
-    """Estimate from one recording, or several of the same sensors in order."""
+    """Estimate from one recording, or several of the same sensors in order;
+    ``noise``: a noise profile file (`bench noise --json`) for the filter."""
     files = [Path(p) for p in (paths if isinstance(paths, list) else [paths])]
     if not files:
         raise ValueError("no recording given")
@@ -98,6 +103,7 @@ def replay(
     if base is None:
         base = "moving" if any(base_model_for(o[2]) == "moving" for o in opened) else "still"
     _check_same_world(opened)
+    profile = load_noise_profile(noise, opened[0][2]) if noise is not None else None
     est: BiasEstimator | None = None
     prev: Recording | None = None
     state = None
@@ -105,7 +111,7 @@ def replay(
     for p, state, cfg, blocks, first in opened:
         try:
             if est is None:
-                est = BiasEstimator(cfg, model=model, base=base)
+                est = BiasEstimator(cfg, model=model, base=base, noise=profile)
             else:
                 est.next_session(cfg, _gap_s(prev, state)[0])
         except ValueError as e:

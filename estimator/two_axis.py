@@ -35,6 +35,7 @@ import numpy as np
 
 from common.config import BenchConfig
 from estimator.models import ENCODER_SIGMA, LEVER_SIGMA, AccelModel, GyroModel, _window
+from estimator.noise_profile import NoiseProfile
 from estimator.windows import SensorWindow, Window
 
 #: the regressors' meaning, in the order ``two_axis_regressors`` gives them
@@ -134,10 +135,16 @@ def _tilt_moved(win: Window) -> bool:
 class TwoAxisAccelModel(AccelModel):
     """Accelerometers of a two-axis bench (still or moving base)."""
 
-    def __init__(self, cfg: BenchConfig, base: str = "still", single_sensor: bool = False) -> None:
+    def __init__(
+        self,
+        cfg: BenchConfig,
+        base: str = "still",
+        single_sensor: bool = False,
+        noise: NoiseProfile | None = None,
+    ) -> None:
         if cfg.tilt is None:
             raise ValueError("the two-axis model needs a [tilt] servo in the config")
-        super().__init__(cfg, base, single_sensor)
+        super().__init__(cfg, base, single_sensor, noise)
         L = self.L
         L.add("lever_z", 1)  # the rotor's offset along the spin axis from the tilt axis
         L.add("beta", 1)
@@ -190,10 +197,16 @@ class TwoAxisGyroModel(GyroModel):
 
     BOUNDARIES = ("e", "dphi")  # the tilt's dwell error is a boundary state too
 
-    def __init__(self, cfg: BenchConfig, base: str = "still", single_sensor: bool = False) -> None:
+    def __init__(
+        self,
+        cfg: BenchConfig,
+        base: str = "still",
+        single_sensor: bool = False,
+        noise: NoiseProfile | None = None,
+    ) -> None:
         if cfg.tilt is None:
             raise ValueError("the two-axis model needs a [tilt] servo in the config")
-        super().__init__(cfg, base, single_sensor)
+        super().__init__(cfg, base, single_sensor, noise)
         L = self.L
         L.add("beta", 1)
         L.add("backlash", 1)

@@ -50,24 +50,36 @@ def test_flicker_bank_allan_deviation_is_flat_at_the_floor():
 
 
 def test_flicker_drift_allan_deviation_matches_configured_b():
+    # the readings of a still stator with no white noise: flicker on top of constants
     b_ug, b_dph = 40.0, 4.0
-    ov = dict(QUIET, accel_flicker_ug=b_ug, gyro_flicker_dph=b_dph)
+    ov = dict(
+        QUIET,
+        accel_flicker_ug=b_ug,
+        gyro_flicker_dph=b_dph,
+        accel_noise_density_ug=0.0,
+        gyro_noise_density_mdps=0.0,
+    )
     dt = 0.01
     t = np.arange(0, 3000, dt)
     ratios = {0.1: [], 1.0: [], 10.0: [], 300.0: []}
+    truth_fast = []
     for seed in range(4):
         imu = make_world(seed, overrides={"stator": ov}).imu("stator")
+        r = imu.read(t)
         ab, gb, _ = imu.biases(t)
-        for tau, r in ratios.items():
-            m = int(tau / dt)
+        for tau, rs in ratios.items():
+            m = int(round(tau / dt))
             for k in range(3):
-                r.append(adev(ab[:, k], dt, m) / (FLICKER_FLOOR * b_ug * 1e-6 * G0))
-                r.append(adev(gb[:, k], dt, m) / (FLICKER_FLOOR * b_dph * DPH))
-    for tau, r in ratios.items():
+                rs.append(adev(r.accel[:, k], dt, m) / (FLICKER_FLOOR * b_ug * 1e-6 * G0))
+                rs.append(adev(r.gyro[:, k], dt, m) / (FLICKER_FLOOR * b_dph * DPH))
+        # the truth's bias leaves out the flicker that changes within a window
+        truth_fast.append(adev(gb[:, 0], dt, 1) / (FLICKER_FLOOR * b_dph * DPH))
+    for tau, rs in ratios.items():
         # 24 independent axes: their mean is within a few percent of 1 (the Allan
         # deviation of flicker at 300 s from 3000 s has about 25 % scatter each); the
         # bank is flat to 5 % down to 0.05 s
-        assert np.mean(r) == pytest.approx(1.0, abs=0.1 if tau > 1 else 0.07), tau
+        assert np.mean(rs) == pytest.approx(1.0, abs=0.1 if tau > 1 else 0.07), tau
+    assert np.mean(truth_fast) < 0.5
 
 
 def test_drift_scale_scales_flicker_and_random_walk():

@@ -13,7 +13,9 @@ What a MEMS sensor gets wrong, with the chip's datasheet figures as defaults
   ``both``: a sum of Gauss-Markov processes, three per decade of correlation time from
   ``FLICKER_SHORTEST_S`` to ``FLICKER_LONGEST_S`` (``common.noise_model``), on knots
   ``FLICKER_KNOT_S`` apart, so its Allan deviation is flat to 5 % from 0.05 s to 3
-  days (to 1 % from 0.5 s to 8 hours);
+  days (to 1 % from 0.5 s to 8 hours); the processes faster than ``FLICKER_BIAS_S``
+  change within one estimator window: they are in the readings, but the truth
+  block's bias leaves them out (the slowly varying part is what a bias is);
   its level is the chip's ``*_flicker_*`` figure;
 * bias random walk (rate random walk), ``K`` per sqrt(s);
 * ``[simulation] drift_scale`` multiplies the Gauss-Markov, flicker and random-walk
@@ -55,9 +57,15 @@ FLICKER_SHORTEST_S = 0.005
 FLICKER_KNOT_S = 0.005
 #: knots generated at once (phi^-k stays far inside float range for k this small)
 FLICKER_CHUNK = 64
+#: knots generated per extension (a multiple of FLICKER_CHUNK)
+FLICKER_BATCH = 16 * FLICKER_CHUNK
 #: the bank's processes faster than this run on FLICKER_KNOT_S knots, the rest on
 #: BIAS_KNOT_S knots (their correlation times are at least 10 knots long)
 FLICKER_FAST_S = 10 * BIAS_KNOT_S
+#: flicker processes faster than this are noise, not bias: the truth block's bias
+#: leaves them out (they change within one estimator window; the sensor's readings
+#: have them all)
+FLICKER_BIAS_S = 0.3
 FLICKER_LONGEST_S = 1e6
 FLICKER_PER_DECADE = 3
 
@@ -262,7 +270,9 @@ class FlickerProcess(BiasProcess):
         have = self._first + self._n - 1
         if k_last <= have:
             return
-        n = k_last - have
+        # whole batches of knots ahead: cheap per knot, and the draws do not depend on
+        # how the readers chunk their requests
+        n = -(-(k_last - have) // FLICKER_BATCH) * FLICKER_BATCH
         if self._n + n > self._knots.shape[0]:
             grown = np.zeros((max(2 * self._knots.shape[0], self._n + n), 6))
             grown[: self._n] = self._knots[: self._n]
@@ -295,13 +305,23 @@ class FlickerSum:
         return out
 
 
-def flicker_process(p: ErrorParams, rng: np.random.Generator, t0_s: float) -> FlickerSum:
-    """The whole flicker bank of one sensor: the processes faster than FLICKER_FAST_S on
-    FLICKER_KNOT_S knots, the others on BIAS_KNOT_S knots, each on its own stream."""
-    fast_rng, slow_rng = (np.random.default_rng(s) for s in rng.integers(2**63, size=2))
-    return FlickerSum(
+def flicker_process(
+    p: ErrorParams, rng: np.random.Generator, t0_s: float
+) -> tuple[FlickerSum, FlickerProcess]:
+    """The whole flicker bank of one sensor, as (the bias part, the noise part).
+
+    The bias part: the processes of correlation time ``FLICKER_BIAS_S`` and longer,
+    those under ``FLICKER_FAST_S`` on FLICKER_KNOT_S knots, the others on BIAS_KNOT_S
+    knots. The noise part: the faster processes, which change within one estimator
+    window (so no estimate can follow them: they are noise in what the sensor reads,
+    not bias in the truth block). Each part on its own stream."""
+    seeds = rng.integers(2**63, size=3)
+    fast_rng, slow_rng, noise_rng = (np.random.default_rng(s) for s in seeds)
+    bias = FlickerSum(
         [
-            FlickerProcess(p, fast_rng, t0_s, FLICKER_KNOT_S, (0.0, FLICKER_FAST_S)),
+            FlickerProcess(p, fast_rng, t0_s, FLICKER_KNOT_S, (FLICKER_BIAS_S, FLICKER_FAST_S)),
             FlickerProcess(p, slow_rng, t0_s, BIAS_KNOT_S, (FLICKER_FAST_S, math.inf)),
         ]
     )
+    noise = FlickerProcess(p, noise_rng, t0_s, FLICKER_KNOT_S, (0.0, FLICKER_BIAS_S))
+    return bias, noise

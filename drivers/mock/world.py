@@ -141,6 +141,7 @@ class SimulatedImu:
         flicker_rng = np.random.default_rng(rng.integers(2**63))
         t0 = world.t_start_s - world.elapsed_s
         self._bias = BiasProcess(params, bias_rng, t0_s=t0)
+        #: the flicker bank: (its bias part, its noise part), or None
         self._flicker = (
             flicker_process(params, flicker_rng, t0)
             if params.accel_flicker > 0 or params.gyro_flicker > 0
@@ -163,7 +164,7 @@ class SimulatedImu:
         dtemp = (temp - p.reference_c)[:, None]
         wander = self._bias.at(t)
         if self._flicker is not None:
-            wander = wander + self._flicker.at(t)
+            wander = wander + self._flicker[0].at(t)
         ab = p.accel_turn_on + wander[:, :3] + dtemp * p.accel_tempco
         gb = p.gyro_turn_on + wander[:, 3:] + dtemp * p.gyro_tempco
         return ab, gb, temp
@@ -287,6 +288,10 @@ class SimulatedImu:
             tr.specific_force @ p.accel_scale.T + tr.accel_bias + p.accel_noise_sigma * noise[:, :3]
         )
         gyro = tr.rate @ p.gyro_scale.T + tr.gyro_bias + p.gyro_noise_sigma * noise[:, 3:]
+        if self._flicker is not None and n:  # flicker too fast to be bias: noise
+            fast = self._flicker[1].at(tr.t_s)
+            accel = accel + fast[:, :3]
+            gyro = gyro + fast[:, 3:]
         if self.keep_truth and n:
             self._truth.append(tr)
         return ImuReading(t_s=tr.t_s, accel=accel, gyro=gyro, temperature=tr.temperature)
