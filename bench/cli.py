@@ -32,13 +32,20 @@ class BenchGroup(click.Group):
     """Turns the project's own error types into one-line messages."""
 
     def invoke(self, ctx: click.Context):  # type: ignore[override]
+        from common.locks import LockedError
         from recordings.reader import NotARecordingError
         from recordings.writer import RecordingError
 
         try:
             return super().invoke(ctx)
-        except (ConfigError, RecordingError, NotARecordingError) as e:
+        except (ConfigError, RecordingError, NotARecordingError, LockedError) as e:
             raise UserError(str(e)) from None
+        except BrokenPipeError:
+            # a reader that stopped reading (`bench profiles | head`) is not an error:
+            # the rest of the output has nowhere to go, drop it quietly
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            raise click.exceptions.Exit(0) from None
 
 
 @click.group(cls=BenchGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -73,9 +80,19 @@ def config_default(out: Path | None, force: bool, two_axis: bool) -> None:
 
 @config_group.command("check")
 @click.argument("config", type=click.Path(path_type=Path), required=False)
-def config_check(config: Path | None) -> None:
-    """Validate CONFIG (or the built-in bench) and summarise it."""
+@click.option("--no-estimate", is_flag=True, help="for sessions run with --no-estimate")
+def config_check(config: Path | None, no_estimate: bool) -> None:
+    """Validate CONFIG (or the built-in bench) and summarise it.
+
+    It makes every check `bench run CONFIG` makes before anything moves (the
+    profile against the limits, the chips' settings, the estimator's needs, the
+    session folder), so a file it passes is one the run will not refuse.
+    """
+    from bench.request import check_output_folder, check_request
+
     cfg = load_config(config)
+    req = check_request(cfg, estimate=not no_estimate)
+    check_output_folder(Path(cfg.session.output_dir), cfg.source, create=False)
     t = cfg.turntable
     click.echo(f"{cfg.source}: ok")
     click.echo(
@@ -103,6 +120,11 @@ def config_check(config: Path | None) -> None:
             f"  imu {imu.name} ({imu.role}): {imu.chip} at 0x{imu.address:02x} on bus {imu.bus}, "
             f"{imu.odr_hz} Hz, +/-{imu.accel_range_g} g, +/-{imu.gyro_range_dps} dps"
         )
+    click.echo(
+        f"  session: {req.profile.name} for {req.duration_s:g} s "
+        f"(peak {req.dry_run.max_rate * 60 / (2 * math.pi):.2f} rpm), into "
+        f"{cfg.session.output_dir}"
+    )
 
 
 MAX_DURATION_S = 7 * 86400.0
@@ -147,6 +169,12 @@ def check_writable_file(path: Path, force: bool, what: str, *, not_one_of: list[
         raise UserError(f"{what} {path}: folder {p.parent} is not writable")
 
 
+def _clock(seconds: float) -> str:
+    m, sec = divmod(int(seconds + 0.5), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
+
+
 class _Live:
     """The live line: elapsed, samples, drops, plate angle; a bar when on a terminal."""
 
@@ -158,6 +186,7 @@ class _Live:
         self.last_wall = 0.0
         self.last_pct = -10
         self._time = time.monotonic
+        self.t0 = time.monotonic()
 
     def __call__(self, st) -> None:
         if self.quiet:
@@ -168,9 +197,14 @@ class _Live:
         bar_n = int(pct / 5)
         line = (
             f"[{'#' * bar_n}{'.' * (20 - bar_n)}] {st.elapsed_s:7.1f}/{st.duration_s:.0f} s"
-            f"  samples: {samples}  drops {st.drops}  plate {st.angle_deg:9.1f} deg"
+            f"  samples: {samples}  gaps {st.gaps}  overflows {st.drops}"
+            f"  late {st.late_max_ms:.0f} ms  FIFO {st.fill_max_pct:.0f} %"
+            f"  plate {st.angle_deg:9.1f} deg"
             f" {st.rate_rpm:+6.2f} rpm" + (f"  {st.note}" if st.note else "")
         )
+        wall = now - self.t0
+        if 2.0 <= pct < 100.0 and wall > 1.0:  # the time left, at this session's pace
+            line += f"  ETA {_clock(wall * (100.0 - pct) / pct)}"
         if self.tty:
             if now - self.last_wall >= 0.2:
                 click.echo("\r" + line, nl=False, err=True)
@@ -205,14 +239,61 @@ def profiles_cmd() -> None:
             click.echo(f"    {key:16s} {meaning}; default {d}; {lo:g} to {hi:g} {unit}")
 
 
+#: `bench run` and `bench calibrate` write the HTML report unless told not to
+NO_REPORT = click.option(
+    "--no-report",
+    is_flag=True,
+    envvar="MODBENCH_NO_REPORT",
+    help="no HTML report beside the recording (also MODBENCH_NO_REPORT=1)",
+)
+
+
+def _write_report(files: list[Path], out: Path, result, quiet: bool, say=click.echo) -> None:
+    """The report after a session; a report that cannot be made is a note, not a fault
+    (the recording and the calibration are what count)."""
+    from bench.progress import Progress
+    from bench.report_html import ReportError, make_report
+
+    prog = Progress("report", quiet=quiet)
+    try:
+        rep = make_report(files, out, result=result, force=True, progress=prog)
+    except (ReportError, OSError, ValueError) as e:
+        prog.done()
+        click.echo(f"note: no report ({e}); bench report {' '.join(map(str, files))}", err=True)
+        return
+    prog.done()
+    say(f"report: {rep.out}")
+
+
+def _record_history(result, calibration: Path | None, configured: str = "") -> None:
+    """Every calibration goes into the history store; a store that cannot be written
+    is a note (the calibration file was written)."""
+    from bench.history import HistoryError, default_path, record
+
+    path = default_path(configured)
+    try:
+        record(path, result, calibration_file=calibration, simulated=bool(result.truth))
+    except (HistoryError, OSError) as e:
+        click.echo(f"note: not recorded in the calibration history: {e}", err=True)
+
+
 @main.command("run")
 @click.argument("config", type=click.Path(path_type=Path), required=False)
 @click.option("--sim", is_flag=True, help="run on the simulated bench (no hardware)")
 @click.option("--profile", help="built-in profile (NAME or NAME:k=v,...) or a profile .toml")
 @click.option("--duration", help="session length: seconds, or 90s, 10m, 1h")
 @click.option("--out", type=click.Path(path_type=Path), help="output .mcap file")
-@click.option("--seed", type=int, help="simulation seed (overrides the config's)")
+@click.option(
+    "--seed",
+    type=click.IntRange(0, 2**63 - 1),
+    help="simulation seed, 0 to 2^63-1 (overrides the config's)",
+)
 @click.option("--realtime", is_flag=True, help="pace a simulated session at wall-clock speed")
+@click.option(
+    "--rt",
+    is_flag=True,
+    help="real-time priority (SCHED_FIFO) and a core of its own for the acquisition loop",
+)
 @click.option("--force", is_flag=True, help="replace an existing output file")
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--no-estimate", is_flag=True, help="record only, no live estimator")
@@ -221,6 +302,7 @@ def profiles_cmd() -> None:
 @click.option(
     "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
 )
+@NO_REPORT
 def run_cmd(
     config,
     sim,
@@ -229,12 +311,14 @@ def run_cmd(
     out,
     seed,
     realtime,
+    rt,
     force,
     calibration,
     no_estimate,
     quiet,
     dry_run,
     noise,
+    no_report,
 ) -> None:
     """Run a calibration session: turn the plate through a profile, record to MCAP.
 
@@ -259,6 +343,7 @@ def run_cmd(
         force=force,
         estimate=not no_estimate,
         create_folder=not dry_run,
+        rt=rt,
     )
     if noise is not None:
         if no_estimate:
@@ -274,6 +359,10 @@ def run_cmd(
         if no_estimate:
             raise UserError("--calibration needs the estimator; drop --no-estimate")
         check_writable_file(calibration, force, "--calibration", not_one_of=[plan.out, *inputs])
+    report = None if no_report or no_estimate or dry_run else plan.out.with_suffix(".html")
+    if report is not None:
+        others = [plan.out, *inputs, *([calibration] if calibration is not None else [])]
+        check_writable_file(report, force, "the report", not_one_of=others)
     where = "simulated bench" if plan.sim else f"{cfg.turntable.port}"
     if dry_run:
         d = plan.dry_run
@@ -321,8 +410,13 @@ def run_cmd(
     live = _Live(quiet)
     result, est = run_session(plan, estimate=not no_estimate, on_status=live)
     live.done()
+    if result.rt_message:
+        click.echo(result.rt_message)
     if result.refused:
-        raise UserError(f"{result.refused} (nothing moved; {plan.out} records the refusal)")
+        kept = f"the old {plan.out} was kept" if result.kept_old_file else None
+        raise UserError(
+            f"{result.refused} (nothing moved; {kept or f'{plan.out} records the refusal'})"
+        )
     click.echo(f"stop: {result.stop_reason}; turntable: {result.stop_report}")
     for name, st in result.imu.items():
         click.echo(
@@ -334,14 +428,36 @@ def run_cmd(
         f"{result.comm_retries} retries; final angle {result.final_angle_deg:.1f} deg"
         + (f"; tilt: {result.tilt_reads} reads" if cfg.tilt is not None else "")
     )
+    from recordings.info import timing_line
+
+    for dev, t in result.timing.items():
+        click.echo(f"  timing {dev}: {timing_line(t)}")
     click.echo(f"  duration {result.elapsed_s:.2f} s of session time in {result.wall_s:.2f} s")
-    click.echo(f"  file: {plan.out}")
+    click.echo(
+        f"  file: {plan.out}"
+        + (" (the old file, kept: this session recorded nothing)" if result.kept_old_file else "")
+    )
     if est is not None:
         click.echo("")
         click.echo(est.table())
         if calibration is not None:
             calibration.write_text(est.calibration_toml(), encoding="utf-8")
             click.echo(f"calibration: {calibration}")
+            _record_history(est, calibration, cfg.session.history)
+        if report is not None and result.ok and not result.late_signal:
+            _write_report([plan.out], report, est, quiet)
+    if result.recording_error:
+        plate = (
+            "plate stopped"
+            if result.plate_stopped
+            else f"the plate could not be stopped by the host ({result.stop_report})"
+        )
+        click.echo(
+            f"Error: {result.recording_error}; {plate}; the file holds "
+            f"{result.file_holds_s or 0.0:.1f} s",
+            err=True,
+        )
+        raise click.exceptions.Exit(EXIT_FAULT)
     if result.late_signal:
         click.echo(
             f"Error: {result.late_signal} came while the session was finishing; the "
@@ -383,12 +499,36 @@ def info_cmd(file: Path, as_json: bool) -> None:
     default=None,
     help="still-bench knowledge or none (default: what the bench file says)",
 )
+@click.option(
+    "--passive",
+    is_flag=True,
+    help="use no encoder: the rotor's turn integrated from the two gyros (passive modulation)",
+)
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--force", is_flag=True, help="replace an existing calibration file")
 @click.option(
+    "--accel-unit", type=click.Choice(["auto", "ug", "mg"]), default="auto",
+    help="the table's accelerometer unit (auto: by size)",
+)  # fmt: skip
+@click.option(
+    "--gyro-unit", type=click.Choice(["auto", "deg/h", "deg/s"]), default="auto",
+    help="the table's gyro unit (auto: by size)",
+)  # fmt: skip
+@click.option(
     "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
 )
-def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force, noise) -> None:
+def replay_cmd(
+    files,
+    as_json: bool,
+    model: str,
+    base: str,
+    passive,
+    calibration,
+    force,
+    accel_unit,
+    gyro_unit,
+    noise,
+) -> None:
     """Estimate the biases from a recording (the live estimator, fed from the file).
 
     Several FILES of the same sensors, each a session with the bench set up
@@ -401,12 +541,22 @@ def replay_cmd(files, as_json: bool, model: str, base: str, calibration, force, 
 
     if calibration is not None:
         check_writable_file(calibration, force, "--calibration", not_one_of=list(files))
-    res = replay(list(files), model=model, base=base, noise=noise)
-    click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table())
+    from bench.progress import Progress
+
+    prog = Progress("replay", quiet=not sys.stderr.isatty())  # a CI log: the result only
+    try:
+        res = replay(
+            list(files), model=model, base=base, passive=passive, progress=prog, noise=noise
+        )
+    finally:
+        prog.done()
+    units = {"accel": accel_unit, "gyro": gyro_unit}
+    click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table(units))
     if calibration is not None:
         calibration.write_text(res.calibration_toml(), encoding="utf-8")
         if not as_json:
             click.echo(f"calibration: {calibration}")
+        _record_history(res, calibration)
 
 
 @main.command("noise")
@@ -461,7 +611,11 @@ def noise_cmd(files, as_json: bool, plot: Path | None, force: bool, ci_level: fl
     type=click.Path(path_type=Path),
     help="folder for the recordings, calibration and summary (default: a new one)",
 )
-@click.option("--seed", type=int, help="simulation seed (overrides the config's)")
+@click.option(
+    "--seed",
+    type=click.IntRange(0, 2**63 - 1),
+    help="simulation seed, 0 to 2^63-1 (overrides the config's)",
+)
 @click.option("--json", "as_json", is_flag=True, help="print the estimate as replay --json does")
 @click.option(
     "--resume", type=click.Path(path_type=Path), help="go on with the calibration in this folder"
@@ -471,7 +625,10 @@ def noise_cmd(files, as_json: bool, plot: Path | None, force: bool, ci_level: fl
 @click.option(
     "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
 )
-def calibrate_cmd(config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet, noise):
+@NO_REPORT
+def calibrate_cmd(
+    config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet, noise, no_report
+):
     """A complete calibration: every session the bench needs, then the estimate.
 
     A two-axis bench ([tilt]) runs one session of its scheme. A one-axis bench runs
@@ -580,6 +737,10 @@ def calibrate_cmd(config, sim, two_axis, duration, out, seed, as_json, resume, f
         click.echo(outcome.estimate.table())
     say(f"calibration: {outcome.calibration}")
     say(f"summary: {outcome.summary}")
+    _record_history(outcome.estimate, outcome.calibration, plan.cfg.session.history)
+    if not no_report:
+        files = [plan.folder / s.file for s in plan.steps if s.done]
+        _write_report(files, plan.folder / "report.html", outcome.estimate, quiet, say)
 
 
 def _register_optional() -> None:
@@ -594,7 +755,17 @@ def _register_optional() -> None:
     main.add_command(turntable_cli.devices)
 
 
+def _register_calibration() -> None:
+    from bench import calibration_cli
+
+    for name in ("apply_cmd", "export_cmd", "report_cmd", "history_cmd"):
+        cmd = getattr(calibration_cli, name, None)
+        if cmd is not None:
+            main.add_command(cmd)
+
+
 _register_optional()
+_register_calibration()
 
 
 def run() -> None:  # pragma: no cover - console entry point helper

@@ -13,6 +13,7 @@ axis; ``T`` the plate. A sensor's ``mount`` gives its axes in ``B`` (stator) or
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -22,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from common.specs import CHIP_SPECS
+from common.textfile import TextFileError, read_small_text
 
 DEFAULT_BENCH_TOML = """\
 # modbench: the built-in simulated bench (print it with `bench config default`).
@@ -62,6 +64,7 @@ accel_range_g = 4
 gyro_range_dps = 500
 mount = "identity"
 lever_arm_m = [0.0, 0.0, 0.0]
+# serial = "SN-0001"         # the sensor's serial or label: recorded, keys the calibration history
 
 [[imu]]
 name = "rotor"
@@ -79,11 +82,14 @@ lever_arm_m = [0.02, 0.0, 0.0]
 profile = "carousel"
 duration_s = 600.0
 output_dir = "sessions"
+# history = "calibrations.sqlite"  # the calibration history (default ~/.local/share/modbench/)
+# stale_days = 180               # `bench history` flags an older last calibration as stale
 
 [simulation]
 bias_drift = "gauss-markov"  # gauss-markov | flicker | both: the bias drift's shape
 seed = 1
 error_model = "realistic"    # realistic | noise-only | ideal
+plate = "driven"             # driven (the servo) | spring | pushed (torque off: passive)
 """
 
 #: the [tilt] table of the built-in two-axis bench (`bench config default --two-axis`)
@@ -116,6 +122,9 @@ ROLES = ("stator", "rotor")
 AXES = ("up", "down", "north", "south", "east", "west")
 BASE_MOTIONS = ("still", "vibrating", "tilting")
 ERROR_MODELS = ("realistic", "noise-only", "ideal")
+#: what turns a simulated plate: the servo, or (torque off) a torsion spring or a hand
+#: now and then (drivers.mock.passive_plate)
+SIM_PLATES = ("driven", "spring", "pushed")
 BIAS_DRIFTS = ("gauss-markov", "flicker", "both")
 # what the turntable driver has control tables and baud codes for (the driver's own
 # tables must agree: tests/test_config.py checks them against drivers.turntable)
@@ -124,6 +133,8 @@ BAUDS = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_
 MOUNT_NAMES = ("identity", "diagonal-111", "upside-down")
 ACCEL_RANGES_G = (2, 4, 8, 16)
 GYRO_RANGES_DPS = (15.625, 31.25, 62.5, 125, 250, 500, 1000, 2000)
+#: the servo's Bus Watchdog (address 98): 1 to 127 units of 20 ms; 0 would disarm it
+WATCHDOG_MS = (20, 2540)
 ODRS_HZ = (12.5, 25, 50, 100, 200, 500, 1000, 2000, 4000, 8000)
 
 #: simulation error-model overrides accepted per IMU: units and allowed range
@@ -252,6 +263,8 @@ class ImuConfig:
     gyro_range_dps: float
     mount: tuple[tuple[float, float, float], ...]  # 3x3 rows, sensor axes in B or T
     lever_arm_m: tuple[float, float, float]
+    #: the sensor's identity (a serial number or a label): recorded, keys the history
+    serial: str | None = None
 
     @property
     def mount_matrix(self) -> np.ndarray:
@@ -263,6 +276,10 @@ class SessionConfig:
     profile: str
     duration_s: float
     output_dir: str
+    #: the calibration history (SQLite); "" = the default (see bench/history.py)
+    history: str = ""
+    #: a sensor's last calibration older than this is stale (`bench history`)
+    stale_days: float = 180.0
 
 
 @dataclass(frozen=True)
@@ -270,6 +287,7 @@ class SimulationConfig:
     seed: int
     error_model: str
     overrides: Mapping[str, Mapping[str, float]] = field(default_factory=dict)  # by IMU name
+    plate: str = "driven"  # one of SIM_PLATES
     #: the bias drift's shape (``BIAS_DRIFTS``): "gauss-markov" (the bias-instability
     #: figure as one Gauss-Markov wander), "flicker" (as 1/f flicker noise of
     #: coefficient B, the chip's flicker figure), "both"
@@ -400,7 +418,7 @@ class _Checker:
             or any(isinstance(x, bool) or not isinstance(x, int | float) for x in v)
         ):
             raise self.fail(key, f"expected a list of {n} numbers, found {v!r}")
-        if not all(math.isfinite(x) for x in v):
+        if not all(_finite(x) for x in v):
             raise self.fail(key, f"{v!r}: expected finite numbers")
         if any(abs(x) > limit for x in v):
             raise self.fail(key, f"{v!r} is out of range; each value within +/-{limit}")
@@ -414,6 +432,14 @@ class _Checker:
 
 
 _REQUIRED = object()
+
+
+def _finite(x: float) -> bool:
+    """A finite number that fits a float (an integer of 400 digits does not)."""
+    try:
+        return math.isfinite(float(x))
+    except OverflowError:
+        return False
 
 
 def _table(source: str, doc: Mapping[str, Any], key: str) -> Mapping[str, Any]:
@@ -447,10 +473,30 @@ def _mount(c: _Checker, default: str) -> tuple[tuple[float, float, float], ...]:
         )
         if not ok:
             raise c.fail("mount", f"expected a mount name or a 3x3 list of numbers, found {v!r}")
+        if not all(_finite(x) for r in v for x in r):
+            raise c.fail("mount", f"{v!r}: expected finite numbers (a 3x3 rotation matrix)")
         m = np.array(v, dtype=float)
         if np.abs(m @ m.T - np.eye(3)).max() > 1e-6 or np.linalg.det(m) < 0:
             raise c.fail("mount", "must be a proper rotation matrix (orthonormal, det +1)")
     return tuple(tuple(float(x) for x in row) for row in m)
+
+
+#: what a serial or label may hold: it names files and keys the calibration history
+SERIAL_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._:/+-]{0,63}")
+
+
+def _serial(c: _Checker) -> str | None:
+    if "serial" not in c.table:
+        c.used.add("serial")
+        return None
+    v = c.string("serial")
+    if not SERIAL_RE.fullmatch(v):
+        raise c.fail(
+            "serial",
+            f"{v!r} is not allowed; allowed: 1 to 64 letters, digits and . _ : / + - "
+            "(starting with a letter or digit)",
+        )
+    return v
 
 
 def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
@@ -491,8 +537,20 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         max_accel_rpm_s=c.number("max_accel_rpm_s", 30.0, lo=0.1, hi=600),
         cable_wrap_turns=c.number("cable_wrap_turns", 3.0, lo=0.25, hi=1000),
         slip_ring=c.boolean("slip_ring", False),
-        watchdog_ms=c.number("watchdog_ms", 500, lo=0, hi=2540, integer=True),
+        watchdog_ms=c.number("watchdog_ms", 500, integer=True),
     )
+    if not WATCHDOG_MS[0] <= turntable.watchdog_ms <= WATCHDOG_MS[1]:
+        why = (
+            "0 would switch the servo's watchdog off (the plate would go on turning if the "
+            "host went silent)"
+            if turntable.watchdog_ms == 0
+            else f"{turntable.watchdog_ms} is out of range"
+        )
+        raise c.fail(
+            "watchdog_ms",
+            f"{why}; allowed: {WATCHDOG_MS[0]} to {WATCHDOG_MS[1]} (the servo's Bus Watchdog "
+            "counts in 20 ms steps)",
+        )
     c.done()
 
     tilt = None
@@ -545,6 +603,7 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
                 gyro_range_dps=c.number("gyro_range_dps", 500, allowed=GYRO_RANGES_DPS),
                 mount=_mount(c, "identity"),
                 lever_arm_m=c.vector("lever_arm_m", [0.0, 0.0, 0.0], 3, limit=0.5),  # type: ignore[arg-type]
+                serial=_serial(c),
             )
         )
         c.done()
@@ -571,6 +630,8 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         profile=c.string("profile", "carousel"),
         duration_s=c.number("duration_s", 600.0, lo=0.1, hi=7 * 86400),
         output_dir=c.string("output_dir", "sessions"),
+        history=c.string("history", ""),
+        stale_days=c.number("stale_days", 180.0, lo=1, hi=36500),
     )
     c.done()
 
@@ -578,6 +639,12 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
     c = _Checker(source, sim_t, "simulation")
     seed = c.number("seed", 1, lo=0, hi=2**63 - 1, integer=True)
     error_model = c.string("error_model", "realistic", allowed=ERROR_MODELS)
+    plate = c.string("plate", "driven", allowed=SIM_PLATES)
+    if plate != "driven" and tilt is not None:
+        raise c.fail(
+            "plate",
+            f"{plate!r} is a one-axis bench's plate; this bench has [tilt]: allowed here: driven",
+        )
     bias_drift = c.string("bias_drift", "gauss-markov", allowed=BIAS_DRIFTS)
     drift_scale = c.number("drift_scale", 1.0, lo=0.0, hi=1000.0)
     c.used.add("imu")
@@ -606,6 +673,7 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         overrides=overrides,
         bias_drift=bias_drift,
         drift_scale=drift_scale,
+        plate=plate,
     )
 
     return BenchConfig(
@@ -629,15 +697,28 @@ def load_config(path: str | Path | None = None, *, two_axis: bool = False) -> Be
         return parse_config(tomllib.loads(default_bench_toml(two_axis)), name)
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: no such config file") from None
-    except UnicodeDecodeError as e:
-        raise ConfigError(f"{p}: not a text file (byte {e.start} is not UTF-8)") from None
-    except OSError as e:
-        raise ConfigError(f"{p}: cannot read config file ({e.strerror})") from None
+        text = read_small_text(p, "config file")
+    except TextFileError as e:
+        raise ConfigError(str(e)) from None
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
-    return parse_config(doc, str(p))
+    except (RecursionError, MemoryError, OverflowError, ValueError) as e:
+        raise ConfigError(f"{p}: not a bench file tomllib can read ({_why(e)})") from None
+    try:
+        return parse_config(doc, str(p))
+    except ConfigError:
+        raise
+    except (RecursionError, MemoryError, OverflowError, ValueError) as e:
+        raise ConfigError(f"{p}: a value cannot be used ({_why(e)})") from None
+
+
+def _why(e: BaseException) -> str:
+    if isinstance(e, RecursionError):
+        return "nested too deeply"
+    if isinstance(e, MemoryError):
+        return "too large"
+    if isinstance(e, OverflowError):
+        return f"a number out of range: {e}"
+    return str(e)

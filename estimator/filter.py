@@ -17,8 +17,16 @@ from common.config import BenchConfig
 from estimator.kalman import ExtendedKalmanFilter, numerical_jacobian
 from estimator.models import AccelModel, GyroModel
 from estimator.noise_profile import NoiseProfile
+from estimator.passive import (
+    GyroAngleTrack,
+    PassiveAccelModel,
+    PassiveGyroModel,
+    check_whole_turns,
+    refuse_passive,
+)
 from estimator.two_axis import TwoAxisAccelModel, TwoAxisGyroModel
 from estimator.windows import Window, WindowBuilder
+from recordings.blocks import TurntableSamples
 
 DEFAULT_WINDOW_S = 1.0
 #: time between two sessions of a multi-session estimate when nothing says (s)
@@ -46,10 +54,21 @@ class FilterTrack:
 
 
 def models_for(
-    cfg: BenchConfig, base: str, single: bool, noise: NoiseProfile | None = None
+    cfg: BenchConfig,
+    base: str,
+    single: bool,
+    passive: bool = False,
+    noise: NoiseProfile | None = None,
 ) -> tuple[AccelModel, GyroModel]:
     """The accelerometer and gyro models of a bench: one axis, or two with [tilt];
-    ``noise``: a chip's noise profile (else the datasheet figures)."""
+    ``passive``: without the encoder (``estimator.passive``); ``noise``: a chip's
+    noise profile (else the datasheet figures)."""
+    if passive:
+        refuse_passive(cfg, single)
+        return (
+            PassiveAccelModel(cfg, base, single, noise),
+            PassiveGyroModel(cfg, base, single, noise),
+        )
     if cfg.tilt is not None:
         return (
             TwoAxisAccelModel(cfg, base, single, noise),
@@ -79,11 +98,14 @@ class BiasEstimator:
         window_s: float = DEFAULT_WINDOW_S,
         on_estimate: Callable[[str, int, list[str], np.ndarray, np.ndarray], None] | None = None,
         linearize_at: dict[str, np.ndarray] | None = None,
+        passive: bool = False,
         noise: NoiseProfile | None = None,
     ) -> None:
-        """``noise``: a chip's noise profile (``estimator.noise_profile``, `--noise`):
-        the white noise, flicker and random walk of each sensor, per axis; without
-        one, the datasheet's figures."""
+        """``passive``: use no encoder; the rotor's turn is integrated from the two gyros
+        (``estimator.passive``), so any recording can be estimated both ways.
+        ``noise``: a chip's noise profile (``estimator.noise_profile``, `--noise`): the
+        white noise, flicker and random walk of each sensor, per axis; without one,
+        the datasheet's figures."""
         if model not in ("two-sensor", "single-sensor"):
             raise ValueError(f"model {model!r}: allowed: two-sensor, single-sensor")
         if base not in ("still", "moving"):
@@ -93,15 +115,17 @@ class BiasEstimator:
         self._first_cfg = cfg
         self.model_name = "single-sensor" if single else "two-sensor"
         self.base = base
+        self.passive = passive
         self.window_s = window_s
         self.noise = noise
-        self.accel, self.gyro = models_for(cfg, base, single, noise)
+        self.accel, self.gyro = models_for(cfg, base, single, passive, noise)
         xa, Pa = self.accel.prior()
         xg, Pg = self.gyro.prior()
         self.prior = {"accel": (xa.copy(), Pa.copy()), "gyro": (xg.copy(), Pg.copy())}
         self.kf = {"accel": ExtendedKalmanFilter(xa, Pa), "gyro": ExtendedKalmanFilter(xg, Pg)}
         names = {imu.name for _, imu in self.accel.sensors()}
         self.builder = window_builder(cfg, window_s, names)
+        self.track = GyroAngleTrack(cfg.rotor, cfg.stator) if passive else None
         self.on_estimate = on_estimate
         self.windows = 0
         self.last_t_ns: int | None = None
@@ -130,6 +154,15 @@ class BiasEstimator:
     def __call__(self, block: object) -> None:
         if self.finished:
             raise RuntimeError("the estimator has finished; start a new one")
+        if self.track is not None:  # passive: the encoder is not used; the gyros say
+            if isinstance(block, TurntableSamples):
+                return
+            for w in self.builder.push(block):
+                self._step(w)
+            for reads in self.track.push(block):
+                for w in self.builder.push(reads):
+                    self._step(w)
+            return
         for w in self.builder.push(block):
             self._step(w)
 
@@ -145,6 +178,8 @@ class BiasEstimator:
             return
         for w in self.builder.finish():
             self._step(w)
+        if self.passive:  # raises PassiveNotApplicableError when the plate only swung
+            check_whole_turns([r * self.window_s for r in self.rates_seen])
         self._session_lin.append({k: self.kf[k].x.copy() for k in self.kf})
         if relinearize and self._history and not self._fixed_lin:
             final = {k: self.kf[k].x.copy() for k in self.kf}
@@ -237,9 +272,10 @@ class BiasEstimator:
 
     def _use_session(self, cfg: BenchConfig) -> None:
         single = self.model_name == "single-sensor"
-        accel, gyro = models_for(cfg, self.base, single, self.noise)
+        accel, gyro = models_for(cfg, self.base, single, self.passive, self.noise)
         self.cfg, self.accel, self.gyro = cfg, accel, gyro
         self.builder = window_builder(cfg, self.window_s, {imu.name for _, imu in accel.sensors()})
+        self.track = GyroAngleTrack(cfg.rotor, cfg.stator) if self.passive else None
 
     def _switch_session(self, cfg: BenchConfig, gap_s: float) -> None:
         for k, kf in self.kf.items():  # the biases drift while the bench is re-set
@@ -280,6 +316,8 @@ class BiasEstimator:
             self.rates_seen.append(rw.dtheta / rw.span_s if rw.span_s else 0.0)
         for name, w in win.sensors.items():
             self._temps[name] = w.temperature
+        if self.passive:  # its noise of what the rotor sees with unknown phase uses it
+            self.accel.lin_point, self.gyro.lin_point = self._lin["accel"], self._lin["gyro"]
         # accelerometers
         kf = self.kf["accel"]
         kf.predict(self.accel.process_noise(dt), self.accel.transition(dt))
@@ -387,6 +425,12 @@ class BiasEstimator:
         Pa = np.zeros((n + nb, n + nb))
         Pa[:n, :n] = kf.P
         Pa[n:, n:] = np.diag(np.square(sigmas))
+        for k, chained in enumerate(self.gyro.boundaries_chained()):
+            if chained:  # the far value is the near one plus an increment of sigma
+                i = idx[k]
+                xa[n + k] = kf.x[i]
+                Pa[n + k, :n] = Pa[:n, n + k] = kf.P[i]
+                Pa[n + k, n + k] = kf.P[i, i] + sigmas[k] ** 2
         aug = ExtendedKalmanFilter(xa, Pa)
         z, zhat_lin, H, R = self._linearized("gyro", rows, n + nb)
         x_lin = np.concatenate([self._lin["gyro"], np.zeros(nb)])

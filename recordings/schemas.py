@@ -101,6 +101,18 @@ COMMAND_SCHEMA = {
     "required": ["t_ns", "kind"],
 }
 
+TIMING_BLOCK = MessageDef.parse(
+    "modbench/msg/TimingBlock",
+    """\
+# How late the scheduler ran one device's drains (IMU FIFOs) or reads (the servos).
+string device           # an IMU's name, or "turntable" (the servo reads of a tick)
+int64[] t_ns            # when each drain or read was due, ns, session host clock
+int32[] late_ns         # how late it started against that (ns; >= 0)
+uint16[] fill           # samples in the FIFO at that drain (0 for servo reads)
+uint16 capacity         # the FIFO's capacity in samples (0 for servo reads)
+""",
+)
+
 TOPIC_EVENTS = "/session/events"
 TOPIC_COMMANDS = "/turntable/command"
 TOPIC_TURNTABLE = "/turntable/state"
@@ -117,5 +129,26 @@ def topic_truth(name: str) -> str:
     return f"/truth/{name}"
 
 
+def topic_timing(device: str) -> str:
+    return f"/timing/{device}"
+
+
 def json_schema_bytes(schema: dict) -> bytes:
     return json.dumps(schema, separators=(",", ":")).encode()
+
+
+#: `bench apply`: one IMU's samples corrected by a calibration (docs/calibration.md)
+IMU_CORRECTED_BLOCK = MessageDef.parse(
+    "modbench/msg/ImuCorrectedBlock",
+    """\
+# A block of one IMU's samples corrected by a calibration: v = (I + E)^-1 (z - bias).
+int64[] t_ns            # sample times, ns, the recording's clock
+float64[] accel         # n x 3 row-major, m/s^2, the frame named in the file's metadata
+float64[] gyro          # n x 3 row-major, rad/s
+float32[] temperature   # degC per sample
+""",
+)
+
+
+def topic_corrected(name: str) -> str:
+    return f"/corrected/{name}"
