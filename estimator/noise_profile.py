@@ -4,7 +4,9 @@
 What the filter takes from it, per sensor (by role) and kind, per axis: the white
 noise N (the measurement noise of every window), the flicker coefficient B (the
 bias-instability process, as a bank of Gauss-Markov states: ``FILTER_BANK_*``) and
-the rate random walk K (the random walk of the constant bias state). Without a
+the rate random walk K (the random walk of the constant bias state). A term the
+record did not resolve (``<term>_resolved`` false) is taken at its interval's upper
+end: the record bounds it, no more, and the filter's sigmas then err on the safe side. Without a
 profile the filter uses the datasheet figures of ``common.specs`` as before: one
 Gauss-Markov wander of the bias-instability figure, correlation time
 ``bias_correlation_s`` (and, when the bench file's ``[simulation] bias_drift`` says
@@ -53,7 +55,9 @@ class KindNoise:
         taus, unit = flicker_bank(
             1.0, FILTER_BANK_SHORTEST_S, FILTER_BANK_LONGEST_S, FILTER_BANK_PER_DECADE
         )
-        return taus, unit[:, None] * self.flicker[None, :]
+        # (a flicker of 0 keeps a sliver of variance: a state with none makes the
+        # covariance singular)
+        return taus, unit[:, None] * np.maximum(self.flicker, 1e-15)[None, :]
 
 
 def datasheet_noise(flicker: float) -> KindNoise:
@@ -113,6 +117,19 @@ def parse_noise_profile(doc: object, source: str, cfg: BenchConfig) -> NoiseProf
             vals = []
             for term in TERMS:
                 v = k.get(term)
+                # a term the record did not resolve: the filter takes its upper bound
+                # (its sigmas then err on the safe side)
+                res, ci = k.get(f"{term}_resolved"), k.get(f"{term}_ci")
+                if isinstance(v, list) and isinstance(res, list) and isinstance(ci, list):
+                    ok_ci = len(res) == len(ci) == len(v) == 3 and all(
+                        isinstance(c, list) and len(c) == 2 for c in ci
+                    )
+                    if not ok_ci:
+                        raise ConfigError(
+                            f"{where}.{kind}.{term}_ci: {ci!r}; allowed: three [low, high] "
+                            f"pairs with three {term}_resolved flags"
+                        )
+                    v = [x if r is True else c[1] for x, r, c in zip(v, res, ci, strict=True)]
                 ok = (
                     isinstance(v, list)
                     and len(v) == 3

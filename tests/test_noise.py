@@ -167,3 +167,40 @@ def test_cli_refuses_bad_input_in_one_line(short_recording, tmp_path):
         r = CliRunner().invoke(main, args)
         assert r.exit_code == 2, (args, r.output)
         assert "Traceback" not in r.output and len(r.output.strip().splitlines()) == 1
+
+
+def test_noise_profile_feeds_replay_and_bad_profiles_are_refused(short_recording, tmp_path):
+    r = CliRunner().invoke(main, ["noise", str(short_recording), "--json"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads(r.output)
+    good = tmp_path / "noise.json"
+    good.write_text(json.dumps(doc))
+    r = CliRunner().invoke(main, ["replay", str(short_recording), "--json", "--noise", str(good)])
+    assert r.exit_code == 0, r.output
+    with_profile = json.loads(r.output)
+    r = CliRunner().invoke(main, ["replay", str(short_recording), "--json"])
+    datasheet = json.loads(r.output)
+    # the profile changes the filter's noise model, so its sigmas
+    assert with_profile != datasheet
+
+    def refused(d, words):
+        p = tmp_path / "bad.json"
+        p.write_text(d if isinstance(d, str) else json.dumps(d))
+        r = CliRunner().invoke(main, ["replay", str(short_recording), "--noise", str(p)])
+        assert r.exit_code == 2, r.output
+        assert len(r.output.strip().splitlines()) == 1 and "Traceback" not in r.output
+        for w in words:
+            assert w in r.output, (w, r.output)
+
+    refused("{not json", ["bad.json", "not JSON"])
+    refused({"format": "x"}, ["format"])
+    other = json.loads(json.dumps(doc))
+    other["sensors"]["rotor"]["chip"] = "MPU-6050"
+    refused(other, ["sensors.rotor.chip", "another chip"])
+    nan = json.loads(json.dumps(doc))
+    nan["sensors"]["stator"]["gyro"]["rate_random_walk"] = [1e-6, -1.0, 0.0]
+    nan["sensors"]["stator"]["gyro"].pop("rate_random_walk_resolved")
+    refused(nan, ["sensors.stator.gyro.rate_random_walk", "finite numbers >= 0"])
+    ghost = json.loads(json.dumps(doc))
+    ghost["sensors"]["tilt"] = ghost["sensors"]["rotor"]
+    refused(ghost, ["sensors.tilt", "allowed: "])
