@@ -16,7 +16,7 @@ import math
 import re
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +24,7 @@ import numpy as np
 
 from common.specs import CHIP_SPECS
 from common.textfile import TextFileError, read_small_text
+from common.trajectory import CartTrajectory, TrajectoryError
 
 DEFAULT_BENCH_TOML = """\
 # modbench: the built-in simulated bench (print it with `bench config default`).
@@ -37,7 +38,7 @@ height_m = 50.0              # height above the WGS-84 ellipsoid, m
 axis = "up"                  # turntable axis in the local level: up, down, north, south, east, west
 heading_deg = 0.0            # vertical axis: azimuth of the encoder zero (x_B) from north
 tilt_deg = [0.0, 0.0]        # static tilt of the base about x_B and y_B, degrees
-motion = "still"             # still | vibrating | tilting
+motion = "still"             # still | vibrating | tilting | cart (simulation: a moving base)
 vibration_rms_mps2 = 0.0     # with motion = "vibrating"
 tilt_amplitude_deg = 0.0     # with motion = "tilting"
 tilt_period_s = 300.0
@@ -118,7 +119,7 @@ def default_bench_toml(two_axis: bool = False) -> str:
 
 ROLES = ("stator", "rotor")
 AXES = ("up", "down", "north", "south", "east", "west")
-BASE_MOTIONS = ("still", "vibrating", "tilting")
+BASE_MOTIONS = ("still", "vibrating", "tilting", "cart")
 ERROR_MODELS = ("realistic", "noise-only", "ideal")
 #: what turns a simulated plate: the servo, or (torque off) a torsion spring or a hand
 #: now and then (drivers.mock.passive_plate)
@@ -182,6 +183,9 @@ class BaseConfig:
     vibration_rms_mps2: float
     tilt_amplitude_deg: float
     tilt_period_s: float
+    #: with motion = "cart": the cart's path (``common.trajectory``): the built-in one,
+    #: or the rows of ``trajectory_file`` / ``trajectory_rows``
+    trajectory: CartTrajectory | None = None
 
 
 class _ServoLimits:
@@ -493,6 +497,48 @@ def _serial(c: _Checker) -> str | None:
     return v
 
 
+def _cart(c: _Checker, base: BaseConfig, source: str, raw_doc: dict[str, Any]) -> BaseConfig:
+    """A cart's trajectory: built in, from ``trajectory_file`` (CSV, relative to the
+    bench file) or ``trajectory_rows``; the file's rows go into the recorded config
+    (``raw_doc``), so a recording carries the path it rode."""
+    file = c.string("trajectory_file", "")
+    rows = c.table.get("trajectory_rows")
+    c.used.add("trajectory_rows")
+    if base.motion != "cart":
+        if file or rows is not None:
+            key = "trajectory_file" if file else "trajectory_rows"
+            raise c.fail(key, 'is for motion = "cart" only')
+        return base
+    if file and rows is not None:
+        raise c.fail("trajectory_rows", "give trajectory_file or trajectory_rows, not both")
+    try:
+        if file:
+            path = Path(file)
+            if not path.is_absolute() and not source.startswith("<"):
+                path = Path(source).parent / path
+            traj = CartTrajectory.from_file(path, base.heading_deg)
+        elif rows is not None:
+            traj = CartTrajectory.from_rows(
+                rows, f"{source}: base.trajectory_rows", base.heading_deg
+            )
+        else:
+            traj = CartTrajectory.builtin(base.heading_deg)
+    except TrajectoryError as e:
+        raise ConfigError(f"{source}: base.trajectory: {e}") from None
+    except (TypeError, ValueError):
+        raise c.fail(
+            "trajectory_rows", "expected a list of [t_s, accel_mps2, yaw_rate_dps]"
+        ) from None
+    if file:
+        b = dict(raw_doc.get("base", {}))
+        b.pop("trajectory_file", None)
+        b["trajectory_rows"] = np.column_stack(
+            [traj.t, traj.accel, np.degrees(traj.yaw_rate)]
+        ).tolist()
+        raw_doc["base"] = b
+    return replace(base, trajectory=traj)
+
+
 def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
     """Validate a parsed TOML document; raise ConfigError naming source and key."""
     top = _Checker(source, doc, "")
@@ -519,6 +565,8 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         tilt_amplitude_deg=c.number("tilt_amplitude_deg", 0.0, lo=0, hi=5),
         tilt_period_s=c.number("tilt_period_s", 300.0, lo=1, hi=1e5),
     )
+    raw_doc = dict(doc)
+    base = _cart(c, base, source, raw_doc)
     c.done()
 
     c = _Checker(source, _table(source, doc, "turntable"), "turntable")
@@ -677,7 +725,7 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         session=session,
         simulation=simulation,
         tilt=tilt,
-        raw=dict(doc),
+        raw=raw_doc,
     )
 
 

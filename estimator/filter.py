@@ -16,6 +16,7 @@ import numpy as np
 from common.config import BenchConfig
 from estimator.kalman import ExtendedKalmanFilter, numerical_jacobian
 from estimator.models import AccelModel, GyroModel
+from estimator.moving_base import BaseMotionTrack
 from estimator.passive import (
     GyroAngleTrack,
     PassiveAccelModel,
@@ -72,7 +73,7 @@ def window_builder(cfg: BenchConfig, window_s: float, sensors: set[str]) -> Wind
 
 def base_model_for(cfg: BenchConfig) -> str:
     """The estimator's base model a bench file implies: a tilting base is not still."""
-    return "moving" if cfg.base.motion == "tilting" else "still"
+    return "moving" if cfg.base.motion in ("tilting", "cart") else "still"
 
 
 class BiasEstimator:
@@ -87,9 +88,13 @@ class BiasEstimator:
         on_estimate: Callable[[str, int, list[str], np.ndarray, np.ndarray], None] | None = None,
         linearize_at: dict[str, np.ndarray] | None = None,
         passive: bool = False,
+        on_base_motion: Callable[[str, int, int, np.ndarray, np.ndarray], None] | None = None,
     ) -> None:
         """``passive``: use no encoder; the rotor's turn is integrated from the two gyros
-        (``estimator.passive``), so any recording can be estimated both ways."""
+        (``estimator.passive``), so any recording can be estimated both ways.
+        ``on_base_motion(kind, t0_ns, t1_ns, value, sigma)``: on a moving base, each
+        window's bias-corrected base motion (``specific_force`` or ``rate``, in B), live
+        (``estimator.moving_base``)."""
         if model not in ("two-sensor", "single-sensor"):
             raise ValueError(f"model {model!r}: allowed: two-sensor, single-sensor")
         if base not in ("still", "moving"):
@@ -110,6 +115,9 @@ class BiasEstimator:
         self.builder = window_builder(cfg, window_s, names)
         self.track = GyroAngleTrack(cfg.rotor, cfg.stator) if passive else None
         self.on_estimate = on_estimate
+        self.on_base_motion = on_base_motion
+        #: a moving base's corrected motion per window (the final pass's after finish)
+        self.base_motion = BaseMotionTrack()
         self.windows = 0
         self.last_t_ns: int | None = None
         self.rates_seen: list[float] = []  # mean plate rate per window (profile content)
@@ -176,6 +184,7 @@ class BiasEstimator:
             self.nis = {"accel": [], "gyro": []}
             self.windows = 0
             self.rates_seen = []
+            self.base_motion = BaseMotionTrack()
             session = 0
             self._lin = self._relinearization_point(final, session_lin[0])
             self._bases = {}
@@ -308,8 +317,8 @@ class BiasEstimator:
             self._restart_state(kf, "accel", name)
         rows = self.accel.rows(win)
         if rows:
-            z, zhat_lin, H, R = self._linearized("accel", rows, kf.x.size)
-            zhat = zhat_lin + H @ (kf.x - self._lin["accel"])
+            z, zhat_lin, H, R, x_lin = self._linearized("accel", rows, kf.x.size, win)
+            zhat = zhat_lin + H @ (kf.x - x_lin)
             self.nis["accel"].append(kf.update(z, zhat, H, R))
         # gyros: the encoder error at the window's far boundary joins the state
         kf = self.kf["gyro"]
@@ -319,9 +328,19 @@ class BiasEstimator:
             if rw is None or not win.contiguous.get(rotor, False):
                 # a gap: the boundary error of the previous window is not this one's
                 self._restart_state(kf, "gyro", "e")
-            self._update_with_new_boundary(kf, rows, self.gyro.boundaries_renewed(win))
+            self._update_with_new_boundary(kf, rows, self.gyro.boundaries_renewed(win), win)
         self.windows += 1
         self.last_t_ns = win.t1_ns
+        if self.base == "moving" and "f" in self.accel.L and "w" in self.gyro.L:
+            ka, kg = self.kf["accel"], self.kf["gyro"]
+            fa, fg = self.accel.L["f"], self.gyro.L["w"]
+            self.base_motion.add(win.t0_ns, win.t1_ns, (ka.x, ka.P, fa), (kg.x, kg.P, fg))
+            if self.on_base_motion and live:
+                for name, v, sg in (
+                    ("specific_force", self.base_motion.f[-1], self.base_motion.f_sigma[-1]),
+                    ("rate", self.base_motion.w[-1], self.base_motion.w_sigma[-1]),
+                ):
+                    self.on_base_motion(name, win.t0_ns, win.t1_ns, v, sg)
         if self.on_estimate and live:
             for kind in ("accel", "gyro"):
                 f = self.kf[kind]
@@ -338,18 +357,24 @@ class BiasEstimator:
         kf.P[:, sl] = 0.0
         kf.P[sl, sl] = P0[sl, sl]
 
-    def _basis(self, kind: str, r: str, n: int) -> tuple[np.ndarray, np.ndarray]:
+    def _basis(
+        self, kind: str, r: str, n: int, step: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Value and Jacobian terms of one sensor's model at the linearisation point.
 
         The model is linear in its per-window regressors (``regressors``), so at a
         fixed point its value and Jacobian are ``rho @ A`` and ``rho . J``: computed
-        once from a few synthetic windows, not per window.
+        once from a few synthetic windows, not per window. ``step``: the same at the
+        point moved by one unit along the ``step``-th state (a moving base's motion,
+        which each window re-points: ``_linearized``).
         """
-        key = (kind, r, n)
+        key = (kind, r, n, step)
         if key in self._bases:
             return self._bases[key]
         model = self.accel if kind == "accel" else self.gyro
-        x_lin = self._lin[kind]
+        x_lin = self._lin[kind].copy()
+        if step is not None:
+            x_lin[step] += 1.0
         sd = np.sqrt(np.diag(self.prior[kind][1]))
         if kind == "gyro":  # augmented with the far boundaries' encoder errors
             names, sigmas = model.BOUNDARIES, model.boundary_sigmas()
@@ -378,21 +403,50 @@ class BiasEstimator:
         self._bases[key] = (A, J)
         return A, J
 
-    def _linearized(self, kind: str, rows, n: int):
-        """(z, h at the linearisation point, H, R) stacked over the window's sensors."""
+    def _linearized(self, kind: str, rows, n: int, win: Window | None = None):
+        """(z, h at the linearisation point, H, R, that point) stacked over the window's
+        sensors. On a moving base the point's base motion is the window's own
+        (``window_motion``); the model is bilinear in it and the geometry, so the terms
+        there are the fixed point's plus the unit steps' differences times the shift
+        (exact for a bilinear model)."""
         model = self.accel if kind == "accel" else self.gyro
+        x_lin = self._lin[kind]
+        shift = None
+        block = model.moving_block() if win is not None else None
+        if block is not None:
+            motion = model.window_motion(win, x_lin)
+            if motion is not None:
+                sl = model.L[block]
+                shift = [
+                    (i, d)
+                    for i, d in zip(range(sl.start, sl.stop), motion - x_lin[sl], strict=True)
+                ]
+                x_lin = x_lin.copy()
+                x_lin[sl] = motion
         zs, hs, Hs, vs = [], [], [], []
         for r, w, var in rows:
             A, J = self._basis(kind, r, n)
+            if shift:
+                A, J = A.copy(), J.copy()
+                for i, d in shift:
+                    Ai, Ji = self._basis(kind, r, n, step=i)
+                    A += d * (Ai - self._basis(kind, r, n)[0])
+                    J += d * (Ji - self._basis(kind, r, n)[1])
             rho = model.regressors(r, w)
             zs.append(model.observation(w))
             hs.append(rho @ A)
             Hs.append(np.tensordot(rho, J, axes=1))
             vs.append(var)
-        return (np.concatenate(zs), np.concatenate(hs), np.vstack(Hs), np.diag(np.repeat(vs, 3)))
+        return (
+            np.concatenate(zs),
+            np.concatenate(hs),
+            np.vstack(Hs),
+            np.diag(np.repeat(vs, 3)),
+            x_lin,
+        )
 
     def _update_with_new_boundary(
-        self, kf: ExtendedKalmanFilter, rows, renewed: tuple[bool, ...]
+        self, kf: ExtendedKalmanFilter, rows, renewed: tuple[bool, ...], win: Window
     ) -> None:
         n = kf.x.size
         names, sigmas = self.gyro.BOUNDARIES, self.gyro.boundary_sigmas()
@@ -410,8 +464,8 @@ class BiasEstimator:
                 Pa[n + k, :n] = Pa[:n, n + k] = kf.P[i]
                 Pa[n + k, n + k] = kf.P[i, i] + sigmas[k] ** 2
         aug = ExtendedKalmanFilter(xa, Pa)
-        z, zhat_lin, H, R = self._linearized("gyro", rows, n + nb)
-        x_lin = np.concatenate([self._lin["gyro"], np.zeros(nb)])
+        z, zhat_lin, H, R, x_lin = self._linearized("gyro", rows, n + nb, win)
+        x_lin = np.concatenate([x_lin, np.zeros(nb)])
         x_lin[idx] = 0.0
         zhat = zhat_lin + H @ (aug.x - x_lin)
         self.nis["gyro"].append(aug.update(z, zhat, H, R))

@@ -249,6 +249,47 @@ class _Model:
     def bias_value(self, x: np.ndarray, r: str) -> np.ndarray:
         return x[self.L[f"{self._p}_{r}"]] + x[self.L[f"{self._p}w_{r}"]]
 
+    # -- a moving base: linearise each window at its own base motion --------------------
+    def moving_block(self) -> str | None:
+        """The block of the base's motion a moving base re-points each window: the model
+        is bilinear in it and the sensors' geometry ``E``, and its value changes from
+        window to window by far more than a fixed linearisation point can stand for
+        (a cart's 25 deg/s turn times a 0.5 % scale error is 450 deg/h)."""
+        block = "f" if self.kind == "accel" else "w"
+        if self.base != "moving" or self.cfg.tilt is not None or block not in self.L:
+            return None
+        return block
+
+    def window_motion(self, win: Window, x_lin: np.ndarray) -> np.ndarray | None:
+        """The base's motion over this window (``moving_block``, in B) as the stator saw
+        it, less its bias and geometry at the linearisation point (the rotor's, turned
+        back by the plate, on a single-sensor bench); None where there is no moving base
+        or no such reading."""
+        block = self.moving_block()
+        if block is None:
+            return None
+        L = self.L
+        for r, imu in self.sensors():
+            w = win.sensors.get(imu.name)
+            if w is None or w.span_s <= 0:
+                continue
+            E = x_lin[L[f"E_{r}"]].reshape(3, 3)
+            if self.kind == "accel":
+                z = w.accel_mean - self.bias_value(x_lin, r)
+            else:
+                z = w.gyro_integral / w.span_s - self.bias_value(x_lin, r)
+            v = np.linalg.solve(np.eye(3) + E, z)
+            if r == "s":
+                return self.M_s @ v
+            u = self.M_r @ v  # in T, mean over the window: Rbar^T (motion) + plate terms
+            if self.kind == "gyro":
+                u = u - np.array([0.0, 0.0, w.dtheta / w.span_s])
+            rt = _rbar_t(w)
+            if abs(np.linalg.det(rt)) < 0.25:  # turned too far within the window
+                return None
+            return np.linalg.solve(rt, u)
+        return None
+
 
 class AccelModel(_Model):
     kind = "accel"

@@ -198,6 +198,8 @@ class EstimateResult:
     notes: list[str] = field(default_factory=list)
     #: estimated without the encoder (``estimator.passive``)
     passive: bool = False
+    #: a moving base: its bias-corrected motion per window (``estimator.moving_base``)
+    base_motion: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -230,6 +232,8 @@ class EstimateResult:
         if self.notes:
             out["notes"] = list(self.notes)
         out["unobservable"] = list(self.unobservable)
+        if self.base_motion is not None:
+            out["base_motion"] = self.base_motion
         if self.truth:
             out["truth"] = {
                 role: {k: np.asarray(v).tolist() for k, v in t.items()}
@@ -714,6 +718,7 @@ def result_from(
         bench_geometry=bench_geometry,
         notes=notes,
         passive=est.passive,
+        base_motion=est.base_motion.to_json() if len(est.base_motion) else None,
     )
 
 

@@ -1,4 +1,5 @@
-"""Motion of the base (the bench itself): still, vibrating, or slowly tilting.
+"""Motion of the base (the bench itself): still, vibrating, slowly tilting, or riding
+a cart (``common.trajectory``).
 
 The base's specific force and angular rate, in base axes B, as smooth functions of
 time that can be evaluated at any vector of instants, so two sensors sampled at
@@ -12,6 +13,7 @@ import math
 import numpy as np
 
 from common.site import base_attitude, earth_rate_enu, normal_gravity
+from common.trajectory import CartTrajectory
 
 
 class BaseMotion:
@@ -21,7 +23,11 @@ class BaseMotion:
     * vibrating: plus a sum of 24 sinusoids between 5 and 80 Hz with random phases,
       scaled to ``vibration_rms`` (m/s^2, per axis);
     * tilting: the base turns about x_B and y_B by ``A sin(2 pi t / P + phi)``;
-      small-angle model (tilts of a few degrees at most).
+      small-angle model (tilts of a few degrees at most);
+    * cart: the bench rides a cart on level ground: its attitude turns about the
+      vertical by the cart's yaw ``psi(t)``, ``C_NB(t) = Rz(psi) C_NB(0)``, and
+      ``f_B = C_NB^T (a + g up)``, ``w_B = C_NB^T (earth rate + psi' up)`` (transport
+      rate, v / R ~ 1e-6 rad/s, left out); the time is the session's from its start.
     """
 
     def __init__(
@@ -37,6 +43,8 @@ class BaseMotion:
         tilt_amplitude_deg: float = 0.0,
         tilt_period_s: float = 300.0,
         rng: np.random.Generator | None = None,
+        trajectory: CartTrajectory | None = None,
+        t0_s: float = 0.0,
     ) -> None:
         rng = rng if rng is not None else np.random.default_rng(0)
         self.gravity = gravity if gravity is not None else normal_gravity(latitude_deg, height_m)
@@ -51,6 +59,12 @@ class BaseMotion:
         self._tilt_a = math.radians(tilt_amplitude_deg) if motion == "tilting" else 0.0
         self._tilt_w = 2 * math.pi / tilt_period_s
         self._tilt_p = rng.uniform(0, 2 * math.pi, size=2)
+        self.trajectory = trajectory if motion == "cart" else None
+        if motion == "cart" and trajectory is None:
+            self.trajectory = CartTrajectory.builtin(heading_deg)
+        self.t0_s = float(t0_s)
+        self._g = self.gravity
+        self._w_enu = earth_rate_enu(latitude_deg)
 
     def state(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(f_B, w_B) at times t_s: two (n, 3) arrays, m/s^2 and rad/s."""
@@ -60,6 +74,8 @@ class BaseMotion:
         if self._vib_a:
             ph = 2 * math.pi * self._vib_f[None] * t[:, :, None] + self._vib_p[None]
             f += self._vib_a * np.sin(ph).sum(axis=1)
+        if self.trajectory is not None:
+            return self._cart(t[:, 0])
         if self._tilt_a:
             arg = self._tilt_w * t + self._tilt_p[None]  # (n, 2)
             d = np.zeros((t.shape[0], 3))
@@ -68,3 +84,24 @@ class BaseMotion:
             # f in a frame turned by small rotation d: f' = f - d x f
             f -= np.cross(d, f)
         return f, w
+
+    def _cart(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tr = self.trajectory
+        assert tr is not None
+        ts = t - self.t0_s
+        _v, psi, _a, r = tr.kinematics(ts)
+        acc = tr.horizontal_accel(ts)  # (n, 2) east, north
+        n = t.shape[0]
+        f_n = np.column_stack([acc, np.full(n, self._g)])
+        w_n = np.repeat(self._w_enu[None], n, axis=0)
+        w_n[:, 2] += r
+        # into B: C_NB(t)^T v = C_NB0^T Rz(psi)^T v, Rz(psi)^T turns the horizontal by -psi
+        c, s = np.cos(psi), np.sin(psi)
+        out = []
+        for v in (f_n, w_n):
+            u = np.empty_like(v)
+            u[:, 0] = c * v[:, 0] + s * v[:, 1]
+            u[:, 1] = -s * v[:, 0] + c * v[:, 1]
+            u[:, 2] = v[:, 2]
+            out.append(u @ self.C_NB)  # rows: C_NB^T u
+        return out[0], out[1]

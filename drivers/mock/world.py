@@ -324,6 +324,8 @@ class World:
             tilt_amplitude_deg=b.tilt_amplitude_deg,
             tilt_period_s=b.tilt_period_s,
             rng=np.random.default_rng(base_seed),
+            trajectory=b.trajectory,
+            t0_s=self.t_start_s,
         )
         level = config.simulation.error_model
         ripple = 0.005 if level == "realistic" else 0.0

@@ -1,0 +1,153 @@
+"""A moving base: a cart's trajectory in the world, and the estimator's bias-corrected
+base motion checked against the simulator's truth window by window."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from common.config import ConfigError, load_config, parse_config
+from common.profiles import resolve_profile
+from common.specs import DPH, G0
+from common.trajectory import CartTrajectory, TrajectoryError
+from drivers.mock.streams import simulate_blocks
+from drivers.mock.world import World
+from estimator.filter import BiasEstimator
+from estimator.report import result_from
+from recordings.blocks import ImuSamples, TruthSamples
+
+
+def cart_cfg(seed: int):
+    cfg = load_config()
+    return replace(
+        cfg,
+        base=replace(cfg.base, motion="cart", trajectory=CartTrajectory.builtin(0.0)),
+        simulation=replace(cfg.simulation, seed=seed),
+    )
+
+
+def chi2_band(k: int, z: float = 2.576) -> tuple[float, float]:
+    a = 2 / (9 * k)
+    return k * (1 - a - z * math.sqrt(a)) ** 3, k * (1 - a + z * math.sqrt(a)) ** 3
+
+
+def cart_session(seed: int, duration: float = 300.0):
+    """(estimator, its result, per window: true mean f and w over the stator's samples)."""
+    cfg = cart_cfg(seed)
+    world = World(cfg)
+    est = BiasEstimator(cfg, base="moving")
+    times, last = [], {}
+    for b in simulate_blocks(cfg, resolve_profile("carousel"), duration, world=world):
+        if isinstance(b, TruthSamples):
+            last[b.name] = b
+            continue
+        if isinstance(b, ImuSamples) and b.name == cfg.stator.name:
+            times.append(b.t_ns)
+        est(b)
+    est.finish()
+    truth = {
+        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
+        for n, t in last.items()
+    }
+    t = np.concatenate(times)
+    f, w = world.base.state(t * 1e-9)
+    bm = est.base_motion.arrays()
+    lo, hi = np.searchsorted(t, bm["t0_ns"]), np.searchsorted(t, bm["t1_ns"])
+    true = {
+        "specific_force": np.array([f[i:j].mean(axis=0) for i, j in zip(lo, hi, strict=True)]),
+        "rate": np.array([w[i:j].mean(axis=0) for i, j in zip(lo, hi, strict=True)]),
+    }
+    return est, result_from(est, truth), bm, true
+
+
+def test_the_cart_moves_as_its_rows_say():
+    c = CartTrajectory.builtin(30.0)
+    t = np.arange(0.0, c.duration_s + 20, 1e-3)
+    acc, vel = c.horizontal_accel(t), c.velocity(t)
+    # velocity is the integral of the acceleration, position of the velocity
+    np.testing.assert_allclose(np.cumsum(acc, axis=0) * 1e-3, vel, atol=0.02)
+    pos = c.position(t[::1000])
+    np.testing.assert_allclose((np.cumsum(vel, axis=0) * 1e-3)[::1000], pos, atol=0.02)
+    speed = np.hypot(*vel.T)
+    assert 0.1 <= np.abs(c.accel).max() <= 3 and speed.max() > 4 and speed[-1] == 0
+    assert np.hypot(*acc.T).max() <= 3.0  # the issue's 0.1-3 m/s^2
+    # it starts facing heading_deg (30 degrees east of north)
+    k = np.argmax(speed > 0.5)
+    assert math.degrees(math.atan2(vel[k, 0], vel[k, 1])) == pytest.approx(30.0, abs=0.1)
+
+
+def test_a_trajectory_file_is_read_checked_and_recorded(tmp_path):
+    f = tmp_path / "path.csv"
+    f.write_text(
+        "# a short run\nt_s,accel_mps2,yaw_rate_dps\n0,0,0\n2,1.5,0\n4,0,10\n8,-1,0\n11,0,0\n"
+    )
+    doc = {
+        "site": {"latitude_deg": 52.0},
+        "base": {"motion": "cart", "trajectory_file": "path.csv"},
+        "imu": [{"role": "rotor", "chip": "ICM-42688-P", "bus": 1, "address": 0x69}],
+    }
+    cfg = parse_config(doc, str(tmp_path / "bench.toml"))
+    assert cfg.base.trajectory.duration_s == 11.0
+    # the recorded config carries the rows, not the file's name: a recording rides its path
+    assert cfg.raw["base"]["trajectory_rows"][1] == [2.0, 1.5, 0.0]
+    again = parse_config(cfg.raw, "recorded")
+    np.testing.assert_array_equal(again.base.trajectory.t, cfg.base.trajectory.t)
+    for text, words in (
+        ("t_s,accel_mps2,yaw_rate_dps\n0,0,0\n2,-1,0\n", "negative"),
+        ("t_s,accel_mps2,yaw_rate_dps\n0,9,0\n", "out of range"),
+        ("t,a,r\n0,0,0\n", "header"),
+        ("t_s,accel_mps2,yaw_rate_dps\n0,0,0\n0,0,0\n", "increase"),
+        ("t_s,accel_mps2,yaw_rate_dps\n0,x,0\n", "numbers"),
+    ):
+        f.write_text(text)
+        with pytest.raises(ConfigError, match=words) as e:
+            parse_config(doc, str(tmp_path / "bench.toml"))
+        assert "path.csv" in str(e.value)
+    with pytest.raises(TrajectoryError, match="no such"):
+        CartTrajectory.from_file(tmp_path / "none.csv")
+    bad = dict(doc, base={"motion": "still", "trajectory_file": "path.csv"})
+    with pytest.raises(ConfigError, match="cart"):
+        parse_config(bad, "b.toml")
+
+
+@pytest.fixture(scope="module")
+def carts():
+    return [cart_session(seed) for seed in (1, 2, 3)]
+
+
+@pytest.mark.slow
+def test_corrected_base_motion_is_within_its_sigma_window_by_window(carts):
+    """Chi-square over windows and seeds: each component's mean normalised square over a
+    session's 300 windows. The windows' errors share the biases' error (they are not
+    independent), so a session's mean is at most as spread as one chi-square(1) draw:
+    their sum over 3 seeds and 6 components lies in chi-square(18)'s 99 % band."""
+    total, k = 0.0, 0
+    for _est, _res, bm, true in carts:
+        for key in ("specific_force", "rate"):
+            z = (bm[key] - true[key]) / bm[f"{key}_sigma"]
+            assert np.abs(z).max() < 5.0, (key, np.abs(z).max(axis=0))
+            total += float((z**2).mean(axis=0).sum())
+            k += 3
+    lo, hi = chi2_band(k)
+    assert lo < total < hi, (total, lo, hi)
+
+
+@pytest.mark.slow
+def test_across_the_axis_the_base_motion_is_resolved_along_it_not(carts):
+    for est, res, bm, _true in carts:
+        f_sig, w_sig = (
+            np.median(bm["specific_force_sigma"], axis=0),
+            np.median(bm["rate_sigma"], axis=0),
+        )
+        # across the (vertical) turntable axis: tens of micro-g, a few deg/h per window,
+        # against the stator's raw 20 mg and 0.5 deg/s turn-on bounds
+        assert np.all(f_sig[:2] < 0.2e-3 * G0) and np.all(w_sig[:2] < 10 * DPH)
+        # along it only the sensors' bias difference is seen: the prior's sigma stays
+        assert f_sig[2] > 3e-3 * G0 and w_sig[2] > 300 * DPH
+        assert any(
+            "gyro bias along the turntable axis" in u and "moving" in u for u in res.unobservable
+        )
+        assert res.base_motion is not None and len(res.base_motion["rate"]) == est.windows
