@@ -226,8 +226,16 @@ def run_session(
         def on_estimate(kind: str, t_ns: int, names: list[str], x, sigma) -> None:
             rec.estimate(kind, [t_ns], names, x, sigma)
 
+        def on_base_motion(kind: str, t0_ns: int, t1_ns: int, value, sigma) -> None:
+            rec.base_motion(kind, [t0_ns], [t1_ns], value, sigma)
+
         estimator = (
-            BiasEstimator(plan.cfg, base=base_model_for(plan.cfg), on_estimate=on_estimate)
+            BiasEstimator(
+                plan.cfg,
+                base=base_model_for(plan.cfg),
+                on_estimate=on_estimate,
+                on_base_motion=on_base_motion,
+            )
             if estimate
             else None
         )

@@ -17,6 +17,7 @@ SECTIONS = [
     ("estimator", "perf.estimator", "main"),
     ("two-axis bench", "perf.two_axis", "main"),
     ("passive modulation", "perf.passive", "main"),
+    ("moving base: dead reckoning on a cart", "perf.navigation", "main"),
 ]
 
 

@@ -226,6 +226,9 @@ class BackgroundRecorder:
     def estimate(self, kind: str, t_ns, state_names: list[str], x, sigma) -> None:
         self._put(int(t_ns[-1]), self.recorder.estimate, kind, t_ns, state_names, x, sigma)
 
+    def base_motion(self, kind: str, t0_ns, t1_ns, value, sigma) -> None:
+        self._put(int(t1_ns[-1]), self.recorder.base_motion, kind, t0_ns, t1_ns, value, sigma)
+
     def metadata(self, name: str, data: dict[str, Any]) -> None:
         self._put(None, self.recorder.metadata, name, data)
 

@@ -21,8 +21,11 @@ from mcap.stream_reader import StreamReader
 
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples, concat_imu
 from recordings.schemas import (
+    BASE_MOTION_BLOCK,
     ESTIMATE_BLOCK,
     IMU_BLOCK,
+    TOPIC_BASE_FORCE,
+    TOPIC_BASE_RATE,
     TOPIC_COMMANDS,
     TOPIC_ESTIMATE,
     TOPIC_EVENTS,
@@ -61,6 +64,9 @@ class Recording:
     events: list[dict[str, Any]] = field(default_factory=list)
     commands: list[dict[str, Any]] = field(default_factory=list)
     estimates: dict[str, EstimateTrack] = field(default_factory=dict)  # by filter kind
+    #: a moving base's live corrected motion: "specific_force"/"rate" -> t0_ns, t1_ns,
+    #: value (n, 3), sigma (n, 3) (/base/specific_force, /base/rate)
+    base_motion: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     message_counts: dict[str, int] = field(default_factory=dict)
     file_size: int = 0
     #: topics read without decoding: the last raw message of each (see iter_records)
@@ -179,7 +185,7 @@ def _decode(ch: Channel, schema: Schema | None, data: bytes) -> Any:
     if ch.message_encoding == "json":
         return json.loads(data)
     name = schema.name if schema else ""
-    for mdef in (IMU_BLOCK, TURNTABLE_BLOCK, TRUTH_BLOCK, ESTIMATE_BLOCK):
+    for mdef in (IMU_BLOCK, TURNTABLE_BLOCK, TRUTH_BLOCK, ESTIMATE_BLOCK, BASE_MOTION_BLOCK):
         if mdef.name == name:
             return mdef.decode(data)
     return data  # an unknown channel: raw bytes
@@ -227,6 +233,7 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
     tt: list[dict[str, Any]] = []
     tilt: list[dict[str, Any]] = []
     est: dict[str, list[dict[str, Any]]] = {}
+    base: dict[str, list[dict[str, Any]]] = {}
     for topic, d in iter_records(path, rec):
         if topic.startswith("/imu/"):
             imu.setdefault(topic[5:], []).append(_imu_block(topic[5:], d))
@@ -243,6 +250,8 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
             rec.commands.append(d)
         elif topic.startswith(TOPIC_ESTIMATE + "/"):
             est.setdefault(topic[len(TOPIC_ESTIMATE) + 1 :], []).append(d)
+        elif topic in (TOPIC_BASE_FORCE, TOPIC_BASE_RATE):
+            base.setdefault(topic.rsplit("/", 1)[1], []).append(d)
     rec.imu = {k: concat_imu(v) for k, v in imu.items()}
     for k, v in tru.items():
         fields: dict[str, Any] = {}
@@ -264,4 +273,11 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
             x=np.concatenate([d["x"] for d in ds]).reshape(-1, k),
             sigma=np.concatenate([d["sigma"] for d in ds]).reshape(-1, k),
         )
+    for kind, ds in base.items():
+        rec.base_motion[kind] = {
+            "t0_ns": np.concatenate([d["t0_ns"] for d in ds]),
+            "t1_ns": np.concatenate([d["t1_ns"] for d in ds]),
+            "value": np.concatenate([d["value"] for d in ds]).reshape(-1, 3),
+            "sigma": np.concatenate([d["sigma"] for d in ds]).reshape(-1, 3),
+        }
     return rec

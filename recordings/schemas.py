@@ -65,6 +65,18 @@ float64[] sigma           # n x k 1-sigma (square roots of the covariance diagon
 """,
 )
 
+BASE_MOTION_BLOCK = MessageDef.parse(
+    "modbench/msg/BaseMotionBlock",
+    """\
+# A moving base's motion, corrected for the sensors' estimated biases, per estimator
+# window (its mean), in the base frame B (docs/estimator-model.md, A moving base).
+int64[] t0_ns             # window start, session clock
+int64[] t1_ns             # window end
+float64[] value           # n x 3: specific force (m/s^2) or angular rate (rad/s), in B
+float64[] sigma           # n x 3: 1-sigma
+""",
+)
+
 EVENT_SCHEMA = {
     "title": "modbench.Event",
     "description": "A session event: start, profile segment, warning, fault, stop.",
@@ -107,6 +119,9 @@ TOPIC_TURNTABLE = "/turntable/state"
 #: a two-axis bench: the tilt servo's reads (TurntableBlock too; angle = its own angle)
 TOPIC_TILT = "/turntable/tilt/state"
 TOPIC_ESTIMATE = "/estimate"
+#: a moving base's bias-corrected motion (BaseMotionBlock), live
+TOPIC_BASE_FORCE = "/base/specific_force"
+TOPIC_BASE_RATE = "/base/rate"
 
 
 def topic_imu(name: str) -> str:

@@ -35,12 +35,15 @@ from mcap.writer import CompressionType, Writer
 
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
 from recordings.schemas import (
+    BASE_MOTION_BLOCK,
     COMMAND_SCHEMA,
     ESTIMATE_BLOCK,
     EVENT_SCHEMA,
     FORMAT_VERSION,
     IMU_BLOCK,
     PROFILE,
+    TOPIC_BASE_FORCE,
+    TOPIC_BASE_RATE,
     TOPIC_COMMANDS,
     TOPIC_ESTIMATE,
     TOPIC_EVENTS,
@@ -320,6 +323,15 @@ class SessionRecorder:
             {"t_ns": t_ns, "state_names": ",".join(state_names), "x": x, "sigma": sigma}
         )
         self._put(ch, int(t_ns[-1]), int(t_ns[0]), data)
+
+    def base_motion(self, kind: str, t0_ns, t1_ns, value, sigma) -> None:
+        """A moving base's corrected motion (``kind``: specific_force or rate), per window."""
+        topic = {"specific_force": TOPIC_BASE_FORCE, "rate": TOPIC_BASE_RATE}[kind]
+        ch = self._cdr_channel(topic, BASE_MOTION_BLOCK)
+        data = BASE_MOTION_BLOCK.encode(
+            {"t0_ns": t0_ns, "t1_ns": t1_ns, "value": value, "sigma": sigma}
+        )
+        self._put(ch, int(t1_ns[-1]), int(t0_ns[0]), data)
 
     def close(self, reason: str, t_ns: int, summary: dict[str, Any] | None = None) -> None:
         """Write the stop record and finish the file. Safe to call twice.

@@ -151,3 +151,48 @@ def test_across_the_axis_the_base_motion_is_resolved_along_it_not(carts):
             "gyro bias along the turntable axis" in u and "moving" in u for u in res.unobservable
         )
         assert res.base_motion is not None and len(res.base_motion["rate"]) == est.windows
+
+
+def test_a_cart_session_records_the_corrected_base_motion(tmp_path):
+    """Through the whole stack: the live estimator's corrected base motion is recorded
+    (/base/specific_force, /base/rate, one value per window) and replay gives it too."""
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from common.config import DEFAULT_BENCH_TOML
+    from recordings.reader import read_recording
+
+    root = Path(__file__).resolve().parents[1]
+    (tmp_path / "cart.toml").write_text(
+        DEFAULT_BENCH_TOML.replace('motion = "still"  ', 'motion = "cart"   ')
+    )
+    env = dict(os.environ, PYTHONPATH=str(root))
+
+    def bench(*args):
+        return subprocess.run(
+            [sys.executable, "-m", "bench", *args],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=120,
+        )
+
+    r = bench("run", "cart.toml", "--sim", "--duration", "20", "--out", "c.mcap", "-q")
+    assert r.returncode == 0, r.stdout + r.stderr
+    rec = read_recording(tmp_path / "c.mcap")
+    assert set(rec.base_motion) == {"specific_force", "rate"}
+    live = rec.base_motion["specific_force"]
+    n = live["value"].shape[0]
+    assert n >= 18 and live["sigma"].shape == (n, 3) and np.all(live["t1_ns"] > live["t0_ns"])
+    # the live values are the base's: gravity up, within 3 sigma (the vertical is the
+    # along-axis component: its sigma is the bias prior's, mg)
+    g = 9.8128  # normal gravity at the default site
+    assert np.all(np.abs(live["value"][:, 2] - g) < 3 * live["sigma"][:, 2])
+    assert np.all(live["sigma"][-5:, :2] < 1e-3 * 9.81)  # across the axis: resolved
+    r = bench("replay", "c.mcap", "--json")
+    out = json.loads(r.stdout)
+    assert out["base"] == "moving" and len(out["base_motion"]["rate"]) == n
