@@ -61,6 +61,22 @@ ENCODER_DELAY_SIGMA = 2e-3
 #: random-walk intensity of a moving base: specific force (m/s^2)^2/s, rate (rad/s)^2/s
 MOVING_F_Q = 1.0
 MOVING_W_Q = (math.radians(1.0)) ** 2
+#: a cart on level ground ([base] motion = "cart"): its horizontal acceleration and its
+#: yaw rate change by steps (up to 3 m/s^2 and 30 deg/s from one second to the next),
+#: its vertical acceleration and roll/pitch rates little: the random walk's intensity
+#: per direction, (horizontal, vertical)
+CART_F_Q = (3.0**2, 0.1**2)
+CART_W_Q = (math.radians(0.5) ** 2, math.radians(30.0) ** 2)
+
+
+def moving_noise(cfg: BenchConfig, kind: str) -> np.ndarray:
+    """Per B axis, the random-walk intensity of a moving base's f (accel) or w (gyro)."""
+    if cfg.base.motion != "cart":
+        return np.full(3, MOVING_F_Q if kind == "accel" else MOVING_W_Q)
+    b = cfg.base
+    up = base_attitude(b.axis, b.heading_deg, b.tilt_deg).T @ np.array([0.0, 0.0, 1.0])
+    h, v = CART_F_Q if kind == "accel" else CART_W_Q
+    return h + (v - h) * up**2  # exact where the vertical is a B axis (no static tilt)
 
 
 def _uniform_sigma(bound: float) -> float:
@@ -345,7 +361,7 @@ class AccelModel(_Model):
         q = np.zeros(L.size)
         self._bias_noise(q, dt)
         if "f" in L:
-            q[L["f"]] = MOVING_F_Q * dt
+            q[L["f"]] = moving_noise(self.cfg, "accel") * dt
         else:
             q[L["tilt"]] = (1e-7) ** 2 * dt  # a still bench settles very slowly
         return q
@@ -446,7 +462,7 @@ class GyroModel(_Model):
         q = np.zeros(L.size)
         self._bias_noise(q, dt)
         if self.base != "still":
-            q[L["w"]] = MOVING_W_Q * dt
+            q[L["w"]] = moving_noise(self.cfg, "gyro") * dt
         else:
             q[L["w"]] = (0.01 * DPH) ** 2 * dt
         return q

@@ -11,7 +11,9 @@ velocity and attitude) integrates three inputs over the same run:
 * the modulation-corrected base motion: the stator's samples less the moving-base
   estimator's biases and geometry (its final estimate), i.e. the IMU-rate form of
   the base motion the estimator outputs per window (``/base/specific_force``,
-  ``/base/rate``).
+  ``/base/rate``);
+* single-sensor modulation (the seed's section 4): the rotor alone, corrected by its
+  own single-sensor estimate, turned back by the encoder, its lever arm's terms out.
 
 Printed, never asserted: horizontal position, vertical position and heading error
 against time, with the truth, and the 60 s horizontal ratio raw stator / corrected.
@@ -85,6 +87,42 @@ def increments(t_ns: np.ndarray, f: np.ndarray, w: np.ndarray, period: float, gr
     return np.diff(F, axis=0, prepend=F[:1]), np.diff(W, axis=0, prepend=W[:1])
 
 
+def single_sensor_estimate(cfg, imu, enc_t, enc_a) -> BiasEstimator:
+    """The rotor alone on the moving base (the same blocks, the stator's left out)."""
+    est = BiasEstimator(cfg, model="single-sensor", base="moving")
+    blocks = [b for b in imu[cfg.rotor.name]]
+    n = enc_t.size
+    reads = TurntableSamples(
+        t_ns=enc_t,
+        latency_ns=np.zeros(n, np.int32),
+        position=np.zeros(n, np.int32),
+        angle=enc_a,
+        velocity=np.zeros(n, np.float32),
+        current=np.zeros(n, np.float32),
+        voltage=np.zeros(n, np.float32),
+        temperature=np.zeros(n, np.float32),
+        hardware_error=np.zeros(n, np.uint8),
+    )
+    step = int(1e9)  # feed a second at a time, in time order
+    k = 0
+    for t_end in range(int(blocks[0].t_ns[0]) + step, int(blocks[-1].t_ns[-1]) + 2 * step, step):
+        sel = (reads.t_ns >= t_end - step) & (reads.t_ns < t_end)
+        est(
+            TurntableSamples(
+                **{f: getattr(reads, f)[sel] for f in ("t_ns", "latency_ns", "position", "angle")},
+                **{
+                    f: getattr(reads, f)[sel]
+                    for f in ("velocity", "current", "voltage", "temperature", "hardware_error")
+                },
+            )
+        )
+        while k < len(blocks) and blocks[k].t_ns[-1] < t_end:
+            est(blocks[k])
+            k += 1
+    est.finish()
+    return est
+
+
 def main(seed: int = 1) -> None:
     wall0 = time.perf_counter()
     base = load_config()
@@ -133,6 +171,29 @@ def main(seed: int = 1) -> None:
     fa = np.linalg.solve(np.eye(3) + Ea, (s.accel - da).T).T @ Ms.T
     fg = np.linalg.solve(np.eye(3) + Eg, (s.gyro - bg).T).T @ Ms.T
     inputs["modulation-corrected"] = increments(s.t_ns, fa, fg, ps, grid)
+    # single-sensor modulation (the seed's section 4): the rotor alone, corrected by its
+    # own single-sensor moving-base estimate, turned back by the encoder, its lever arm's
+    # terms taken out with the encoder's rate
+    ss = single_sensor_estimate(cfg, imu, enc_t, enc_a)
+    La1, Lg1 = ss.accel.L, ss.gyro.L
+    xa1, xg1 = ss.kf["accel"].x, ss.kf["gyro"].x
+    Ea1, Eg1 = xa1[La1["E_r"]].reshape(3, 3), xg1[Lg1["E_r"]].reshape(3, 3)
+    fr = np.linalg.solve(np.eye(3) + Ea1, (r.accel - ss.accel.bias_value(xa1, "r")).T).T @ Mr.T
+    gr = np.linalg.solve(np.eye(3) + Eg1, (r.gyro - ss.gyro.bias_value(xg1, "r")).T).T @ Mr.T
+    te = enc_t * 1e-9
+    rate_e = np.gradient(enc_a, te)
+    rate = np.interp(r.t_ns * 1e-9, te, rate_e)
+    acc = np.interp(r.t_ns * 1e-9, te, np.gradient(rate_e, te))
+    rx, ry = xa1[La1["lever"]]
+    fr[:, 0] -= -acc * ry - rate * rate * rx
+    fr[:, 1] -= acc * rx - rate * rate * ry
+
+    def turned(u: np.ndarray) -> np.ndarray:
+        return np.column_stack([c * u[:, 0] - sn * u[:, 1], sn * u[:, 0] + c * u[:, 1], u[:, 2]])
+
+    dv1, dw1 = increments(r.t_ns, turned(fr), turned(gr), pr, grid)
+    dw1[:, 2] -= np.diff(np.interp(grid, enc_t, enc_a), prepend=np.interp(grid[:1], enc_t, enc_a))
+    inputs["single-sensor corrected rotor"] = (dv1, dw1)
     # truth
     traj = cfg.base.trajectory
     truth_h = traj.position(t) - traj.position(t[:1])
@@ -182,5 +243,18 @@ def main(seed: int = 1) -> None:
         "the raw stator (that drift is most of what is left of the corrected horizontal "
         "error after a minute), and the vertical channel, unstable in any free-inertial "
         "navigator, grows from its accelerometer bias"
+    )
+    bm1 = ss.base_motion.arrays()
+    sf1 = np.median(bm1["specific_force_sigma"], axis=0)
+    sw1 = np.median(bm1["rate_sigma"], axis=0)
+    print(
+        f"  single-sensor modulation (the rotor alone): horizontal error after 60 s "
+        f"{at60['single-sensor corrected rotor']:.1f} m (the raw rotor's 307 m are mostly its "
+        "scale and axis errors times the plate's rate, which its estimate takes out; the "
+        "turning averages its own bias in the navigator), but per window its corrected base "
+        f"motion keeps the prior's sigma across the axis ({sf1[0] / (1e-3 * G0):.1f} mg, "
+        f"{sw1[0] / DPH:.0f} deg/h): one sensor sees its bias and the base's motion in one "
+        "reading, and the cart's motion model (horizontal acceleration steps of 3 m/s^2 a "
+        "second, roll and pitch rates 0.5 deg/s) lets the motion absorb the bias"
     )
     print(f"  ({time.perf_counter() - wall0:.0f} s wall)")

@@ -196,3 +196,29 @@ def test_a_cart_session_records_the_corrected_base_motion(tmp_path):
     r = bench("replay", "c.mcap", "--json")
     out = json.loads(r.stdout)
     assert out["base"] == "moving" and len(out["base_motion"]["rate"]) == n
+
+
+def test_single_sensor_modulation_on_the_cart_is_honest():
+    """The rotor alone (the seed's section 4): its corrected base motion stays within its
+    sigma, and that sigma says what one sensor cannot do here: across the axis it keeps
+    the prior (the cart's motion model lets the motion absorb the bias)."""
+    cfg = cart_cfg(5)
+    world = World(cfg)
+    est = BiasEstimator(cfg, base="moving", model="single-sensor")
+    times = []
+    for b in simulate_blocks(cfg, resolve_profile("carousel"), 120.0, world=world):
+        if isinstance(b, TruthSamples):
+            continue
+        if isinstance(b, ImuSamples) and b.name == cfg.rotor.name:
+            times.append(b.t_ns)
+        est(b)
+    est.finish()
+    t = np.concatenate(times)
+    truth = dict(zip(("specific_force", "rate"), world.base.state(t * 1e-9), strict=True))
+    bm = est.base_motion.arrays()
+    lo, hi = np.searchsorted(t, bm["t0_ns"]), np.searchsorted(t, bm["t1_ns"])
+    for key, v in truth.items():
+        mean = np.array([v[i:j].mean(axis=0) for i, j in zip(lo, hi, strict=True)])
+        z = (bm[key] - mean) / bm[f"{key}_sigma"]
+        assert np.abs(z).max() < 5 and np.all((z**2).mean(axis=0) < 4), (key, (z**2).mean(axis=0))
+    assert np.all(np.median(bm["specific_force_sigma"][:, :2], axis=0) > 3e-3 * G0)
