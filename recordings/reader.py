@@ -21,9 +21,12 @@ from mcap.stream_reader import StreamReader
 
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples, concat_imu
 from recordings.schemas import (
+    BASE_MOTION_BLOCK,
     ESTIMATE_BLOCK,
     IMU_BLOCK,
     TIMING_BLOCK,
+    TOPIC_BASE_FORCE,
+    TOPIC_BASE_RATE,
     TOPIC_COMMANDS,
     TOPIC_ESTIMATE,
     TOPIC_EVENTS,
@@ -63,6 +66,9 @@ class Recording:
     events: list[dict[str, Any]] = field(default_factory=list)
     commands: list[dict[str, Any]] = field(default_factory=list)
     estimates: dict[str, EstimateTrack] = field(default_factory=dict)  # by filter kind
+    #: a moving base's live corrected motion: "specific_force"/"rate" -> t0_ns, t1_ns,
+    #: value (n, 3), sigma (n, 3) (/base/specific_force, /base/rate)
+    base_motion: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     #: per device (each IMU, "turntable"): the scheduler's drain/read timings, if recorded
     timing: dict[str, TimingSamples] = field(default_factory=dict)
     overflows: dict[str, int] = field(default_factory=dict)  # IMU blocks after an overflow
@@ -184,7 +190,14 @@ def _decode(ch: Channel, schema: Schema | None, data: bytes) -> Any:
     if ch.message_encoding == "json":
         return json.loads(data)
     name = schema.name if schema else ""
-    for mdef in (IMU_BLOCK, TURNTABLE_BLOCK, TRUTH_BLOCK, ESTIMATE_BLOCK, TIMING_BLOCK):
+    for mdef in (
+        IMU_BLOCK,
+        TURNTABLE_BLOCK,
+        TRUTH_BLOCK,
+        ESTIMATE_BLOCK,
+        TIMING_BLOCK,
+        BASE_MOTION_BLOCK,
+    ):
         if mdef.name == name:
             return mdef.decode(data)
     return data  # an unknown channel: raw bytes
@@ -232,6 +245,7 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
     tt: list[dict[str, Any]] = []
     tilt: list[dict[str, Any]] = []
     est: dict[str, list[dict[str, Any]]] = {}
+    base: dict[str, list[dict[str, Any]]] = {}
     timing: dict[str, list[dict[str, Any]]] = {}
     for topic, d in iter_records(path, rec):
         if topic.startswith("/imu/"):
@@ -250,6 +264,8 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
             rec.commands.append(d)
         elif topic.startswith(TOPIC_ESTIMATE + "/"):
             est.setdefault(topic[len(TOPIC_ESTIMATE) + 1 :], []).append(d)
+        elif topic in (TOPIC_BASE_FORCE, TOPIC_BASE_RATE):
+            base.setdefault(topic.rsplit("/", 1)[1], []).append(d)
         elif topic.startswith("/timing/"):
             timing.setdefault(d["device"], []).append(d)
     rec.imu = {k: concat_imu(v) for k, v in imu.items()}
@@ -283,4 +299,11 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
             x=np.concatenate([d["x"] for d in ds]).reshape(-1, k),
             sigma=np.concatenate([d["sigma"] for d in ds]).reshape(-1, k),
         )
+    for kind, ds in base.items():
+        rec.base_motion[kind] = {
+            "t0_ns": np.concatenate([d["t0_ns"] for d in ds]),
+            "t1_ns": np.concatenate([d["t1_ns"] for d in ds]),
+            "value": np.concatenate([d["value"] for d in ds]).reshape(-1, 3),
+            "sigma": np.concatenate([d["sigma"] for d in ds]).reshape(-1, 3),
+        }
     return rec
