@@ -403,7 +403,7 @@ def info_cmd(file: Path, as_json: bool) -> None:
     from recordings.info import human, info
 
     s = info(file)
-    click.echo(json.dumps(s, indent=2) if as_json else human(s))
+    click.echo(json.dumps(s, indent=2, allow_nan=False) if as_json else human(s))
 
 
 @main.command("replay")
@@ -423,21 +423,49 @@ def info_cmd(file: Path, as_json: bool) -> None:
 )
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--force", is_flag=True, help="replace an existing calibration file")
-def replay_cmd(files, as_json: bool, model: str, base: str, passive, calibration, force) -> None:
+@click.option(
+    "--accept-damaged",
+    is_flag=True,
+    help="a damaged or unfinished file: estimate on what is clean and exit 0",
+)
+def replay_cmd(
+    files, as_json: bool, model: str, base: str, passive, calibration, force, accept_damaged
+) -> None:
     """Estimate the biases from a recording (the live estimator, fed from the file).
 
     Several FILES of the same sensors, each a session with the bench set up
     differently (e.g. the axis up, then down), are estimated together: that
-    separates what one orientation cannot.
+    separates what one orientation cannot. A damaged file is estimated on its
+    clean part before the damage, an unfinished one on what was written: the
+    output says so (JSON: "recording_problems") and the exit code is 1, and no
+    calibration is written, unless --accept-damaged.
     """
     import json
 
     from estimator.replay import replay
+    from recordings.info import finite
 
     if calibration is not None:
         check_writable_file(calibration, force, "--calibration", not_one_of=list(files))
-    res = replay(list(files), model=model, base=base, passive=passive)
-    click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table())
+    problems: list[str] = []
+    res = replay(list(files), model=model, base=base, passive=passive, problems=problems)
+    if as_json:
+        out = res.to_json()
+        if problems:  # (a sound file's output is the estimate alone)
+            out["recording_problems"] = problems
+        click.echo(json.dumps(finite(out), indent=2, allow_nan=False))
+    else:
+        click.echo(res.table())
+        for line in problems:
+            click.echo(f"WARNING: {line}")
+    if problems and not accept_damaged:
+        click.echo(
+            f"Error: {problems[0]}"
+            + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else "")
+            + "; no calibration written; --accept-damaged takes this estimate",
+            err=True,
+        )
+        raise click.exceptions.Exit(EXIT_FAULT)
     if calibration is not None:
         calibration.write_text(res.calibration_toml(), encoding="utf-8")
         if not as_json:

@@ -25,7 +25,35 @@ def config_of(rec_meta: dict[str, dict[str, str]], path: Path) -> BenchConfig:
     raw = rec_meta.get("session", {}).get("config")
     if raw is None:
         raise NotARecordingError(f"{path}: no bench config recorded in the file's metadata")
-    return parse_config(json.loads(raw), f"{path} (recorded config)")
+    try:
+        doc = json.loads(raw)
+    except (ValueError, RecursionError):
+        raise NotARecordingError(
+            f"{path}: the recorded bench config (metadata session.config) is not JSON"
+        ) from None
+    if not isinstance(doc, dict):
+        raise NotARecordingError(
+            f"{path}: the recorded bench config (metadata session.config) is not a table"
+        )
+    try:
+        return parse_config(doc, f"{path} (recorded config)")
+    except (RecursionError, OverflowError) as e:
+        raise NotARecordingError(
+            f"{path}: the recorded bench config cannot be used ({e})"
+        ) from None
+
+
+def problems_of(p: Path, state: Recording) -> str | None:
+    """What is wrong with a recording that was read: damage, or cut short (None: fine)."""
+    if state.damage:
+        return f"{p}: {state.damage}; estimated on the clean part before it"
+    if not state.complete:
+        why = f" ({state.error})" if state.error else ""
+        return (
+            f"{p}: unfinished (no footer: the session did not end cleanly){why}; "
+            "estimated on what was written"
+        )
+    return None
 
 
 def _open(p: Path) -> tuple[Recording, BenchConfig, Iterator[object], list[object]]:
@@ -85,11 +113,16 @@ def replay(
     model: str = "two-sensor",
     base: str | None = None,
     passive: bool = False,
+    problems: list[str] | None = None,
 ) -> EstimateResult:
     """Estimate from one recording, or several of the same sensors in order.
 
     ``passive``: without the encoder's reads (the rotor's turn from the two gyros:
-    ``estimator.passive``), so active and passive compare on the same data."""
+    ``estimator.passive``), so active and passive compare on the same data.
+
+    A damaged file is estimated on its clean prefix (reading stops at the damage)
+    and an unfinished one on what was written; each such file adds a line to
+    ``problems`` (the caller must say so: the estimate is of less than the file)."""
     files = [Path(p) for p in (paths if isinstance(paths, list) else [paths])]
     if not files:
         raise ValueError("no recording given")
@@ -120,15 +153,23 @@ def replay(
             est(b)
         for b in blocks:
             est(b)
-        if not any(t.startswith("/imu/") for t in state.message_counts):
+        if not any(
+            t.startswith("/imu/") and t not in state.foreign for t in state.message_counts
+        ):
             why = f" ({state.error})" if state.error else ""
-            raise NotARecordingError(f"{p}: no IMU samples to estimate from{why}")
+            skipped = [f"{t}: {w}" for t, w in state.foreign.items() if t.startswith("/imu/")]
+            if skipped:
+                why += "; skipped channels: " + "; ".join(skipped)
+            raise NotARecordingError(f"{p}: no modbench IMU samples to estimate from{why}")
         if cfg.tilt is not None and not state.message_counts.get(TOPIC_TILT):
             raise NotARecordingError(
                 f"{p}: a two-axis recording (its bench has [tilt]) without tilt reads "
                 f"({TOPIC_TILT}): nothing tells where the plate was"
             )
         prev = state
+        problem = problems_of(p, state)
+        if problem is not None and problems is not None:
+            problems.append(problem)
     est.finish()
     final_truth = last_truth(state)
     truth = {}

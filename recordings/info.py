@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from recordings.blocks import TurntableSamples
-from recordings.reader import Recording, read_recording
+from recordings.reader import NotARecordingError, Recording, read_recording
 
 
 def gaps_in(t_ns: np.ndarray) -> int:
@@ -21,20 +21,34 @@ def gaps_in(t_ns: np.ndarray) -> int:
 
 def _read_rate(tt: TurntableSamples) -> float:
     """Reads per second over the span of the reads."""
-    if tt.n < 2:
+    span = (int(tt.t_ns[-1]) - int(tt.t_ns[0])) * 1e-9 if tt.n >= 2 else 0.0
+    if span <= 0:
         return 0.0
-    return round(float((tt.n - 1) / ((tt.t_ns[-1] - tt.t_ns[0]) * 1e-9)), 3)
+    return round(float((tt.n - 1) / span), 3)
+
+
+def _sensors(rec: Recording) -> tuple[dict[str, Any], str | None]:
+    """The recorded sensors by name (a foreign or damaged record: none, and why)."""
+    try:
+        sensors = {k: rec.meta_json("sensors", k) for k in rec.metadata.get("sensors", {})}
+    except NotARecordingError as e:
+        return {}, str(e)
+    bad = [k for k, v in sensors.items() if not isinstance(v, dict)]
+    if bad:
+        return {}, f"metadata sensors.{bad[0]} is not a JSON object"
+    return sensors, None
 
 
 def summarize(rec: Recording) -> dict[str, Any]:
     imu: dict[str, Any] = {}
-    sensors = {}
-    if "sensors" in rec.metadata:
-        sensors = {k: rec.meta_json("sensors", k) for k in rec.metadata["sensors"]}
+    sensors, meta_problem = _sensors(rec)
     t_lo, t_hi = [], []
     for name, b in rec.imu.items():
         role = sensors.get(name, {}).get("role", name)
-        rate = (b.n - 1) / ((b.t_ns[-1] - b.t_ns[0]) * 1e-9) if b.n > 1 else 0.0
+        if not isinstance(role, str) or role in imu:
+            role = name
+        span = (int(b.t_ns[-1]) - int(b.t_ns[0])) * 1e-9 if b.n > 1 else 0.0
+        rate = (b.n - 1) / span if span > 0 else 0.0
         imu[role] = {
             "name": name,
             "samples": int(b.n),
@@ -59,6 +73,9 @@ def summarize(rec: Recording) -> dict[str, Any]:
         "complete": rec.complete,
         "recovered": not rec.complete,
         "read_error": rec.error,
+        "damage": rec.damage,
+        "foreign_channels": dict(sorted(rec.foreign.items())),
+        "metadata_problem": meta_problem,
         "duration_s": round(duration, 6),
         "stop_reason": stop["message"] if stop else None,
         "imu": imu,
@@ -103,14 +120,31 @@ def summarize(rec: Recording) -> dict[str, Any]:
 
 
 def info(path: str | Path) -> dict[str, Any]:
-    return summarize(read_recording(path, truth=False))
+    return finite(summarize(read_recording(path, truth=False)))
+
+
+def finite(obj: Any) -> Any:
+    """The summary with every non-finite number as None (JSON has no inf or NaN)."""
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [finite(v) for v in obj]
+    return obj
 
 
 def human(s: dict[str, Any]) -> str:
     lines = [
         f"file:        {s['file']} ({s['size_bytes'] / 1e6:.2f} MB)",
         "complete:    "
-        + ("yes" if s["complete"] else f"NO (recovered what was written; {s['read_error']})"),
+        + (
+            "yes"
+            if s["complete"]
+            else f"NO: DAMAGED, read up to the damage only; {s['damage']}"
+            if s.get("damage")
+            else f"NO (recovered what was written; {s['read_error']})"
+        ),
         f"stop reason: {s['stop_reason'] or 'none recorded (the session did not end cleanly)'}",
         f"duration:    {s['duration_s']:.3f} s",
     ]
@@ -139,4 +173,8 @@ def human(s: dict[str, Any]) -> str:
             f"{t['angle_range_deg'][0]:+.1f} to {t['angle_range_deg'][1]:+.1f} deg"
         )
     lines.append("messages:    " + ", ".join(f"{k} {v}" for k, v in s["messages"].items()))
+    for topic, why in s.get("foreign_channels", {}).items():
+        lines.append(f"skipped:     {topic}: {why}")
+    if s.get("metadata_problem"):
+        lines.append(f"metadata:    {s['metadata_problem']}")
     return "\n".join(lines)

@@ -9,19 +9,33 @@ stopped. Sample blocks decode straight into numpy buffers (``recordings.cdr``).
 from __future__ import annotations
 
 import json
-import struct
+import os
+import stat
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.exceptions import EndOfFile
+from mcap.records import (
+    Channel,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    Schema,
+    Statistics,
+)
 from mcap.stream_reader import StreamReader
 
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples, concat_imu
 from recordings.schemas import (
+    COMMAND_SCHEMA,
     ESTIMATE_BLOCK,
+    EVENT_SCHEMA,
     IMU_BLOCK,
     TOPIC_COMMANDS,
     TOPIC_ESTIMATE,
@@ -31,6 +45,8 @@ from recordings.schemas import (
     TRUTH_BLOCK,
     TURNTABLE_BLOCK,
 )
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
 class NotARecordingError(ValueError):
@@ -65,11 +81,26 @@ class Recording:
     file_size: int = 0
     #: topics read without decoding: the last raw message of each (see iter_records)
     last_raw: dict[str, tuple[Schema | None, Channel, bytes]] = field(default_factory=dict)
+    #: where and what the first damage is (reading stopped there), None if none found
+    damage: str | None = None
+    #: channels not modbench's own, skipped: topic -> what they are
+    foreign: dict[str, str] = field(default_factory=dict)
+    library: str = ""  # the writer the file's header names
+    footer: Footer | None = None
+    summary_message_count: int | None = None  # the summary's Statistics, if any
+    messages_read: int = 0
 
     def meta_json(self, record: str, key: str, default: Any = None) -> Any:
-        """A metadata value stored as JSON by the recorder."""
+        """A metadata value stored as JSON by the recorder (NotARecordingError if not)."""
         v = self.metadata.get(record, {}).get(key)
-        return default if v is None else json.loads(v)
+        if v is None:
+            return default
+        try:
+            return json.loads(v)
+        except (ValueError, RecursionError):
+            raise NotARecordingError(
+                f"{self.path}: metadata {record}.{key} is not JSON: {v[:60]!r}"
+            ) from None
 
     @property
     def stop_event(self) -> dict[str, Any] | None:
@@ -77,34 +108,57 @@ class Recording:
 
 
 def _imu_block(name: str, d: dict[str, Any]) -> ImuSamples:
+    n = _rows(d, "t_ns")
     return ImuSamples(
         name=name,
         t_ns=d["t_ns"],
-        raw_accel=d["raw_accel"].reshape(-1, 3),
-        raw_gyro=d["raw_gyro"].reshape(-1, 3),
+        raw_accel=_n3(d, "raw_accel", n),
+        raw_gyro=_n3(d, "raw_gyro", n),
         accel_lsb=d["accel_lsb"],
         gyro_lsb=d["gyro_lsb"],
-        temperature=d["temperature"],
+        temperature=_n1(d, "temperature", n),
         drain_t_ns=d["drain_t_ns"],
         overflow=d["overflow"],
     )
 
 
 def _truth_block(name: str, d: dict[str, Any]) -> TruthSamples:
+    n = _rows(d, "t_ns")
     return TruthSamples(
         name=name,
         t_ns=d["t_ns"],
-        specific_force=d["specific_force"].reshape(-1, 3),
-        rate=d["rate"].reshape(-1, 3),
-        accel_bias=d["accel_bias"].reshape(-1, 3),
-        gyro_bias=d["gyro_bias"].reshape(-1, 3),
-        temperature=d["temperature"],
-        plate_angle=d["plate_angle"],
+        specific_force=_n3(d, "specific_force", n),
+        rate=_n3(d, "rate", n),
+        accel_bias=_n3(d, "accel_bias", n),
+        gyro_bias=_n3(d, "gyro_bias", n),
+        temperature=_n1(d, "temperature", n),
+        plate_angle=_n1(d, "plate_angle", n),
     )
 
 
 def _turntable_block(d: dict[str, Any], axis: str = "spin") -> TurntableSamples:
+    n = _rows(d, "t_ns")
+    for f in _TT_FIELDS:
+        _n1(d, f, n)
     return TurntableSamples(**d, axis=axis)
+
+
+def _rows(d: dict[str, Any], key: str) -> int:
+    return int(np.asarray(d[key]).shape[0])
+
+
+def _n3(d: dict[str, Any], key: str, n: int) -> np.ndarray:
+    a = np.asarray(d[key])
+    if a.ndim != 1 or a.size != 3 * n:
+        raise ValueError(f"{key}: {a.size} values for {n} samples (expected n x 3)")
+    return a.reshape(-1, 3)
+
+
+def _n1(d: dict[str, Any], key: str, n: int) -> np.ndarray:
+    a = np.asarray(d[key])
+    if a.ndim != 1 or a.size != n:
+        raise ValueError(f"{key}: {a.size} values for {n} samples")
+    return a
 
 
 def _concat_turntable(ds: list[dict[str, Any]], axis: str) -> TurntableSamples:
@@ -115,74 +169,282 @@ def _concat_turntable(ds: list[dict[str, Any]], axis: str) -> TurntableSamples:
 
 _TT_FIELDS = tuple(f for f in TurntableSamples.__dataclass_fields__ if f != "axis")
 
+#: what modbench writes on each kind of topic: (message encoding, schema name)
+_OURS_CDR = {m.name: m for m in (IMU_BLOCK, TURNTABLE_BLOCK, TRUTH_BLOCK, ESTIMATE_BLOCK)}
+_OURS_JSON = {TOPIC_EVENTS: EVENT_SCHEMA["title"], TOPIC_COMMANDS: COMMAND_SCHEMA["title"]}
+
+
+def _expected_schema(topic: str) -> tuple[str, str] | None:
+    """(encoding, schema name) modbench writes on ``topic``; None: not a modbench topic."""
+    if topic in _OURS_JSON:
+        return "json", _OURS_JSON[topic]
+    if topic.startswith("/imu/") and len(topic) > 5:
+        return "cdr", IMU_BLOCK.name
+    if topic.startswith("/truth/") and len(topic) > 7:
+        return "cdr", TRUTH_BLOCK.name
+    if topic in (TOPIC_TURNTABLE, TOPIC_TILT):
+        return "cdr", TURNTABLE_BLOCK.name
+    if topic.startswith(TOPIC_ESTIMATE + "/"):
+        return "cdr", ESTIMATE_BLOCK.name
+    return None
+
+
+def _foreign(ch: Channel, schema: Schema | None) -> str | None:
+    """Why a channel on one of modbench's topics is not modbench's own (then it is
+    skipped, never decoded); None: it is, or it is another topic (passed on raw)."""
+    want = _expected_schema(ch.topic)
+    have = (ch.message_encoding, schema.name if schema is not None else "")
+    if want is None:
+        return None
+    if have != want:
+        return f"{have[1] or 'no schema'} ({have[0]}), not modbench's {want[1]} ({want[0]})"
+    if want[0] == "cdr" and schema is not None and schema.data != _OURS_CDR[want[1]].text.encode():
+        return f"{want[1]} with a different definition than modbench's"
+    return None
+
+
+class _Tell:
+    """A read-only file wrapper that knows how far it has been read (damage offsets)."""
+
+    def __init__(self, f: Any) -> None:
+        self.f = f
+        self.pos = 0
+
+    def read(self, n: int = -1) -> bytes:
+        b = self.f.read(n)
+        self.pos += len(b)
+        return b
+
+    def readinto(self, buf: Any) -> int:
+        n = self.f.readinto(buf)
+        self.pos += n or 0
+        return n
+
+    def seekable(self) -> bool:
+        return False
+
+    def readable(self) -> bool:
+        return True
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.f, name)
+
 
 def iter_records(
     path: str | Path, state: Recording, skip_prefixes: tuple[str, ...] = ()
 ) -> Iterator[tuple[str, Any]]:
-    """Yield (topic, decoded payload) in file order; fills ``state``'s bookkeeping.
+    """Yield (topic, block) in file order; fills ``state``'s bookkeeping.
 
-    Stops quietly at the first damaged or missing record, noting why in
-    ``state.error``; ``state.complete`` is set when the footer is reached. Topics
-    starting with one of ``skip_prefixes`` are counted but neither decoded nor
-    yielded; the last raw message of each is kept in ``state.last_raw``.
+    A block is what the session streamed: ImuSamples, TurntableSamples,
+    TruthSamples, or the decoded dict of an event, command or estimate.
+
+    Reading stops at the first damage, so what was yielded is the clean prefix, and
+    ``state.damage`` says where and what (``state.error`` too); a file merely cut
+    short (a crash) has ``complete = False`` and no damage. Damage is: a chunk or
+    data-section CRC that does not match, a record that cannot be parsed, a block
+    that does not decode, a modbench file's message sequence that skips, repeats or
+    goes back on a channel (a chunk lost, duplicated or out of order), a summary
+    whose CRC or message count does not match, a missing trailing magic. A channel on
+    one of modbench's topics with another schema (another tool's ``/imu/...``) is
+    counted and named in ``state.foreign``, never decoded; other topics are passed
+    on as raw bytes. Topics starting with one of ``skip_prefixes`` are counted but
+    neither decoded nor yielded; the last raw message of each is kept in
+    ``state.last_raw``.
     """
     p = Path(path)
     try:
         f = open(p, "rb")  # noqa: SIM115 - closed below
-    except OSError as e:
-        raise NotARecordingError(f"{p}: cannot open ({e.strerror})") from None
-    state.file_size = p.stat().st_size
-    channels: dict[int, Channel] = {}
-    schemas: dict[int, Schema] = {}
+        state.file_size = os.fstat(f.fileno()).st_size
+    except (OSError, ValueError) as e:
+        why = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+        raise NotARecordingError(f"{p}: cannot open ({why})") from None
     with f:
+        if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+            raise NotARecordingError(f"{p}: not a regular file (a recording is an .mcap file)")
         head = f.read(8)
-        if head != b"\x89MCAP0\r\n":
+        if head != MCAP_MAGIC:
             raise NotARecordingError(f"{p}: not an MCAP file (no MCAP magic at the start)")
         f.seek(0)
-        # chunk and data-section CRCs are checked: a damaged file stops at the damage
-        reader = StreamReader(f, record_size_limit=1 << 30, validate_crcs=True)
-        it = reader.records
-        while True:
-            try:
-                rec = next(it)
-            except StopIteration:
+        yield from _walk(p, _Tell(f), state, skip_prefixes)
+    if state.complete and state.damage is None:
+        _check_summary(p, state)
+
+
+def _walk(
+    p: Path, f: _Tell, state: Recording, skip_prefixes: tuple[str, ...]
+) -> Iterator[tuple[str, Any]]:
+    channels: dict[int, Channel] = {}
+    schemas: dict[int, Schema] = {}
+    foreign_ids: set[int] = set()
+    next_seq: dict[int, int] = {}
+    data_end = False
+    ours = False  # written by modbench: its sequence numbers count 0, 1, 2, ... per channel
+    n_messages = 0
+    # chunk and data-section CRCs are checked: a damaged file stops at the damage
+    reader = StreamReader(f, record_size_limit=1 << 30, validate_crcs=True)
+    it = reader.records
+
+    def damaged(what: str) -> None:
+        state.damage = f"damaged at byte {f.pos} (message {n_messages}): {what}"
+        state.error = state.damage
+        state.complete = False
+
+    while True:
+        try:
+            rec = next(it)
+        except StopIteration:
+            break
+        except Exception as e:  # cut short, a CRC mismatch, a record that does not parse
+            if state.complete:  # (after the footer: only the trailing magic is left)
+                damaged("the trailing magic after the footer is missing, cut or changed")
+            elif isinstance(e, EndOfFile):  # a crash mid-write (or a damaged length)
+                state.error = f"the file ends at byte {state.file_size} inside a record"
+            else:
+                damaged(f"{type(e).__name__}: {e}" if str(e) else type(e).__name__)
+            break
+        if isinstance(rec, Header):
+            ours = rec.library.startswith("modbench")
+            state.library = rec.library
+        elif isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+            why = _foreign(rec, schemas.get(rec.schema_id))
+            if why is not None:
+                foreign_ids.add(rec.id)
+                state.foreign[rec.topic] = why
+        elif isinstance(rec, Metadata):
+            state.metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Statistics):
+            state.summary_message_count = rec.message_count
+        elif isinstance(rec, DataEnd):
+            data_end = True
+        elif isinstance(rec, Footer):
+            if ours and not data_end:  # modbench ends its data section before the footer
+                damaged("a footer inside the data section (a record's opcode changed?)")
                 break
-            except Exception as e:  # truncated or damaged: keep what came before
-                state.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
-                break
-            if isinstance(rec, Schema):
-                schemas[rec.id] = rec
-            elif isinstance(rec, Channel):
-                channels[rec.id] = rec
-            elif isinstance(rec, Metadata):
-                state.metadata[rec.name] = dict(rec.metadata)
-            elif isinstance(rec, Footer):
-                state.complete = True
-            elif isinstance(rec, Message):
-                ch = channels.get(rec.channel_id)
-                if ch is None:
-                    continue
-                if skip_prefixes and ch.topic.startswith(skip_prefixes):
-                    state.message_counts[ch.topic] = state.message_counts.get(ch.topic, 0) + 1
-                    state.last_raw[ch.topic] = (schemas.get(ch.schema_id), ch, rec.data)
-                    continue
-                try:
-                    payload = _decode(ch, schemas.get(ch.schema_id), rec.data)
-                except (ValueError, struct.error, UnicodeDecodeError) as e:
-                    state.error = f"undecodable message on {ch.topic}: {e}"
+            state.complete = True
+            state.footer = rec
+        elif isinstance(rec, Message):
+            ch = channels.get(rec.channel_id)
+            if ch is None:
+                if ours:
+                    damaged(f"a message on channel {rec.channel_id}, which was never declared")
                     break
-                state.message_counts[ch.topic] = state.message_counts.get(ch.topic, 0) + 1
-                yield ch.topic, payload
+                continue
+            if ours:
+                want = next_seq.get(rec.channel_id, 0)
+                if rec.sequence > want and _salvage_stop(ch, rec.data):
+                    # a recording whose disk failed, cut back to its last good chunk by
+                    # the recorder, which then appended its stop record: not damage
+                    state.error = (
+                        f"the recording failed while being written: {ch.topic} messages "
+                        f"{want} to {rec.sequence - 1} were lost (the stop record says why)"
+                    )
+                elif rec.sequence != want:
+                    kind = "repeats" if rec.sequence < want else "skips"
+                    damaged(
+                        f"{ch.topic}: message sequence {rec.sequence} where {want} was next "
+                        f"(it {kind}: a chunk is missing, repeated or out of order)"
+                    )
+                    break
+                next_seq[rec.channel_id] = rec.sequence + 1
+            n_messages += 1
+            state.message_counts[ch.topic] = state.message_counts.get(ch.topic, 0) + 1
+            if rec.channel_id in foreign_ids:
+                continue
+            if skip_prefixes and ch.topic.startswith(skip_prefixes):
+                state.last_raw[ch.topic] = (schemas.get(ch.schema_id), ch, rec.data)
+                continue
+            if _expected_schema(ch.topic) is None:  # another topic: its raw bytes
+                yield ch.topic, rec.data
+                continue
+            try:
+                block = _block(ch, rec.data)
+            except Exception as e:  # any decode failure of a block is damage, named
+                damaged(f"{ch.topic}: the block does not decode ({type(e).__name__}: {e})")
+                state.message_counts[ch.topic] -= 1
+                break
+            yield ch.topic, block
+    state.messages_read = n_messages
 
 
-def _decode(ch: Channel, schema: Schema | None, data: bytes) -> Any:
+def _salvage_stop(ch: Channel, data: bytes) -> bool:
+    """The stop event ``SessionRecorder`` appends after cutting a failed file back."""
+    if ch.topic != TOPIC_EVENTS:
+        return False
+    try:
+        d = json.loads(data)
+    except ValueError:
+        return False
+    return (
+        isinstance(d, dict)
+        and d.get("kind") == "stop"
+        and isinstance(d.get("data"), dict)
+        and "recording_failed" in d["data"]
+    )
+
+
+def _block(ch: Channel, data: bytes) -> Any:
+    """A modbench channel's message as the block the session streamed."""
+    topic = ch.topic
     if ch.message_encoding == "json":
-        return json.loads(data)
-    name = schema.name if schema else ""
-    for mdef in (IMU_BLOCK, TURNTABLE_BLOCK, TRUTH_BLOCK, ESTIMATE_BLOCK):
-        if mdef.name == name:
-            return mdef.decode(data)
-    return data  # an unknown channel: raw bytes
+        d = json.loads(data)
+        if not isinstance(d, dict) or not isinstance(d.get("kind"), str):
+            raise ValueError(f"expected a JSON object with a kind, found {str(d)[:60]!r}")
+        if not isinstance(d.get("t_ns"), int) or isinstance(d.get("t_ns"), bool):
+            raise ValueError("t_ns is not an integer")
+        if topic == TOPIC_EVENTS and not isinstance(d.get("message"), str):
+            raise ValueError("an event without a message")
+        return d
+    if topic.startswith("/imu/"):
+        return _imu_block(topic[5:], IMU_BLOCK.decode(data))
+    if topic == TOPIC_TURNTABLE:
+        return _turntable_block(TURNTABLE_BLOCK.decode(data))
+    if topic == TOPIC_TILT:
+        return _turntable_block(TURNTABLE_BLOCK.decode(data), "tilt")
+    if topic.startswith("/truth/"):
+        return _truth_block(topic[7:], TRUTH_BLOCK.decode(data))
+    d = ESTIMATE_BLOCK.decode(data)
+    k = len(str(d["state_names"]).split(","))
+    n = _rows(d, "t_ns")
+    for key in ("x", "sigma"):
+        if np.asarray(d[key]).size != n * k:
+            raise ValueError(f"{key}: not {n} x {k}")
+    return d
+
+
+def _check_summary(p: Path, state: Recording) -> None:
+    """A finished file's summary: its CRC (the stream reader does not check it) and its
+    message count against what was read."""
+    footer = state.footer
+    if footer is None:
+        return
+    if footer.summary_crc != 0 and footer.summary_start:
+        # the CRC covers the summary section through the footer's summary_offset_start
+        end = state.file_size - len(MCAP_MAGIC) - 4
+        try:
+            with open(p, "rb") as f:
+                f.seek(footer.summary_start)
+                data = f.read(max(0, end - footer.summary_start))
+        except OSError as e:
+            data = b""
+            state.error = f"cannot read the summary ({e.strerror})"
+        if zlib.crc32(data) != footer.summary_crc:
+            state.damage = state.error = (
+                f"damaged summary section (bytes {footer.summary_start} to {end}): its CRC "
+                "does not match"
+            )
+            state.complete = False
+            return
+    if state.summary_message_count is not None and state.summary_message_count != (
+        state.messages_read
+    ):
+        state.damage = state.error = (
+            f"the summary counts {state.summary_message_count} messages, the file holds "
+            f"{state.messages_read}"
+        )
+        state.complete = False
 
 
 def iter_blocks(
@@ -193,29 +455,25 @@ def iter_blocks(
     Yields ImuSamples, TurntableSamples (the tilt servo's with ``axis="tilt"``),
     TruthSamples and event dicts; this is what
     replay feeds the same consumers (estimator, display) that ran live. With
-    ``truth=False`` the truth channels are skipped (see :func:`last_truth`).
+    ``truth=False`` the truth channels are skipped (see :func:`last_truth`). It
+    stops at the first damage (``state.damage``): what it yielded is the clean prefix.
     """
     state = state if state is not None else Recording(Path(path))
     skip = () if truth else ("/truth/",)
-    for topic, d in iter_records(path, state, skip):
-        if topic.startswith("/imu/"):
-            yield _imu_block(topic[5:], d)
-        elif topic == TOPIC_TURNTABLE:
-            yield _turntable_block(d)
-        elif topic == TOPIC_TILT:
-            yield _turntable_block(d, "tilt")
-        elif topic.startswith("/truth/"):
-            yield _truth_block(topic[7:], d)
-        elif topic == TOPIC_EVENTS:
-            yield d
+    for topic, b in iter_records(path, state, skip):
+        if topic == TOPIC_EVENTS or isinstance(b, ImuSamples | TurntableSamples | TruthSamples):
+            yield b
 
 
 def last_truth(state: Recording) -> dict[str, TruthSamples]:
     """The last truth block of each sensor, from a read that skipped the truth."""
     out = {}
-    for topic, (schema, ch, data) in state.last_raw.items():
+    for topic, (_schema, ch, data) in state.last_raw.items():
         if topic.startswith("/truth/"):
-            out[topic[7:]] = _truth_block(topic[7:], _decode(ch, schema, data))
+            try:
+                out[topic[7:]] = _block(ch, data)
+            except Exception:  # (damaged: no truth for that sensor)
+                continue
     return out
 
 
@@ -227,16 +485,15 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
     tt: list[dict[str, Any]] = []
     tilt: list[dict[str, Any]] = []
     est: dict[str, list[dict[str, Any]]] = {}
-    for topic, d in iter_records(path, rec):
+    for topic, d in iter_records(path, rec, () if truth else ("/truth/",)):
         if topic.startswith("/imu/"):
-            imu.setdefault(topic[5:], []).append(_imu_block(topic[5:], d))
+            imu.setdefault(topic[5:], []).append(d)
         elif topic == TOPIC_TURNTABLE:
-            tt.append(d)
+            tt.append({f: getattr(d, f) for f in _TT_FIELDS})
         elif topic == TOPIC_TILT:
-            tilt.append(d)
+            tilt.append({f: getattr(d, f) for f in _TT_FIELDS})
         elif topic.startswith("/truth/"):
-            if truth:
-                tru.setdefault(topic[7:], []).append(_truth_block(topic[7:], d))
+            tru.setdefault(topic[7:], []).append(d)
         elif topic == TOPIC_EVENTS:
             rec.events.append(d)
         elif topic == TOPIC_COMMANDS:
