@@ -37,14 +37,14 @@ from bench.session import (
     hold_signals,
     restore_signals,
 )
-from common.config import BenchConfig
+from common.config import BenchConfig, ConfigError
 from common.profiles import DryRun, Profile
 from common.specs import CHIP_SPECS, DPH
 from estimator.filter import BiasEstimator, base_model_for
 from estimator.report import EstimateResult, result_from
 from estimator.truth import truth_of
 from recordings.background import BackgroundRecorder, BackgroundWorker, log_time_ns
-from recordings.blocks import TruthSamples
+from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
 from recordings.schemas import FORMAT_VERSION
 from recordings.writer import SessionRecorder, check_output_path
 
@@ -79,6 +79,8 @@ class RunPlan:
     #: the pause since the previous session ended, when known (a simulated bench
     #: turned over by `bench calibrate`); recorded for replay's gap between sessions
     pause_s: float | None = None
+    #: ask for real-time priority for the acquisition loop (``--rt``)
+    rt: bool = False
 
 
 def plan_session(
@@ -95,6 +97,7 @@ def plan_session(
     create_folder: bool = True,
     elapsed_s: float = 0.0,
     pause_s: float | None = None,
+    rt: bool = False,
 ) -> RunPlan:
     """Resolve and check everything; raises ConfigError/RecordingError, moves nothing.
 
@@ -106,6 +109,11 @@ def plan_session(
         raw = copy.deepcopy(dict(cfg.raw))
         raw.setdefault("simulation", {})["seed"] = seed
         cfg = replace(cfg, simulation=replace(cfg.simulation, seed=seed), raw=raw)
+    if rt and (sim or cfg.turntable.simulated) and not realtime:
+        raise ConfigError(
+            "--rt: a simulated session runs on a virtual clock, where priority means "
+            "nothing; add --realtime to pace it on the wall clock"
+        )
     req = check_request(cfg, profile=profile, duration_s=duration_s, estimate=estimate)
     prof, dur, dry = req.profile, req.duration_s, req.dry_run
     if out is None:
@@ -129,6 +137,7 @@ def plan_session(
         dry,
         elapsed_s=float(elapsed_s),
         pause_s=pause_s,
+        rt=rt,
     )
 
 
@@ -205,12 +214,14 @@ def run_session(
     extra_subscribers: list[Callable[[Any], None]] | None = None,
     devices: BenchDevices | None = None,
     recorder: SessionRecorder | None = None,
+    wrap_estimator: Callable[[Callable[[Any], None]], Callable[[Any], None]] | None = None,
 ) -> tuple[SessionResult, EstimateResult | None]:
     """Run a planned session: record it, estimate live, close the file with its reason.
 
     ``devices`` may be given already built (tests reach the simulated devices that
     way to inject faults); by default they are built from the plan. ``recorder``
-    likewise (tests hand one writing through a faulty file).
+    likewise (tests hand one writing through a faulty file); ``wrap_estimator`` wraps
+    the live estimator's intake on its thread (tests slow it down).
     """
     if devices is None:
         devices = open_bench(
@@ -220,7 +231,11 @@ def run_session(
     virtual = _is_virtual(devices)
     if recorder is None:
         recorder = SessionRecorder(plan.out, force=plan.force)
-    rec = BackgroundRecorder(recorder, max_backlog_s=WRITER_BACKLOG_S, wait_when_full=virtual)
+    # (on a virtual clock nothing can be late: the work is done in the loop's thread,
+    # which costs less CPU than two threads taking turns, and stays deterministic)
+    rec = BackgroundRecorder(
+        recorder, max_backlog_s=WRITER_BACKLOG_S, wait_when_full=virtual, inline=virtual
+    )
     est_worker: BackgroundWorker | None = None
     try:
         clock_kind = (
@@ -243,9 +258,10 @@ def run_session(
         if estimator is not None:
             est_worker = BackgroundWorker(
                 "live estimator",
-                estimator,
+                estimator if wrap_estimator is None else wrap_estimator(estimator),
                 max_backlog_s=ESTIMATOR_BACKLOG_S,
                 wait_when_full=virtual,
+                inline=virtual,
             )
         truth_last: dict[str, TruthSamples] = {}
 
@@ -263,6 +279,8 @@ def run_session(
             worker = est_worker
 
             def to_estimator(block: Any) -> None:
+                if not isinstance(block, ImuSamples | TurntableSamples):
+                    return  # (all the estimator takes)
                 if worker.put(block, log_time_ns(block)) or worker.abandoned or worker.error:
                     return
                 # real time, and the estimator fell too far behind: the recording
@@ -277,7 +295,7 @@ def run_session(
 
             subs.append(to_estimator)
         subs += extra_subscribers or []
-        settings = SessionSettings(duration_s=plan.duration_s, profile=plan.profile)
+        settings = SessionSettings(duration_s=plan.duration_s, profile=plan.profile, rt=plan.rt)
         status_cb = on_status
         if estimator is not None and est_worker is not None and on_status is not None:
             notes = {"last": ""}
@@ -385,6 +403,7 @@ def summary_of(r: SessionResult) -> dict[str, Any]:
     return {
         "elapsed_s": round(r.elapsed_s, 6),
         "wall_s": round(r.wall_s, 3),
+        "cpu_s": round(r.cpu_s, 3),
         "imu": {
             n: {
                 "samples": s.samples,
@@ -395,6 +414,7 @@ def summary_of(r: SessionResult) -> dict[str, Any]:
             }
             for n, s in r.imu.items()
         },
+        "timing": r.timing,
         "turntable_reads": r.turntable_reads,
         "tilt_reads": r.tilt_reads,
         "commands": r.commands,

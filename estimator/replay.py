@@ -9,11 +9,12 @@ carry from one session to the next (see ``BiasEstimator.next_session``).
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from common.config import BenchConfig, ConfigError, parse_config
 from estimator.filter import DEFAULT_GAP_S, BiasEstimator, base_model_for
+from estimator.passive import PassiveNotApplicableError
 from estimator.report import EstimateResult, result_from
 from estimator.truth import truth_of
 from recordings.reader import NotARecordingError, Recording, iter_blocks, last_truth
@@ -108,17 +109,46 @@ def _check_same_world(opened: list) -> None:
         )
 
 
+def _progress_of(progress, path: Path, state: Recording, index: int, count: int):
+    """A per-block callback telling ``progress`` the fraction done, by session time."""
+    if progress is None:
+        return None
+    try:
+        total_ns = float(json.loads(state.metadata["session"]["duration_s"])) * 1e9
+    except (KeyError, ValueError, TypeError):
+        return None
+    t0: list[int] = []
+
+    def tick(b: object) -> None:
+        t = getattr(b, "t_ns", None)
+        if t is None or not len(t):
+            return
+        if not t0:
+            t0.append(int(t[0]))
+        frac = min(max((int(t[-1]) - t0[0]) / total_ns, 0.0), 1.0) if total_ns > 0 else 0.0
+        progress(f"{path.name}", (index + frac) / count)
+
+    return tick
+
+
 def replay(
     paths: str | Path | list[str | Path],
     model: str = "two-sensor",
     base: str | None = None,
     passive: bool = False,
     problems: list[str] | None = None,
+    progress: Callable[[str, float], None] | None = None,
+    on_estimate: Callable[..., None] | None = None,
 ) -> EstimateResult:
     """Estimate from one recording, or several of the same sensors in order.
 
     ``passive``: without the encoder's reads (the rotor's turn from the two gyros:
     ``estimator.passive``), so active and passive compare on the same data.
+    ``passive``: without the encoder's reads (the rotor's turn from the two gyros:
+    ``estimator.passive``), so active and passive compare on the same data.
+    ``progress(what, fraction)`` is told how far it is (by session time);
+    ``on_estimate(file_index, kind, t_ns, names, x, sigma)`` gets the filter's state
+    after each window of its first pass (what the live filter records).
 
     A damaged file is estimated on its clean prefix (reading stops at the damage)
     and an unfinished one on what was written; each such file adds a line to
@@ -141,26 +171,37 @@ def replay(
     prev: Recording | None = None
     state = None
     cfg = None
-    for p, state, cfg, blocks, first in opened:
+    current = [0]  # the file the filter is on (for on_estimate)
+    for idx, (p, state, cfg, blocks, first) in enumerate(opened):
+        current[0] = idx
         try:
             if est is None:
-                est = BiasEstimator(cfg, model=model, base=base, passive=passive)
+                est = BiasEstimator(
+                    cfg,
+                    model=model,
+                    base=base,
+                    passive=passive,
+                    on_estimate=None
+                    if on_estimate is None
+                    else (lambda *a: on_estimate(current[0], *a)),
+                )
             else:
                 est.next_session(cfg, _gap_s(prev, state)[0])
         except ValueError as e:
             raise ConfigError(f"{p}: {e}") from None
         for b in first:
             est(b)
-        for b in blocks:
+        tick = _progress_of(progress, p, state, idx, len(opened))
+        for k, b in enumerate(blocks):
             est(b)
-        if not any(
-            t.startswith("/imu/") and t not in state.foreign for t in state.message_counts
-        ):
+            if tick is not None and k % 500 == 0:
+                tick(b)
+        if not any(t.startswith("/imu/") and t not in state.foreign for t in state.message_counts):
             why = f" ({state.error})" if state.error else ""
             skipped = [f"{t}: {w}" for t, w in state.foreign.items() if t.startswith("/imu/")]
             if skipped:
                 why += "; skipped channels: " + "; ".join(skipped)
-            raise NotARecordingError(f"{p}: no modbench IMU samples to estimate from{why}")
+            raise NotARecordingError(f"{p}: no IMU samples to estimate from{why}")
         if cfg.tilt is not None and not state.message_counts.get(TOPIC_TILT):
             raise NotARecordingError(
                 f"{p}: a two-axis recording (its bench has [tilt]) without tilt reads "
@@ -170,7 +211,10 @@ def replay(
         problem = problems_of(p, state)
         if problem is not None and problems is not None:
             problems.append(problem)
-    est.finish()
+    try:
+        est.finish()
+    except PassiveNotApplicableError as e:
+        raise ConfigError(f"{', '.join(str(p) for p in files)}: {e}") from None
     final_truth = last_truth(state)
     truth = {}
     for imu in cfg.imus:

@@ -37,6 +37,7 @@ from recordings.schemas import (
     ESTIMATE_BLOCK,
     EVENT_SCHEMA,
     IMU_BLOCK,
+    TIMING_BLOCK,
     TOPIC_COMMANDS,
     TOPIC_ESTIMATE,
     TOPIC_EVENTS,
@@ -45,6 +46,7 @@ from recordings.schemas import (
     TRUTH_BLOCK,
     TURNTABLE_BLOCK,
 )
+from recordings.timing import TimingSamples
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -77,6 +79,9 @@ class Recording:
     events: list[dict[str, Any]] = field(default_factory=list)
     commands: list[dict[str, Any]] = field(default_factory=list)
     estimates: dict[str, EstimateTrack] = field(default_factory=dict)  # by filter kind
+    #: per device (each IMU, "turntable"): the scheduler's drain/read timings, if recorded
+    timing: dict[str, TimingSamples] = field(default_factory=dict)
+    overflows: dict[str, int] = field(default_factory=dict)  # IMU blocks after an overflow
     message_counts: dict[str, int] = field(default_factory=dict)
     file_size: int = 0
     #: topics read without decoding: the last raw message of each (see iter_records)
@@ -170,7 +175,9 @@ def _concat_turntable(ds: list[dict[str, Any]], axis: str) -> TurntableSamples:
 _TT_FIELDS = tuple(f for f in TurntableSamples.__dataclass_fields__ if f != "axis")
 
 #: what modbench writes on each kind of topic: (message encoding, schema name)
-_OURS_CDR = {m.name: m for m in (IMU_BLOCK, TURNTABLE_BLOCK, TRUTH_BLOCK, ESTIMATE_BLOCK)}
+_OURS_CDR = {
+    m.name: m for m in (IMU_BLOCK, TURNTABLE_BLOCK, TRUTH_BLOCK, ESTIMATE_BLOCK, TIMING_BLOCK)
+}
 _OURS_JSON = {TOPIC_EVENTS: EVENT_SCHEMA["title"], TOPIC_COMMANDS: COMMAND_SCHEMA["title"]}
 
 
@@ -186,6 +193,8 @@ def _expected_schema(topic: str) -> tuple[str, str] | None:
         return "cdr", TURNTABLE_BLOCK.name
     if topic.startswith(TOPIC_ESTIMATE + "/"):
         return "cdr", ESTIMATE_BLOCK.name
+    if topic.startswith("/timing/") and len(topic) > 8:
+        return "cdr", TIMING_BLOCK.name
     return None
 
 
@@ -405,6 +414,12 @@ def _block(ch: Channel, data: bytes) -> Any:
         return _turntable_block(TURNTABLE_BLOCK.decode(data), "tilt")
     if topic.startswith("/truth/"):
         return _truth_block(topic[7:], TRUTH_BLOCK.decode(data))
+    if topic.startswith("/timing/"):
+        d = TIMING_BLOCK.decode(data)
+        n = _rows(d, "t_ns")
+        _n1(d, "late_ns", n)
+        _n1(d, "fill", n)
+        return d
     d = ESTIMATE_BLOCK.decode(data)
     k = len(str(d["state_names"]).split(","))
     n = _rows(d, "t_ns")
@@ -485,9 +500,11 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
     tt: list[dict[str, Any]] = []
     tilt: list[dict[str, Any]] = []
     est: dict[str, list[dict[str, Any]]] = {}
+    timing: dict[str, list[dict[str, Any]]] = {}
     for topic, d in iter_records(path, rec, () if truth else ("/truth/",)):
         if topic.startswith("/imu/"):
             imu.setdefault(topic[5:], []).append(d)
+            rec.overflows[topic[5:]] = rec.overflows.get(topic[5:], 0) + bool(d.overflow)
         elif topic == TOPIC_TURNTABLE:
             tt.append({f: getattr(d, f) for f in _TT_FIELDS})
         elif topic == TOPIC_TILT:
@@ -500,7 +517,19 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
             rec.commands.append(d)
         elif topic.startswith(TOPIC_ESTIMATE + "/"):
             est.setdefault(topic[len(TOPIC_ESTIMATE) + 1 :], []).append(d)
+        elif topic.startswith("/timing/"):
+            timing.setdefault(d["device"], []).append(d)
     rec.imu = {k: concat_imu(v) for k, v in imu.items()}
+    rec.timing = {
+        k: TimingSamples(
+            device=k,
+            t_ns=np.concatenate([d["t_ns"] for d in ds]),
+            late_ns=np.concatenate([d["late_ns"] for d in ds]),
+            fill=np.concatenate([d["fill"] for d in ds]),
+            capacity=int(ds[-1]["capacity"]),
+        )
+        for k, ds in timing.items()
+    }
     for k, v in tru.items():
         fields: dict[str, Any] = {}
         for f in TruthSamples.__dataclass_fields__:

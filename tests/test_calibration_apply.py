@@ -244,3 +244,35 @@ def test_apply_refuses_bad_input_in_one_line(tmp_path, calibrated):
         assert len(r.stderr.strip().splitlines()) == 1
         assert not (tmp_path / "x.mcap").exists()
         assert not [p for p in tmp_path.iterdir() if p.name.endswith(".part")]
+
+
+def test_the_table_marks_status_picks_units_by_size_and_adds_bench_rows():
+    from estimator.report import EstimateResult, SensorResult
+
+    ug, dph = 9.80665e-6, np.pi / 180 / 3600
+    c = np.sqrt(1 / 3)
+    mount = np.array([[c * np.sqrt(1.5), -c * np.sqrt(1.5), 0], [c / np.sqrt(2), c / np.sqrt(2),
+                      -np.sqrt(2 / 3)], [c, c, c]])  # fmt: skip
+    s = SensorResult(
+        "rotor",
+        np.array([300.0, -200.0, 100.0]) * ug,  # below 1 mg: micro-g
+        np.eye(3) * (30 * ug) ** 2,
+        np.array([7.0, 0.0, 0.0]) * 3600 * dph,  # 7 deg/s: an MPU-6050's offset, deg/s
+        np.eye(3) * (2 * dph) ** 2,
+        25.0,
+        mount=mount,
+        accel_prior_cov=np.eye(3) * (0.05) ** 2,
+        gyro_prior_cov=np.eye(3) * (0.1) ** 2,
+        accel_unresolved=np.array([mount[2]]),  # along the turntable axis
+    )
+    res = EstimateResult("two-sensor", "still", 10, {"rotor": s}, [])
+    rows = res.table().splitlines()
+    accel = [r for r in rows if r.startswith("rotor   accel")]
+    assert all("(ug)" in r for r in accel) and len(accel) == 6  # sensor axes, then x_T..z_T
+    assert [r.split()[3] for r in accel[3:]] == ["x_T", "y_T", "z_T"]
+    assert [r.split()[6] for r in accel[3:]] == ["resolved", "resolved", "prior-limited"]
+    assert all(r.split()[6] == "prior-limited" for r in accel[:3])  # the axis leans on each
+    gyro = [r for r in rows if r.startswith("rotor   gyro")]
+    assert all("(deg/s)" in r and "resolved" in r for r in gyro)
+    forced = res.table({"accel": "mg", "gyro": "deg/h"})
+    assert "accel (mg)" in forced and "gyro (deg/h)" in forced and "(ug)" not in forced
