@@ -104,6 +104,10 @@ def level_move(tilt: TiltConfig, angle: float) -> tuple[Command | None, float]:
     return c, plant.at_rest_from() + TILT_SETTLE_S
 
 
+#: an IMU that delivers no sample for this long (or 20 periods, if longer) stops the session
+STALL_S = 0.25
+
+
 class SessionRefusedError(ValueError):
     """The bench is not as a session needs it (found after connecting, before anything
     moved): the session is refused, the plate stopped, the file says why."""
@@ -243,6 +247,7 @@ class Session:
         self.timing["turntable"] = TimingLog("turntable")
         self._status_from = {name: 0 for name in self.timing}  # entries at the last status
         self._near_full_said: dict[str, int] = {}  # session ns of the last near-full warning
+        self._fed_ns: dict[str, int] = {}  # host ns each IMU last delivered samples
         self.rt_message: str | None = None  # what --rt got (bench.priority)
 
     # -- plumbing --------------------------------------------------------------------
@@ -444,6 +449,14 @@ class Session:
             self._tilt_rows.append(tilt)
             self._tilt_reads += 1
             self._last_tilt = tilt.angle_rad
+        for servo in self.dev.servos:
+            if servo.unexpected_reboots:
+                what = "turntable" if servo is self.dev.turntable else "tilt servo"
+                raise DeviceFaultError(
+                    f"the {what} (id {servo.servo_id}) restarted by itself (its Realtime "
+                    "Tick began again): its torque went off and its RAM settings back to "
+                    "their defaults; check the 12 V supply and the cable"
+                )
         if st.hardware_error_bits:
             raise DeviceFaultError(f"turntable hardware error: {', '.join(st.hardware_errors)}")
         if tilt is not None and tilt.hardware_error_bits:
@@ -479,6 +492,7 @@ class Session:
         if blk.overflow:
             st.overflows += 1
             self._event("warning", f"{name}: FIFO overflow, samples lost", {"imu": name})
+        self._check_fed(name, blk.n, started)
         t_ns = sc.stamp(blk.n, drain_t)
         if blk.n:
             st.gaps += count_gaps(t_ns, sc.period_ns, st.last_t_ns)
@@ -501,6 +515,23 @@ class Session:
             )
         if blk.overflow or getattr(blk, "fifo_reset", False):
             sc.restart()
+
+    def _check_fed(self, name: str, n: int, now_ns: int) -> None:
+        """An IMU that stops delivering samples (a chip reset or brown-out leaves it
+        asleep with its FIFO off; a dead sensor) stops the session with the reason,
+        instead of recording silence for the rest of it."""
+        fed = self._fed_ns.setdefault(name, now_ns)
+        if n:
+            self._fed_ns[name] = now_ns
+            return
+        odr = self.dev.cfg.imu(name).odr_hz
+        limit_ns = int(max(STALL_S, 20 / odr) * 1e9)
+        if now_ns - fed > limit_ns:
+            raise DeviceFaultError(
+                f"{name}: no samples for {(now_ns - fed) * 1e-9:.2f} s (it runs at {odr:g} Hz): "
+                "the chip stopped sampling (a reset or brown-out: check its supply and "
+                "wiring)"
+            )
 
     def _near_full(self, name: str, log: TimingLog, fill: int, late_ns: int) -> None:
         """Warn of a drain within 25 % of an overflow (at most once per 10 s a device)."""

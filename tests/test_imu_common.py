@@ -101,8 +101,12 @@ def test_transient_bus_errors_are_retried_and_counted(chip: str) -> None:
     imu, bus, fake, clock = one_chip(chip)
     clock.advance_ns(10_000_000)
     bus.fail_next(2, errno.EIO, address=0x68)
+    t0 = clock.now_ns()
     block = imu.read_block()
-    assert imu.bus_retries == 2 and 10 <= block.n <= 11  # failed transfers take time too
+    # the two retries waited 1 ms, then 2 ms (the back-off), and the failed transfers
+    # took their time too: the samples of those 13 ms or so came as well
+    assert imu.bus_retries == 2 and 13 <= block.n <= 14
+    assert clock.now_ns() - t0 >= 3_000_000
 
 
 @pytest.mark.parametrize("chip", CHIPS)
@@ -111,9 +115,9 @@ def test_a_persistent_bus_error_is_raised_clearly(chip: str) -> None:
     bus.fail_next(10, errno.ETIMEDOUT)
     with pytest.raises(ImuBusError) as exc:
         imu.read_block()
-    assert exc.value.errno == errno.ETIMEDOUT and imu.bus_retries == 3
+    assert exc.value.errno == errno.ETIMEDOUT and imu.bus_retries == 5
     msg = str(exc.value)
-    assert f"{chip} at 0x68 on /dev/i2c-1 (simulated)" in msg and "failed 4 time(s)" in msg
+    assert f"{chip} at 0x68 on /dev/i2c-1 (simulated)" in msg and "failed 6 time(s)" in msg
     assert "wiring" in msg
 
 

@@ -268,7 +268,7 @@ def test_reset_wait_is_needed_the_chip_nacks_for_1_ms() -> None:
     clock = NoSleep()
     bus = FakeSMBus(1, clock)
     bus.attach(A, FakeIcm42688p(StaticSource(), clock))
-    with pytest.raises(ImuBusError, match="failed 4 time"):
+    with pytest.raises(ImuBusError, match="failed 6 time"):
         Icm42688p(bus, A, clock=clock).connect()
 
 

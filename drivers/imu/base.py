@@ -15,7 +15,13 @@ from common.clock import WallClock
 from drivers.imu.block import DEG, STANDARD_GRAVITY, ImuBlock
 from drivers.imu.errors import ImuBusError, ImuIdentityError, ImuNotFoundError, ImuStateError
 from drivers.imu.identity import WHO_AM_I_REGISTER, describe_who_am_i
-from drivers.imu.transport import ABSENT_ERRNOS, RegisterBus, SMBusLike, i2cdetect_hint
+from drivers.imu.transport import (
+    ABSENT_ERRNOS,
+    BACKOFF_S,
+    RegisterBus,
+    SMBusLike,
+    i2cdetect_hint,
+)
 
 
 class FifoImu(ABC):
@@ -47,7 +53,7 @@ class FifoImu(ABC):
         *,
         clock: Any = None,
         bus_name: str | None = None,
-        retries: int = 3,
+        retries: int = len(BACKOFF_S),
         max_burst_bytes: int | None = None,
     ) -> None:
         if settings is None:
@@ -65,7 +71,9 @@ class FifoImu(ABC):
             )
         self.settings = settings
         self.clock = clock if clock is not None else WallClock()
-        self._io = RegisterBus(bus, address, self.CHIP, bus_name=bus_name, retries=retries)
+        self._io = RegisterBus(
+            bus, address, self.CHIP, bus_name=bus_name, retries=retries, sleep=self.clock.sleep
+        )
         burst = self.FIFO_BYTES if max_burst_bytes is None else int(max_burst_bytes)
         if burst < self.BYTES_PER_SAMPLE:
             raise ValueError(

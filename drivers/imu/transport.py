@@ -6,8 +6,11 @@ Small reads and writes go through the SMBus calls (``read_byte_data``,
 which has no 32-byte limit.
 
 Transient errors (EREMOTEIO 121, EIO 5, ETIMEDOUT 110: a NACK or a glitch on a long
-cable) are retried up to ``retries`` times and counted in :attr:`bus_retries`; an
-error that persists becomes an :class:`~drivers.imu.errors.ImuBusError`.
+cable) are retried up to ``retries`` times, waiting longer before each retry
+(``BACKOFF_S``: 1, 2, 4, 8, 16 ms, about 31 ms in all, well inside the FIFOs' 128 ms
+at 1 kHz), so a burst of interference is ridden out rather than ending the session;
+retries are counted in :attr:`bus_retries`; an error that persists becomes an
+:class:`~drivers.imu.errors.ImuBusError`.
 """
 
 from __future__ import annotations
@@ -25,6 +28,9 @@ from drivers.imu.errors import ImuBusError
 TRANSIENT_ERRNOS = frozenset({errno.EREMOTEIO, errno.EIO, errno.ETIMEDOUT})
 #: errno values that mean "nobody acknowledged this address" when seen at first contact
 ABSENT_ERRNOS = frozenset({errno.EREMOTEIO, errno.ENXIO})
+
+#: the wait before each retry of a transient error, seconds (doubling)
+BACKOFF_S = (0.001, 0.002, 0.004, 0.008, 0.016)
 
 #: smbus2 refuses SMBus block transfers longer than this
 SMBUS_BLOCK_MAX = 32
@@ -70,8 +76,10 @@ class RegisterBus:
         address: int,
         chip: str,
         bus_name: str | None = None,
-        retries: int = 3,
+        retries: int = len(BACKOFF_S),
+        sleep: Callable[[float], None] | None = None,
     ) -> None:
+        """``sleep``: how to wait before a retry (the driver's clock; None: no wait)."""
         if not 0x03 <= address <= 0x77:
             raise ValueError(f"I2C address 0x{address:02X} is outside 0x03..0x77")
         self.bus = bus
@@ -80,6 +88,7 @@ class RegisterBus:
         self.label = bus_label(bus, bus_name)
         self.retries = retries
         self.bus_retries = 0
+        self.sleep = sleep
 
     # -- the four kinds of access -------------------------------------------------
     def read(self, register: int, length: int = 1) -> bytes:
@@ -124,6 +133,8 @@ class RegisterBus:
             except OSError as exc:
                 if exc.errno not in TRANSIENT_ERRNOS or attempt >= self.retries:
                     raise self._persistent(what, exc, attempt + 1) from exc
+                if self.sleep is not None:
+                    self.sleep(BACKOFF_S[min(attempt, len(BACKOFF_S) - 1)])
                 attempt += 1
                 self.bus_retries += 1
 

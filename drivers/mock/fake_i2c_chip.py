@@ -119,6 +119,18 @@ class RegisterChip:
         """NACK every access for ``seconds`` (e.g. while a soft reset completes)."""
         self._busy_until_ns = self.clock.now_ns() + round(seconds * 1e9)
 
+    # -- fault injection ------------------------------------------------------------------
+    def power_cycle(self, off_s: float = 0.001) -> None:
+        """A brown-out: the chip loses power now and comes back with its power-on
+        register defaults (sleeping, FIFO off and empty), NACKing meanwhile; what a
+        loose supply wire or an ESD event does mid-session."""
+        self.sync()
+        self._power_on_reset()
+        self.busy_for(off_s)
+
+    def _power_on_reset(self) -> None:
+        raise NotImplementedError
+
     # -- internals --------------------------------------------------------------------------
     def _step(self) -> None:
         if self._pointer not in self.stream_registers():

@@ -77,6 +77,9 @@ class FakeMpu6050(RegisterChip):
         self.bytes_overwritten = 0
         self._device_reset()
 
+    def _power_on_reset(self) -> None:
+        self._device_reset()
+
     def _device_reset(self) -> None:
         self._regs = bytearray(256)
         for reg, value in RESET_VALUES.items():

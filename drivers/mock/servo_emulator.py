@@ -271,6 +271,11 @@ class ServoEmulator:
             raise ValueError(f"reply fault {kind!r} not one of {_REPLY_FAULTS}")
         self._faults.extend([kind] * count)
 
+    def inject_reboot(self) -> None:
+        """The servo reboots on its own now (a supply dip, a firmware watchdog): RAM back
+        to its defaults (torque off, the plate coasts), deaf for the boot time."""
+        self._reboot()
+
     def inject_hardware_error(self, name: str) -> None:
         """Latch a hardware error: 'overload', 'overheating', 'input voltage', ..."""
         bits = {v: k for k, v in HARDWARE_ERROR_BITS.items()}

@@ -174,6 +174,9 @@ class Turntable:
         self._velocity_limit_raw = 0
         self._position_limits = (0, 4095)
         self._freshness = ReplyFreshness()
+        #: reboots the driver did not do, seen as the Realtime Tick starting again (a
+        #: supply dip, another program): torque went off, RAM went back to its defaults
+        self.unexpected_reboots = 0
         self._last: TurntableState | None = None
         self._turn_offset = 0
         self._rebase_pending = False
@@ -533,7 +536,11 @@ class Turntable:
             block = validated[1]
         else:
             block = self.table.decode_block(STATE_START, data)
+        restarts = self._freshness.restarts
         self._freshness.accept(block["Realtime Tick"], t_before, t_after)
+        if self._freshness.restarts != restarts:
+            # (the angle stays continuous below; whoever runs a session must know)
+            self.unexpected_reboots += 1
         hw_bits = self.read_item("Hardware Error Status") if error & ALERT else 0
         raw = block["Present Position"]
         last = self._last

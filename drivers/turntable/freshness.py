@@ -32,6 +32,8 @@ class ReplyFreshness:
         self.slack_ns = slack_ns
         self.max_age_ns = max_age_ns
         self.drift = drift_ppm * 1e-6
+        #: how often the tick restarted under us (the servo rebooted by itself)
+        self.restarts = 0
         self.reset()
 
     def reset(self) -> None:
@@ -83,6 +85,7 @@ class ReplyFreshness:
             if earliest_sample > t_after_ns + self.slack_ns or tick_u < self._tick_u:
                 # the tick restarted (a reboot we did not do): start again
                 self.reset()
+                self.restarts += 1
                 tick_u = tick_ms
                 bounds = None
         hi_new = t_after_ns - tick_u * _MS
