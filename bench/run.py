@@ -327,6 +327,12 @@ def run_session(
     held = result.held if result.held is not None else hold_signals()
     try:
         est_result = None
+        # the writer first catches up with the session's data: a write failure it hits
+        # there fails the session too (no estimate for a file that lacks its data)
+        rec.worker.wait_until_idle()
+        if rec.failed is not None and result.ok:
+            result.ok, result.fault = False, f"{type(rec.failed).__name__}: {rec.failed}"
+            result.stop_reason = f"fault: {rec.failed}"
         if est_worker is not None:
             if not result.ok or held.arrived:
                 est_worker.abandon("the session did not complete")

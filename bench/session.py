@@ -39,7 +39,7 @@ from common.config import TiltConfig
 from common.plate import PlatePlant
 from common.profiles import TILT_SETTLE_S, Command, Profile
 from recordings.blocks import ImuSamples, TruthSamples
-from recordings.timing import TimingLog, count_gaps
+from recordings.timing import GAP_FACTOR, TimingLog
 
 Subscriber = Callable[[Any], None]
 
@@ -478,7 +478,10 @@ class Session:
             self._event("warning", f"{name}: FIFO overflow, samples lost", {"imu": name})
         t_ns = sc.stamp(blk.n, drain_t)
         if blk.n:
-            st.gaps += count_gaps(t_ns, sc.period_ns, st.last_t_ns)
+            # (the rule of recordings.timing.count_gaps; within a block the stamps are
+            # a period apart by construction, so only the step into it can be a gap)
+            if st.last_t_ns is not None and t_ns[0] - st.last_t_ns > GAP_FACTOR * sc.period_ns:
+                st.gaps += 1
             st.samples += blk.n
             st.blocks += 1
             st.first_t_ns = st.first_t_ns if st.first_t_ns is not None else int(t_ns[0])

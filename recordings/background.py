@@ -36,6 +36,10 @@ from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
 from recordings.timing import TimingSamples
 from recordings.writer import RecordingError, SessionRecorder
 
+#: a worker's thread looks for work this often, or when this many items wait
+WAKE_S = 0.02
+WAKE_ITEMS = 64
+
 
 class WriterBackedUpError(RecordingError):
     """The recording fell too far behind the session (the disk cannot keep up)."""
@@ -126,7 +130,10 @@ class BackgroundWorker:
             self._q.append((t_ns, item))
             self.max_items_seen = max(self.max_items_seen, len(self._q))
             self.max_lag_s = max(self.max_lag_s, self.lag_ns() * 1e-9)
-            self._cv.notify_all()
+            # the worker looks every WAKE_S on its own; woken only when much is waiting
+            # (a wake-up per item costs the loop more CPU than the item's own work)
+            if len(self._q) >= WAKE_ITEMS:
+                self._cv.notify_all()
             return True
 
     def abandon(self, why: str) -> None:
@@ -145,6 +152,20 @@ class BackgroundWorker:
         finally:
             self.busy.release()
 
+    def wait_until_idle(self) -> None:
+        """Until everything put so far is handled (or the worker stopped)."""
+        if self.inline:
+            return
+        with self._cv:
+            self._cv.notify_all()
+            while (
+                (self._q or self._busy_t is not None or self.busy.locked())
+                and self.error is None
+                and self.abandoned is None
+                and self._thread.is_alive()
+            ):
+                self._cv.wait(0.05)
+
     def finish(self, timeout_s: float | None = None) -> bool:
         """Let the worker handle what is queued, then stop its thread; False if it was
         still busy after ``timeout_s`` (it is then left to finish on its own)."""
@@ -161,7 +182,7 @@ class BackgroundWorker:
         while True:
             with self._cv:
                 while not self._q and not self._stopping:
-                    self._cv.wait()
+                    self._cv.wait(WAKE_S)
                 if not self._q:
                     return
                 t_ns, item = self._q.popleft()

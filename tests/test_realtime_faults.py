@@ -32,6 +32,9 @@ def _realtime(tmp_path, *, wrap_file=None, wrap_estimator=None):
         sim=True,
         realtime=True,
         force=False,
+        # real-time priority where permitted: this machine may be busy with other work,
+        # and what is tested is that the loop does not wait on *this* session's threads
+        rt=True,
     )
     rec = SessionRecorder(plan.out, wrap_file=wrap_file)
     result, est = run_session(plan, recorder=rec, wrap_estimator=wrap_estimator)
@@ -47,7 +50,7 @@ def _whole(out, result) -> None:
         assert st.overflows == 0 and st.gaps == 0, (name, result.timing[name])
         b = r.imu[name]
         assert b.n == st.samples  # every sample drained is in the file
-        assert b.n >= (result.elapsed_s - 0.1) * 950
+        assert b.n >= (SECONDS - 0.1) * 950  # the whole session (the chips run at 1 kHz +-2 %)
         d = np.diff(b.t_ns)
         assert d.max() < 1.5 * np.median(d)
         role = next(k for k, v in info["imu"].items() if v["name"] == name)
@@ -117,6 +120,7 @@ def test_the_same_stall_in_the_loop_would_overflow(tmp_path, stall_s):
         realtime=True,
         force=False,
         estimate=False,
+        rt=True,
     )
 
     def in_loop(block) -> None:
@@ -133,7 +137,7 @@ def test_the_same_stall_in_the_loop_would_overflow(tmp_path, stall_s):
 def test_a_disk_full_in_real_time_is_raised_in_the_loop_and_stops_the_plate(tmp_path):
     """The writer's thread hits ENOSPC; the loop learns it at its next block."""
     out, result, est = _realtime(
-        tmp_path, wrap_file=lambda f: FaultyFile(f, fail_after=150_000, fail_errno=errno.ENOSPC)
+        tmp_path, wrap_file=lambda f: FaultyFile(f, fail_after=60_000, fail_errno=errno.ENOSPC)
     )
     assert not result.ok and est is None
     assert result.recording_error.startswith(f"disk full writing {out} after ")
