@@ -103,8 +103,8 @@ class BackgroundWorker:
 
     def put(self, item: Any, t_ns: int | None = None) -> bool:
         """Queue one item; False if the worker has stopped (failed or abandoned) and
-        takes nothing more. Full: waits (``wait_when_full``) or returns False with
-        ``full()`` true, the caller decides."""
+        took nothing, or is full. Full: waits (``wait_when_full``), or takes the item
+        all the same and returns False with ``full()`` true: the caller decides."""
         if self.inline:
             if self.error is not None or self.abandoned is not None or self._stopping:
                 return False
@@ -120,13 +120,17 @@ class BackgroundWorker:
                 return False
             if t_ns is not None and (self._newest_t is None or t_ns > self._newest_t):
                 self._newest_t = t_ns
+            over = False
             if self.full():
-                if not self.wait_when_full:
-                    return False
-                while self.full() and self.error is None and self._thread.is_alive():
-                    self._cv.wait(0.1)
-                if self.error is not None:
-                    return False
+                if self.wait_when_full:
+                    while self.full() and self.error is None and self._thread.is_alive():
+                        self._cv.wait(0.1)
+                    if self.error is not None:
+                        return False
+                else:
+                    # taken all the same (the bound is overrun by what comes until the
+                    # caller has stopped): the caller is told, and nothing is dropped
+                    over = True
             self._q.append((t_ns, item))
             self.max_items_seen = max(self.max_items_seen, len(self._q))
             self.max_lag_s = max(self.max_lag_s, self.lag_ns() * 1e-9)
@@ -134,7 +138,7 @@ class BackgroundWorker:
             # (a wake-up per item costs the loop more CPU than the item's own work)
             if len(self._q) >= WAKE_ITEMS:
                 self._cv.notify_all()
-            return True
+            return not over
 
     def abandon(self, why: str) -> None:
         """Give up the queue: what waits is dropped, nothing more is taken."""
@@ -263,6 +267,7 @@ class BackgroundRecorder:
 
     def __call__(self, block: Any) -> None:
         if not self._put(log_time_ns(block), self.recorder, block):
+            # (backed up: the block was queued all the same; failed: it was not)
             raise self.failed or RecordingError(f"{self.path}: the recorder has stopped")
 
     def event(self, t_ns: int, kind: str, message: str, data: dict | None = None) -> None:

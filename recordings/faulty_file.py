@@ -11,7 +11,9 @@ let through is really written and read back by the real reader:
 * ``fsync_stall_s`` every ``fsync_every_s``: an fsync that blocks, as an SD card's
   does while it erases (hundreds of milliseconds);
 * ``write_stall_s`` with probability ``write_stall_p`` per write (seeded): writes
-  that block now and then.
+  that block now and then;
+* ``hang_s`` once ``hang_after`` bytes are written: one write that blocks that long
+  (a card that stops answering for a while).
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ class FaultyFile:
         fsync_every_s: float = 1.0,
         write_stall_s: float = 0.0,
         write_stall_p: float = 0.0,
+        hang_s: float = 0.0,
+        hang_after: int = 0,
         seed: int = 0,
     ) -> None:
         self._f = f
@@ -45,6 +49,8 @@ class FaultyFile:
         self.fsync_every_s = fsync_every_s
         self.write_stall_s = write_stall_s
         self.write_stall_p = write_stall_p
+        self.hang_s = hang_s
+        self.hang_after = hang_after
         self._rng = random.Random(seed)
         self.written = 0
         self.failed = False
@@ -56,6 +62,10 @@ class FaultyFile:
         return OSError(self.fail_errno, os.strerror(self.fail_errno))
 
     def write(self, data: Any) -> int:
+        if self.hang_s and self.written >= self.hang_after:
+            self.stalls += 1
+            hang, self.hang_s = self.hang_s, 0.0
+            time.sleep(hang)
         if self.write_stall_p and self._rng.random() < self.write_stall_p:
             self.stalls += 1
             time.sleep(self.write_stall_s)

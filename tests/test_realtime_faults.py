@@ -147,3 +147,28 @@ def test_a_disk_full_in_real_time_is_raised_in_the_loop_and_stops_the_plate(tmp_
     assert json.loads(r.metadata["session_end"]["file_holds_s"]) == pytest.approx(
         result.file_holds_s, abs=1e-3
     )
+
+
+def test_a_disk_that_hangs_longer_than_the_backlog_stops_the_session_losing_nothing(
+    tmp_path, monkeypatch
+):
+    """The writer falls more than the backlog behind: the session stops (plate stopped,
+    one clear reason); everything the loop handed it is still written, the file complete."""
+    import bench.run
+
+    monkeypatch.setattr(bench.run, "WRITER_BACKLOG_S", 1.0)
+    files: list[FaultyFile] = []
+
+    def hanging(f):
+        files.append(FaultyFile(f, hang_s=2.5, hang_after=50_000))
+        return files[0]
+
+    out, result, est = _realtime(tmp_path, wrap_file=hanging)
+    assert files[0].stalls == 1
+    assert not result.ok and est is None and result.plate_stopped
+    assert result.stop_reason.startswith("fault: the disk cannot keep up: writing ")
+    assert "limit 1 s" in result.stop_reason
+    r = read_recording(out)
+    assert r.complete and r.stop_event["message"] == result.stop_reason
+    for name, st in result.imu.items():
+        assert r.imu[name].n == st.samples and st.gaps == 0 and st.overflows == 0

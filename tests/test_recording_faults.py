@@ -120,8 +120,8 @@ def test_the_writer_falling_behind_a_realtime_session_stops_it_without_dropping(
     handed = 0
     with pytest.raises(Exception, match="the disk cannot keep up") as e:
         for k in range(2000):  # 50 ms of session time each, far faster than the disk
-            bg(imu_block(k))
             handed += 1
+            bg(imu_block(k))  # (the one that is told is queued all the same)
     assert "fell" in str(e.value) and "limit 1 s" in str(e.value)
     bg.close("fault: " + str(e.value), handed * 50_000_000)
     r = read_recording(path)
