@@ -32,13 +32,20 @@ class BenchGroup(click.Group):
     """Turns the project's own error types into one-line messages."""
 
     def invoke(self, ctx: click.Context):  # type: ignore[override]
+        from common.locks import LockedError
         from recordings.reader import NotARecordingError
         from recordings.writer import RecordingError
 
         try:
             return super().invoke(ctx)
-        except (ConfigError, RecordingError, NotARecordingError) as e:
+        except (ConfigError, RecordingError, NotARecordingError, LockedError) as e:
             raise UserError(str(e)) from None
+        except BrokenPipeError:
+            # a reader that stopped reading (`bench profiles | head`) is not an error:
+            # the rest of the output has nowhere to go, drop it quietly
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            raise click.exceptions.Exit(0) from None
 
 
 @click.group(cls=BenchGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -162,6 +169,12 @@ def check_writable_file(path: Path, force: bool, what: str, *, not_one_of: list[
         raise UserError(f"{what} {path}: folder {p.parent} is not writable")
 
 
+def _clock(seconds: float) -> str:
+    m, sec = divmod(int(seconds + 0.5), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
+
+
 class _Live:
     """The live line: elapsed, samples, drops, plate angle; a bar when on a terminal."""
 
@@ -173,6 +186,7 @@ class _Live:
         self.last_wall = 0.0
         self.last_pct = -10
         self._time = time.monotonic
+        self.t0 = time.monotonic()
 
     def __call__(self, st) -> None:
         if self.quiet:
@@ -188,6 +202,9 @@ class _Live:
             f"  plate {st.angle_deg:9.1f} deg"
             f" {st.rate_rpm:+6.2f} rpm" + (f"  {st.note}" if st.note else "")
         )
+        wall = now - self.t0
+        if 2.0 <= pct < 100.0 and wall > 1.0:  # the time left, at this session's pace
+            line += f"  ETA {_clock(wall * (100.0 - pct) / pct)}"
         if self.tty:
             if now - self.last_wall >= 0.2:
                 click.echo("\r" + line, nl=False, err=True)
@@ -222,13 +239,55 @@ def profiles_cmd() -> None:
             click.echo(f"    {key:16s} {meaning}; default {d}; {lo:g} to {hi:g} {unit}")
 
 
+#: `bench run` and `bench calibrate` write the HTML report unless told not to
+NO_REPORT = click.option(
+    "--no-report",
+    is_flag=True,
+    envvar="MODBENCH_NO_REPORT",
+    help="no HTML report beside the recording (also MODBENCH_NO_REPORT=1)",
+)
+
+
+def _write_report(files: list[Path], out: Path, result, quiet: bool, say=click.echo) -> None:
+    """The report after a session; a report that cannot be made is a note, not a fault
+    (the recording and the calibration are what count)."""
+    from bench.progress import Progress
+    from bench.report_html import ReportError, make_report
+
+    prog = Progress("report", quiet=quiet)
+    try:
+        rep = make_report(files, out, result=result, force=True, progress=prog)
+    except (ReportError, OSError, ValueError) as e:
+        prog.done()
+        click.echo(f"note: no report ({e}); bench report {' '.join(map(str, files))}", err=True)
+        return
+    prog.done()
+    say(f"report: {rep.out}")
+
+
+def _record_history(result, calibration: Path | None, configured: str = "") -> None:
+    """Every calibration goes into the history store; a store that cannot be written
+    is a note (the calibration file was written)."""
+    from bench.history import HistoryError, default_path, record
+
+    path = default_path(configured)
+    try:
+        record(path, result, calibration_file=calibration, simulated=bool(result.truth))
+    except (HistoryError, OSError) as e:
+        click.echo(f"note: not recorded in the calibration history: {e}", err=True)
+
+
 @main.command("run")
 @click.argument("config", type=click.Path(path_type=Path), required=False)
 @click.option("--sim", is_flag=True, help="run on the simulated bench (no hardware)")
 @click.option("--profile", help="built-in profile (NAME or NAME:k=v,...) or a profile .toml")
 @click.option("--duration", help="session length: seconds, or 90s, 10m, 1h")
 @click.option("--out", type=click.Path(path_type=Path), help="output .mcap file")
-@click.option("--seed", type=int, help="simulation seed (overrides the config's)")
+@click.option(
+    "--seed",
+    type=click.IntRange(0, 2**63 - 1),
+    help="simulation seed, 0 to 2^63-1 (overrides the config's)",
+)
 @click.option("--realtime", is_flag=True, help="pace a simulated session at wall-clock speed")
 @click.option(
     "--rt",
@@ -240,6 +299,7 @@ def profiles_cmd() -> None:
 @click.option("--no-estimate", is_flag=True, help="record only, no live estimator")
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
 @click.option("--dry-run", is_flag=True, help="check and print the plan; move nothing")
+@NO_REPORT
 def run_cmd(
     config,
     sim,
@@ -254,6 +314,7 @@ def run_cmd(
     no_estimate,
     quiet,
     dry_run,
+    no_report,
 ) -> None:
     """Run a calibration session: turn the plate through a profile, record to MCAP.
 
@@ -287,6 +348,10 @@ def run_cmd(
         if no_estimate:
             raise UserError("--calibration needs the estimator; drop --no-estimate")
         check_writable_file(calibration, force, "--calibration", not_one_of=[plan.out, *inputs])
+    report = None if no_report or no_estimate or dry_run else plan.out.with_suffix(".html")
+    if report is not None:
+        others = [plan.out, *inputs, *([calibration] if calibration is not None else [])]
+        check_writable_file(report, force, "the report", not_one_of=others)
     where = "simulated bench" if plan.sim else f"{cfg.turntable.port}"
     if dry_run:
         d = plan.dry_run
@@ -337,7 +402,10 @@ def run_cmd(
     if result.rt_message:
         click.echo(result.rt_message)
     if result.refused:
-        raise UserError(f"{result.refused} (nothing moved; {plan.out} records the refusal)")
+        kept = f"the old {plan.out} was kept" if result.kept_old_file else None
+        raise UserError(
+            f"{result.refused} (nothing moved; {kept or f'{plan.out} records the refusal'})"
+        )
     click.echo(f"stop: {result.stop_reason}; turntable: {result.stop_report}")
     for name, st in result.imu.items():
         click.echo(
@@ -354,13 +422,19 @@ def run_cmd(
     for dev, t in result.timing.items():
         click.echo(f"  timing {dev}: {timing_line(t)}")
     click.echo(f"  duration {result.elapsed_s:.2f} s of session time in {result.wall_s:.2f} s")
-    click.echo(f"  file: {plan.out}")
+    click.echo(
+        f"  file: {plan.out}"
+        + (" (the old file, kept: this session recorded nothing)" if result.kept_old_file else "")
+    )
     if est is not None:
         click.echo("")
         click.echo(est.table())
         if calibration is not None:
             calibration.write_text(est.calibration_toml(), encoding="utf-8")
             click.echo(f"calibration: {calibration}")
+            _record_history(est, calibration, cfg.session.history)
+        if report is not None and result.ok and not result.late_signal:
+            _write_report([plan.out], report, est, quiet)
     if result.recording_error:
         plate = (
             "plate stopped"
@@ -421,7 +495,17 @@ def info_cmd(file: Path, as_json: bool) -> None:
 )
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--force", is_flag=True, help="replace an existing calibration file")
-def replay_cmd(files, as_json: bool, model: str, base: str, passive, calibration, force) -> None:
+@click.option(
+    "--accel-unit", type=click.Choice(["auto", "ug", "mg"]), default="auto",
+    help="the table's accelerometer unit (auto: by size)",
+)  # fmt: skip
+@click.option(
+    "--gyro-unit", type=click.Choice(["auto", "deg/h", "deg/s"]), default="auto",
+    help="the table's gyro unit (auto: by size)",
+)  # fmt: skip
+def replay_cmd(
+    files, as_json: bool, model: str, base: str, passive, calibration, force, accel_unit, gyro_unit
+) -> None:
     """Estimate the biases from a recording (the live estimator, fed from the file).
 
     Several FILES of the same sensors, each a session with the bench set up
@@ -434,12 +518,62 @@ def replay_cmd(files, as_json: bool, model: str, base: str, passive, calibration
 
     if calibration is not None:
         check_writable_file(calibration, force, "--calibration", not_one_of=list(files))
-    res = replay(list(files), model=model, base=base, passive=passive)
-    click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table())
+    from bench.progress import Progress
+
+    prog = Progress("replay", quiet=not sys.stderr.isatty())  # a CI log: the result only
+    try:
+        res = replay(list(files), model=model, base=base, passive=passive, progress=prog)
+    finally:
+        prog.done()
+    units = {"accel": accel_unit, "gyro": gyro_unit}
+    click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table(units))
     if calibration is not None:
         calibration.write_text(res.calibration_toml(), encoding="utf-8")
         if not as_json:
             click.echo(f"calibration: {calibration}")
+        _record_history(res, calibration)
+
+
+@main.command("noise")
+@click.argument("files", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="machine-readable output (SI units)")
+@click.option("--plot", type=click.Path(path_type=Path), help="write the Allan deviations (.png)")
+@click.option("--force", is_flag=True, help="replace an existing --plot file")
+@click.option(
+    "--ci-level",
+    type=click.FloatRange(0.5, 0.999),
+    default=0.95,
+    show_default=True,
+    help="two-sided confidence level of the intervals",
+)
+def noise_cmd(files, as_json: bool, plot: Path | None, force: bool, ci_level: float) -> None:
+    """Allan deviation and IEEE noise terms of every sensor, from still data.
+
+    Uses the stator and every still stretch of the rotor (a stationary session,
+    `bench run --profile stationary --duration 3h`, is best). Several FILES of the
+    same sensors are pooled. --json gives a noise profile for `--noise`.
+    """
+    import json
+
+    from estimator.noise import analyse_recordings, format_noise, noise_result, plot_noise
+
+    if plot is not None:
+        if plot.suffix.lower() != ".png":
+            raise UserError(f"--plot {plot}: give a .png file name")
+        check_writable_file(plot, force, "--plot", not_one_of=list(files))
+    try:
+        sensors, truth, warnings = analyse_recordings(list(files), ci_level)
+    except RuntimeError as e:  # allantools missing
+        raise UserError(str(e)) from None
+    if as_json:
+        res = noise_result(sensors, truth, warnings, [str(f) for f in files], ci_level=ci_level)
+        click.echo(json.dumps(res, indent=2))
+    else:
+        click.echo(format_noise(sensors, truth, warnings, ci_level))
+    if plot is not None:
+        plot_noise(sensors, plot, ci_level)
+        if not as_json:
+            click.echo(f"plot: {plot}")
 
 
 @main.command("calibrate")
@@ -452,14 +586,21 @@ def replay_cmd(files, as_json: bool, model: str, base: str, passive, calibration
     type=click.Path(path_type=Path),
     help="folder for the recordings, calibration and summary (default: a new one)",
 )
-@click.option("--seed", type=int, help="simulation seed (overrides the config's)")
+@click.option(
+    "--seed",
+    type=click.IntRange(0, 2**63 - 1),
+    help="simulation seed, 0 to 2^63-1 (overrides the config's)",
+)
 @click.option("--json", "as_json", is_flag=True, help="print the estimate as replay --json does")
 @click.option(
     "--resume", type=click.Path(path_type=Path), help="go on with the calibration in this folder"
 )
 @click.option("--force", is_flag=True, help="replace the files of an existing --out folder")
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
-def calibrate_cmd(config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet):
+@NO_REPORT
+def calibrate_cmd(
+    config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet, no_report
+):
     """A complete calibration: every session the bench needs, then the estimate.
 
     A two-axis bench ([tilt]) runs one session of its scheme. A one-axis bench runs
@@ -563,6 +704,10 @@ def calibrate_cmd(config, sim, two_axis, duration, out, seed, as_json, resume, f
         click.echo(outcome.estimate.table())
     say(f"calibration: {outcome.calibration}")
     say(f"summary: {outcome.summary}")
+    _record_history(outcome.estimate, outcome.calibration, plan.cfg.session.history)
+    if not no_report:
+        files = [plan.folder / s.file for s in plan.steps if s.done]
+        _write_report(files, plan.folder / "report.html", outcome.estimate, quiet, say)
 
 
 def _register_optional() -> None:

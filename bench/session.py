@@ -184,6 +184,9 @@ class SessionResult:
     writer_max_lag_s: float = 0.0  # how far the recorder's thread fell behind at worst
     rt_message: str | None = None  # with --rt: what the OS granted, in one line
     estimator_max_lag_s: float = 0.0  # and the live estimator's
+    #: ``--force`` onto an old file, and the session recorded no sample: the old file
+    #: was kept as it was (this session's record of why was not written)
+    kept_old_file: bool = False
 
 
 @dataclass

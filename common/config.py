@@ -82,11 +82,14 @@ lever_arm_m = [0.02, 0.0, 0.0]
 profile = "carousel"
 duration_s = 600.0
 output_dir = "sessions"
+# history = "calibrations.sqlite"  # the calibration history (default ~/.local/share/modbench/)
+# stale_days = 180               # `bench history` flags an older last calibration as stale
 
 [simulation]
 bias_drift = "gauss-markov"  # gauss-markov | flicker | both: the bias drift's shape
 seed = 1
 error_model = "realistic"    # realistic | noise-only | ideal
+plate = "driven"             # driven (the servo) | spring | pushed (torque off: passive)
 """
 
 #: the [tilt] table of the built-in two-axis bench (`bench config default --two-axis`)
@@ -119,6 +122,9 @@ ROLES = ("stator", "rotor")
 AXES = ("up", "down", "north", "south", "east", "west")
 BASE_MOTIONS = ("still", "vibrating", "tilting")
 ERROR_MODELS = ("realistic", "noise-only", "ideal")
+#: what turns a simulated plate: the servo, or (torque off) a torsion spring or a hand
+#: now and then (drivers.mock.passive_plate)
+SIM_PLATES = ("driven", "spring", "pushed")
 BIAS_DRIFTS = ("gauss-markov", "flicker", "both")
 # what the turntable driver has control tables and baud codes for (the driver's own
 # tables must agree: tests/test_config.py checks them against drivers.turntable)
@@ -270,6 +276,10 @@ class SessionConfig:
     profile: str
     duration_s: float
     output_dir: str
+    #: the calibration history (SQLite); "" = the default (see bench/history.py)
+    history: str = ""
+    #: a sensor's last calibration older than this is stale (`bench history`)
+    stale_days: float = 180.0
 
 
 @dataclass(frozen=True)
@@ -277,6 +287,7 @@ class SimulationConfig:
     seed: int
     error_model: str
     overrides: Mapping[str, Mapping[str, float]] = field(default_factory=dict)  # by IMU name
+    plate: str = "driven"  # one of SIM_PLATES
     #: the bias drift's shape (``BIAS_DRIFTS``): "gauss-markov" (the bias-instability
     #: figure as one Gauss-Markov wander), "flicker" (as 1/f flicker noise of
     #: coefficient B, the chip's flicker figure), "both"
@@ -619,6 +630,8 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         profile=c.string("profile", "carousel"),
         duration_s=c.number("duration_s", 600.0, lo=0.1, hi=7 * 86400),
         output_dir=c.string("output_dir", "sessions"),
+        history=c.string("history", ""),
+        stale_days=c.number("stale_days", 180.0, lo=1, hi=36500),
     )
     c.done()
 
@@ -626,6 +639,12 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
     c = _Checker(source, sim_t, "simulation")
     seed = c.number("seed", 1, lo=0, hi=2**63 - 1, integer=True)
     error_model = c.string("error_model", "realistic", allowed=ERROR_MODELS)
+    plate = c.string("plate", "driven", allowed=SIM_PLATES)
+    if plate != "driven" and tilt is not None:
+        raise c.fail(
+            "plate",
+            f"{plate!r} is a one-axis bench's plate; this bench has [tilt]: allowed here: driven",
+        )
     bias_drift = c.string("bias_drift", "gauss-markov", allowed=BIAS_DRIFTS)
     drift_scale = c.number("drift_scale", 1.0, lo=0.0, hi=1000.0)
     c.used.add("imu")
@@ -654,6 +673,7 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         overrides=overrides,
         bias_drift=bias_drift,
         drift_scale=drift_scale,
+        plate=plate,
     )
 
     return BenchConfig(
