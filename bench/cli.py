@@ -409,7 +409,9 @@ def run_cmd(
     click.echo(f"stop: {result.stop_reason}; turntable: {result.stop_report}")
     for name, st in result.imu.items():
         click.echo(
-            f"  {name}: {st.samples} samples, {st.gaps} gaps, {st.overflows} overflows, "
+            f"  {name}: {st.samples} samples, {st.gaps} gaps, {st.overflows} overflows"
+            + (f" ({st.samples_lost} samples lost)" if st.samples_lost else "")
+            + ", "
             f"{st.rate_hz:.3f} Hz (fitted ODR {st.odr_hz:.3f} Hz)"
         )
     click.echo(

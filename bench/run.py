@@ -415,6 +415,7 @@ def summary_of(r: SessionResult) -> dict[str, Any]:
                 "samples": s.samples,
                 "gaps": s.gaps,
                 "overflows": s.overflows,
+                "samples_lost": s.samples_lost,
                 "rate_hz": round(s.rate_hz, 4),
                 "fitted_odr_hz": round(s.odr_hz, 4),
             }

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from bench.devices import BenchDevices
-from bench.timebase import SampleClock
+from bench.timebase import ChipTicks, SampleClock
 from common.config import TiltConfig
 from common.plate import PlatePlant
 from common.profiles import TILT_SETTLE_S, Command, Profile
@@ -144,6 +144,8 @@ class ImuStats:
     blocks: int = 0
     overflows: int = 0
     gaps: int = 0  # steps of more than 1.5 periods in the sample times (recordings.timing)
+    #: samples lost, counted from the chip's FIFO timestamps (None: a chip without them)
+    samples_lost: int | None = None
     first_t_ns: int | None = None
     last_t_ns: int | None = None
     odr_hz: float = 0.0
@@ -228,6 +230,7 @@ class Session:
         self.clock = devices.clock
         self.stats = {name: ImuStats() for name in devices.imus}
         self._clocks = {name: SampleClock(imu.nominal_odr_hz) for name, imu in devices.imus.items()}
+        self._ticks = {name: ChipTicks(imu.nominal_odr_hz) for name, imu in devices.imus.items()}
         self._truth_phase = {name: 0 for name in devices.imus}
         self._tt_rows: list[Any] = []
         self._tt_reads = 0
@@ -479,7 +482,21 @@ class Session:
         if blk.overflow:
             st.overflows += 1
             self._event("warning", f"{name}: FIFO overflow, samples lost", {"imu": name})
-        t_ns = sc.stamp(blk.n, drain_t)
+        ticks = getattr(blk, "chip_timestamp", None)
+        if ticks is not None and blk.n:
+            # the chip says how many samples it took meanwhile: the count goes on past
+            # the lost ones (after an overflow as after nothing), no new segment
+            if st.samples_lost is None:
+                st.samples_lost = 0
+            first_t = drain_t - (blk.n - 1) * sc.period_ns
+            lost = self._ticks[name].lost_before(ticks, first_t, sc.period_ns, blk.overflow)
+            if lost:
+                sc.skip(lost)
+                st.samples_lost += lost
+        # (an overflowed FIFO had stopped: its samples are older than the drain says)
+        t_ns = sc.stamp(blk.n, drain_t, timed=not (blk.overflow and ticks is not None))
+        if ticks is not None and blk.n:
+            self._ticks[name].note(ticks, float(t_ns[-1]))
         if blk.n:
             # (the rule of recordings.timing.count_gaps; within a block the stamps are
             # a period apart by construction, so only the step into it can be a gap)
@@ -502,8 +519,8 @@ class Session:
                     overflow=bool(blk.overflow),
                 )
             )
-        if blk.overflow or getattr(blk, "fifo_reset", False):
-            sc.restart()
+        if (blk.overflow or getattr(blk, "fifo_reset", False)) and ticks is None:
+            sc.restart()  # (without chip timestamps the count cannot go on)
 
     def _near_full(self, name: str, log: TimingLog, fill: int, late_ns: int) -> None:
         """Warn of a drain within 25 % of an overflow (at most once per 10 s a device)."""

@@ -24,7 +24,11 @@ the period is fitted, not assumed:
   always a gap in the samples (a host stall without sample loss makes none).
 
 A FIFO reset (after an overflow) breaks the count: a new segment starts, keeping
-the fitted period.
+the fitted period. Not so for a chip that stamps its samples (the ICM-42688-P's
+FIFO packets carry its 16-bit microsecond counter at each sample): there the
+samples lost are counted from the chip's own timestamps (:class:`ChipTicks`) and
+``skip``'d, so the count, the fit and the envelope go on across the reset and the
+times after it are as good as before it.
 """
 
 from __future__ import annotations
@@ -76,20 +80,34 @@ class SampleClock:
         self._n = 0
         self._sk = self._st = self._skk = self._skt = 0.0
 
+    def skip(self, n: int) -> None:
+        """``n`` samples were taken but lost (counted from the chip's timestamps): the
+        count moves past them, so the next stamps are on from them, with the gap."""
+        self.count += max(0, int(n))
+
     @property
     def fitted(self) -> bool:
         return self._fit_period is not None
 
-    def stamp(self, n: int, drain_t_ns: int) -> np.ndarray:
-        """Times (int64 ns) of the ``n`` samples that a drain at ``drain_t_ns`` returned."""
+    def stamp(self, n: int, drain_t_ns: int, timed: bool = True) -> np.ndarray:
+        """Times (int64 ns) of the ``n`` samples that a drain at ``drain_t_ns`` returned.
+
+        ``timed=False``: the drain time says nothing of when these samples were taken
+        (a FIFO that had filled and stopped: its samples are old); they are stamped on
+        from the last ones at the period, and the drain is not used for the fit.
+        """
         if self._first_t is None:
             self._first_t = drain_t_ns
         k_last = self.count + n - 1
         self.count += n
-        if n > 0:
-            self._observe(k_last, drain_t_ns)
         if n == 0:
             return np.zeros(0, dtype=np.int64)
+        if not timed and self._last_k is not None:
+            k = np.arange(k_last - n + 1, k_last + 1, dtype=np.float64)
+            t = self._last_t + (k - self._last_k) * self.period_ns
+            self._last_k, self._last_t = k_last, float(t[-1])
+            return np.round(t).astype(np.int64)
+        self._observe(k_last, drain_t_ns)
         T = self.period_ns
         # lower envelope of (t - T k) over the recent window
         m = min(self._env_n, ENVELOPE_SLOTS)
@@ -137,3 +155,51 @@ class SampleClock:
     @property
     def odr_hz(self) -> float:
         return 1e9 / self.period_ns
+
+
+class ChipTicks:
+    """Samples lost between two drains, from a chip's own FIFO timestamps.
+
+    The ICM-42688-P stamps every FIFO packet with its 16-bit microsecond counter
+    (TMST_CONFIG at reset: enabled, 1 us, absolute), which runs on the chip's
+    oscillator, as its ODR does: one sample period is exactly ``1e6 / odr``
+    counter microseconds, whatever the oscillator's error. Between the last sample
+    of one drain and the first of the next, the counter moved by (lost + 1) periods,
+    modulo 65.536 ms; the host's own estimate of that interval (good to a few
+    milliseconds) picks the wrap.
+    """
+
+    WRAP = 1 << 16
+
+    def __init__(self, nominal_odr_hz: float) -> None:
+        self.us_per_sample = 1e6 / nominal_odr_hz
+        self._last_tick: int | None = None
+        self._last_t_ns: float | None = None
+
+    def lost_before(
+        self, ticks: np.ndarray, first_t_ns: float, period_ns: float, full: bool = False
+    ) -> int:
+        """Samples lost before this block (its ticks, the host's time of its first
+        sample); 0 for the first block.
+
+        ``full``: the FIFO had filled (stop-on-full: it keeps its oldest samples, so
+        they follow the last block's and the loss comes after them). The drain time
+        then says nothing of when its samples were taken, so the wrap is the one
+        nearest to no loss.
+        """
+        lost = 0
+        if self._last_tick is not None and self._last_t_ns is not None and ticks.size:
+            d = (int(ticks[0]) - self._last_tick) % self.WRAP
+            host_us = (
+                self.us_per_sample
+                if full
+                else (first_t_ns - self._last_t_ns) / period_ns * self.us_per_sample
+            )
+            d += self.WRAP * round((host_us - d) / self.WRAP)
+            lost = max(0, round(d / self.us_per_sample) - 1)
+        return lost
+
+    def note(self, ticks: np.ndarray, last_t_ns: float) -> None:
+        """The block's last sample: its tick and its stamped time."""
+        if ticks.size:
+            self._last_tick, self._last_t_ns = int(ticks[-1]), float(last_t_ns)

@@ -32,6 +32,7 @@ CONNECT = [
     ("w", A, 0x52, [0x11]),  # GYRO_ACCEL_CONFIG0: UI filter BW = max(400 Hz, ODR)/4
     ("w", A, 0x64, [0x00]),  # INT_CONFIG1: INT_ASYNC_RESET = 0
     ("w", A, 0x65, [0x06]),  # INT_SOURCE0: FIFO_THS_INT1_EN | FIFO_FULL_INT1_EN
+    ("w", A, 0x54, [0x23]),  # TMST_CONFIG: TMST_EN, 1 us, absolute (its reset value)
     ("w", A, 0x5F, [0x27]),  # FIFO_CONFIG1: WM_GT_TH | TEMP_EN | GYRO_EN | ACCEL_EN
     ("w", A, 0x60, [0x00]),  # FIFO_CONFIG2: watermark 64 * 16 = 0x400 bytes
     ("w", A, 0x61, [0x04]),  # FIFO_CONFIG3

@@ -83,11 +83,19 @@ def test_a_stall_without_sample_loss_is_late_and_near_full_but_no_gap(tmp_path):
 
 
 def test_a_stall_that_overflows_a_fifo_is_a_gap_counted_alike_everywhere(tmp_path):
+    import numpy as np
+
     out, result, statuses = _run(tmp_path, 0.300)
     rec = read_recording(out)
     info = summarize(rec)
     for name, st in result.imu.items():
-        assert st.overflows == 1 and st.gaps >= 1, name
+        assert st.overflows == 1 and st.gaps == 1, name
+        # counted from the chip's FIFO timestamps: the samples the chip took over the
+        # span of the file (its true period, from the simulator's truth) that are not in it
+        b, tr = rec.imu[name], rec.truth[name]
+        true_period = np.median(np.diff(tr.t_ns)) / 10  # (truth: every 10th sample)
+        taken = round((b.t_ns[-1] - b.t_ns[0]) / true_period) + 1
+        assert st.samples_lost == taken - b.n > 100
         role = next(r for r, d in info["imu"].items() if d["name"] == name)
         assert info["imu"][role]["gaps"] == st.gaps
         assert info["imu"][role]["overflows"] == st.overflows
@@ -108,3 +116,24 @@ def test_gap_rule(t, period, before, gaps):
     import numpy as np
 
     assert count_gaps(np.array(t), period, before) == gaps
+
+
+def test_after_an_overflow_the_times_go_on_as_good_as_before(tmp_path):
+    """The ICM-42688-P's FIFO timestamps carry the count across the FIFO reset: the
+    samples after it are stamped as accurately as those before (no new segment)."""
+    import numpy as np
+
+    out, result, _ = _run(tmp_path, 0.300)
+    rec = read_recording(out)
+    for name in result.imu:
+        b, tr = rec.imu[name], rec.truth[name]
+        # right after the gap (the truth also holds the instants of samples the full
+        # FIFO dropped: those have no stamp)
+        resumed = b.t_ns[int(np.argmax(np.diff(b.t_ns))) + 1]
+        after = (tr.t_ns >= resumed) & (tr.t_ns < b.t_ns[-1])
+        j = np.searchsorted(b.t_ns, tr.t_ns[after])
+        j = np.where(
+            np.abs(b.t_ns[j] - tr.t_ns[after]) <= np.abs(b.t_ns[j - 1] - tr.t_ns[after]), j, j - 1
+        )
+        err = (b.t_ns[j] - tr.t_ns[after]) * 1e-9
+        assert np.abs(err).max() < 0.3e-3, name  # within a third of a sample period

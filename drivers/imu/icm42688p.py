@@ -54,6 +54,11 @@ STARTUP_WAIT_S = 0.050
 FIFO_FULL_INT = MAP["INT_STATUS"].field("FIFO_FULL_INT")
 
 
+#: TMST_CONFIG as the driver sets it (its reset value: TMST_EN, TMST_FSYNC_EN, the
+#: reserved bit 5; TMST_RES 0 = 1 us, TMST_DELTA_EN 0 = absolute)
+TMST_CONFIG_VALUE = 0x23
+
+
 @dataclass(frozen=True)
 class Icm42688pSettings:
     """Settings of an ICM-42688-P, checked against the datasheet's tables.
@@ -174,6 +179,10 @@ class Icm42688p(FifoImu):
         self._write(
             "INT_SOURCE0", MAP["INT_SOURCE0"].encode(FIFO_THS_INT1_EN=1, FIFO_FULL_INT1_EN=1)
         )
+        # the packets' timestamp: the chip's absolute microsecond counter at each sample
+        # (TMST_EN, TMST_RES 1 us, TMST_DELTA_EN off: the reset value 0x23, written
+        # explicitly: the host counts lost samples with it, bench.timebase.ChipTicks)
+        self._write("TMST_CONFIG", TMST_CONFIG_VALUE)
         self._write(
             "FIFO_CONFIG1",
             MAP["FIFO_CONFIG1"].encode(

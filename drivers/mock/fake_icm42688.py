@@ -57,6 +57,7 @@ FIFO_COUNTH = 0x2E
 FIFO_COUNTL = 0x2F
 FIFO_DATA = 0x30
 SIGNAL_PATH_RESET = 0x4B
+TMST_CONFIG = 0x54
 INTF_CONFIG0 = 0x4C
 PWR_MGMT0 = 0x4E
 GYRO_CONFIG0 = 0x4F
@@ -263,6 +264,12 @@ class FakeIcm42688p(RegisterChip):
         collecting = self._fifo_collecting()
         if collecting and (self._b0(FIFO_CONFIG1) & 0x13) != 0x03:
             raise NotImplementedError("fake ICM-42688-P models FIFO packet 3 only")
+        if collecting and (self._b0(TMST_CONFIG) & 0x0D) != 0x01:
+            # TMST_CONFIG (bank 0, 0x54): TMST_EN (bit 0), TMST_DELTA_EN (2), TMST_RES (3)
+            raise NotImplementedError(
+                "fake ICM-42688-P models the packets' absolute 1 us timestamp only "
+                "(TMST_CONFIG: TMST_EN = 1, TMST_DELTA_EN = 0, TMST_RES = 0)"
+            )
         capacity = FIFO_SIZE // PACKET_SIZE
         stop_on_full = (self._b0(FIFO_CONFIG) >> 6) >= 0b10
         take = ks[:0]
