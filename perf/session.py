@@ -122,15 +122,22 @@ def realtime_figures(loop: float, seconds: float = 30.0) -> None:
 
 
 def main() -> None:
+    from perf.__main__ import the_loop
+
+    loop = the_loop()
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "ten.mcap"
         wall = _session(out, 600.0, estimate=False)
         print(
             f"  10-minute default session, full driver stack + recording: {wall:.1f} s wall"
-            f" ({600 / wall:.0f}x real time; target < 20 s)"
+            f" = {wall / loop:.0f} loops ({600 / wall:.0f}x real time; target: 20 loops with"
+            f" the live estimator; the loop now {loop:.2f} s)"
         )
         wall_e = _session(Path(d) / "ten-est.mcap", 600.0, estimate=True)
-        print(f"  ... with the live estimator as well: {wall_e:.1f} s wall")
+        print(
+            f"  ... with the live estimator as well: {wall_e:.1f} s wall = "
+            f"{wall_e / loop:.0f} loops"
+        )
         rec = read_recording(out)
         n_imu = sum(b.n for b in rec.imu.values())
         size = out.stat().st_size
