@@ -131,6 +131,9 @@ class CalibrationPlan:
     created_utc: str = ""
     resumed: bool = False
     estimated: bool = False
+    #: the chips' noise profile for the joint estimate (`--noise`; not kept for
+    #: --resume: give it again)
+    noise_path: Path | None = None
 
     @property
     def two_axis(self) -> bool:
@@ -744,7 +747,11 @@ def run_calibration(
             tracks.setdefault((idx, kind), []).append((t_ns, names, x, sigma))
 
         try:
-            est = replay([plan.folder / s.file for s in plan.steps], on_estimate=keep)
+            est = replay(
+                [plan.folder / s.file for s in plan.steps],
+                noise=plan.noise_path,
+                on_estimate=keep,
+            )
         except KeyboardInterrupt:
             raise
         except Exception as e:

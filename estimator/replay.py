@@ -14,6 +14,7 @@ from pathlib import Path
 
 from common.config import BenchConfig, ConfigError, parse_config
 from estimator.filter import DEFAULT_GAP_S, BiasEstimator, base_model_for
+from estimator.noise_profile import load_noise_profile
 from estimator.passive import PassiveNotApplicableError
 from estimator.report import EstimateResult, result_from
 from estimator.truth import truth_of
@@ -26,7 +27,35 @@ def config_of(rec_meta: dict[str, dict[str, str]], path: Path) -> BenchConfig:
     raw = rec_meta.get("session", {}).get("config")
     if raw is None:
         raise NotARecordingError(f"{path}: no bench config recorded in the file's metadata")
-    return parse_config(json.loads(raw), f"{path} (recorded config)")
+    try:
+        doc = json.loads(raw)
+    except (ValueError, RecursionError):
+        raise NotARecordingError(
+            f"{path}: the recorded bench config (metadata session.config) is not JSON"
+        ) from None
+    if not isinstance(doc, dict):
+        raise NotARecordingError(
+            f"{path}: the recorded bench config (metadata session.config) is not a table"
+        )
+    try:
+        return parse_config(doc, f"{path} (recorded config)")
+    except (RecursionError, OverflowError) as e:
+        raise NotARecordingError(
+            f"{path}: the recorded bench config cannot be used ({e})"
+        ) from None
+
+
+def problems_of(p: Path, state: Recording) -> str | None:
+    """What is wrong with a recording that was read: damage, or cut short (None: fine)."""
+    if state.damage:
+        return f"{p}: {state.damage}; estimated on the clean part before it"
+    if not state.complete:
+        why = f" ({state.error})" if state.error else ""
+        return (
+            f"{p}: unfinished (no footer: the session did not end cleanly){why}; "
+            "estimated on what was written"
+        )
+    return None
 
 
 def _open(p: Path) -> tuple[Recording, BenchConfig, Iterator[object], list[object]]:
@@ -108,8 +137,10 @@ def replay(
     model: str = "two-sensor",
     base: str | None = None,
     passive: bool = False,
+    problems: list[str] | None = None,
     progress: Callable[[str, float], None] | None = None,
     on_estimate: Callable[..., None] | None = None,
+    noise: str | Path | None = None,
 ) -> EstimateResult:
     """Estimate from one recording, or several of the same sensors in order.
 
@@ -117,7 +148,12 @@ def replay(
     ``estimator.passive``), so active and passive compare on the same data.
     ``progress(what, fraction)`` is told how far it is (by session time);
     ``on_estimate(file_index, kind, t_ns, names, x, sigma)`` gets the filter's state
-    after each window of its first pass (what the live filter records)."""
+    after each window of its first pass (what the live filter records).
+    ``noise``: a noise profile file (`bench noise --json`) for the filter.
+
+    A damaged file is estimated on its clean prefix (reading stops at the damage)
+    and an unfinished one on what was written; each such file adds a line to
+    ``problems`` (the caller must say so: the estimate is of less than the file)."""
     files = [Path(p) for p in (paths if isinstance(paths, list) else [paths])]
     if not files:
         raise ValueError("no recording given")
@@ -132,6 +168,7 @@ def replay(
     if base is None:
         base = "moving" if any(base_model_for(o[2]) == "moving" for o in opened) else "still"
     _check_same_world(opened)
+    profile = load_noise_profile(noise, opened[0][2]) if noise is not None else None
     est: BiasEstimator | None = None
     prev: Recording | None = None
     state = None
@@ -149,6 +186,7 @@ def replay(
                     on_estimate=None
                     if on_estimate is None
                     else (lambda *a: on_estimate(current[0], *a)),
+                    noise=profile,
                 )
             else:
                 est.next_session(cfg, _gap_s(prev, state)[0])
@@ -161,8 +199,11 @@ def replay(
             est(b)
             if tick is not None and k % 500 == 0:
                 tick(b)
-        if not any(t.startswith("/imu/") for t in state.message_counts):
+        if not any(t.startswith("/imu/") and t not in state.foreign for t in state.message_counts):
             why = f" ({state.error})" if state.error else ""
+            skipped = [f"{t}: {w}" for t, w in state.foreign.items() if t.startswith("/imu/")]
+            if skipped:
+                why += "; skipped channels: " + "; ".join(skipped)
             raise NotARecordingError(f"{p}: no IMU samples to estimate from{why}")
         if cfg.tilt is not None and not state.message_counts.get(TOPIC_TILT):
             raise NotARecordingError(
@@ -170,6 +211,9 @@ def replay(
                 f"({TOPIC_TILT}): nothing tells where the plate was"
             )
         prev = state
+        problem = problems_of(p, state)
+        if problem is not None and problems is not None:
+            problems.append(problem)
     try:
         est.finish()
     except PassiveNotApplicableError as e:

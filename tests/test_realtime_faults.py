@@ -32,6 +32,9 @@ def _realtime(tmp_path, *, wrap_file=None, wrap_estimator=None):
         sim=True,
         realtime=True,
         force=False,
+        # real-time priority where permitted: this machine may be busy with other work,
+        # and what is tested is that the loop does not wait on *this* session's threads
+        rt=True,
     )
     rec = SessionRecorder(plan.out, wrap_file=wrap_file)
     result, est = run_session(plan, recorder=rec, wrap_estimator=wrap_estimator)
@@ -47,7 +50,7 @@ def _whole(out, result) -> None:
         assert st.overflows == 0 and st.gaps == 0, (name, result.timing[name])
         b = r.imu[name]
         assert b.n == st.samples  # every sample drained is in the file
-        assert b.n >= (result.elapsed_s - 0.1) * 950
+        assert b.n >= (SECONDS - 0.1) * 950  # the whole session (the chips run at 1 kHz +-2 %)
         d = np.diff(b.t_ns)
         assert d.max() < 1.5 * np.median(d)
         role = next(k for k, v in info["imu"].items() if v["name"] == name)
@@ -117,6 +120,7 @@ def test_the_same_stall_in_the_loop_would_overflow(tmp_path, stall_s):
         realtime=True,
         force=False,
         estimate=False,
+        rt=True,
     )
 
     def in_loop(block) -> None:
@@ -133,7 +137,7 @@ def test_the_same_stall_in_the_loop_would_overflow(tmp_path, stall_s):
 def test_a_disk_full_in_real_time_is_raised_in_the_loop_and_stops_the_plate(tmp_path):
     """The writer's thread hits ENOSPC; the loop learns it at its next block."""
     out, result, est = _realtime(
-        tmp_path, wrap_file=lambda f: FaultyFile(f, fail_after=150_000, fail_errno=errno.ENOSPC)
+        tmp_path, wrap_file=lambda f: FaultyFile(f, fail_after=60_000, fail_errno=errno.ENOSPC)
     )
     assert not result.ok and est is None
     assert result.recording_error.startswith(f"disk full writing {out} after ")
@@ -143,3 +147,28 @@ def test_a_disk_full_in_real_time_is_raised_in_the_loop_and_stops_the_plate(tmp_
     assert json.loads(r.metadata["session_end"]["file_holds_s"]) == pytest.approx(
         result.file_holds_s, abs=1e-3
     )
+
+
+def test_a_disk_that_hangs_longer_than_the_backlog_stops_the_session_losing_nothing(
+    tmp_path, monkeypatch
+):
+    """The writer falls more than the backlog behind: the session stops (plate stopped,
+    one clear reason); everything the loop handed it is still written, the file complete."""
+    import bench.run
+
+    monkeypatch.setattr(bench.run, "WRITER_BACKLOG_S", 1.0)
+    files: list[FaultyFile] = []
+
+    def hanging(f):
+        files.append(FaultyFile(f, hang_s=2.5, hang_after=50_000))
+        return files[0]
+
+    out, result, est = _realtime(tmp_path, wrap_file=hanging)
+    assert files[0].stalls == 1
+    assert not result.ok and est is None and result.plate_stopped
+    assert result.stop_reason.startswith("fault: the disk cannot keep up: writing ")
+    assert "limit 1 s" in result.stop_reason
+    r = read_recording(out)
+    assert r.complete and r.stop_event["message"] == result.stop_reason
+    for name, st in result.imu.items():
+        assert r.imu[name].n == st.samples and st.gaps == 0 and st.overflows == 0
