@@ -255,8 +255,23 @@ def export_calibration(
     if sensor is None:
         sensor = "rotor" if "rotor" in cal.sensors else next(iter(cal.sensors))
     s = cal.sensor(sensor)
+    if noise is None and cal.noise_profile:  # the profile the estimate itself used
+        noise = _beside(cal.noise_profile, Path(cal_path))
     profile = load_noise_profile(noise) if noise is not None else None
     return WRITERS[fmt][0](cal, s, topic or f"/{s.name}/imu/data_raw", profile), s
+
+
+def _beside(recorded: str, cal_path: Path) -> Path:
+    """A path a calibration recorded: as written (from where the estimate ran), else
+    beside the calibration file; refused, naming both, when neither exists."""
+    p = Path(recorded)
+    for cand in (p, cal_path.parent / p, cal_path.parent / p.name):
+        if cand.is_file():
+            return cand
+    raise CalibrationError(
+        f"{cal_path}: noise_profile: {recorded!r} is neither there nor beside the "
+        "calibration; give it with --noise FILE"
+    )
 
 
 def write_atomically(path: Path, text: str) -> None:

@@ -115,6 +115,8 @@ class Calibration:
     unobservable: tuple[str, ...] = ()
     notes: tuple[str, ...] = ()
     geometry: dict[str, list[float]] = field(default_factory=dict)
+    #: the `bench noise --json` profile the estimate used, as written (else "")
+    noise_profile: str = ""
 
     def sensor(self, key: str) -> SensorCalibration:
         """By role, name or serial."""
@@ -201,6 +203,7 @@ def parse_calibration(doc: dict[str, Any], source: str) -> Calibration:
         unobservable=tuple(str(x) for x in doc.get("unobservable", [])),
         notes=tuple(str(x) for x in doc.get("notes", [])),
         geometry=geometry,
+        noise_profile=str(doc.get("noise_profile", "")),
     )
 
 

@@ -206,6 +206,8 @@ class EstimateResult:
     passive: bool = False
     #: a moving base: its bias-corrected motion per window (``estimator.moving_base``)
     base_motion: dict[str, Any] | None = None
+    #: the noise profile the filter used (``--noise FILE``), else "" (the datasheet's)
+    noise_profile: str = ""
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -369,6 +371,8 @@ class EstimateResult:
             f"passive = {'true' if self.passive else 'false'}",
             "unobservable = [" + ", ".join(_q(u) for u in self.unobservable) + "]",
         ]
+        if self.noise_profile:  # the filter's noise: `bench export` takes it from there
+            out.append(f"noise_profile = {_q(self.noise_profile)}")
         if self.notes:
             out.append("notes = [" + ", ".join(_q(n) for n in self.notes) + "]")
         for role, s in self.sensors.items():
@@ -729,6 +733,7 @@ def result_from(
         notes=notes,
         passive=est.passive,
         base_motion=est.base_motion.to_json() if len(est.base_motion) else None,
+        noise_profile=est.noise.source if getattr(est, "noise", None) is not None else "",
     )
 
 

@@ -270,3 +270,21 @@ def test_measured_noise_from_bench_noise_json_where_resolved(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps({"format": "other"}))
     with pytest.raises(CalibrationError, match="bad.json: format: 'other' is not allowed"):
         export_calibration(cal_path, "kalibr", noise=tmp_path / "bad.json")
+
+
+def test_the_noise_profile_the_estimate_used_is_the_export_s_default(tmp_path):
+    cal_path = two_axis_like(tmp_path)
+    profile = {
+        "format": "modbench noise 1",
+        "sensors": {"rotor": {"accel": {"white_noise_density": [4e-4] * 3,
+                                        "white_noise_density_resolved": [True] * 3}}},
+    }  # fmt: skip
+    (tmp_path / "used.json").write_text(json.dumps(profile))
+    text = cal_path.read_text().replace("[rotor]\n", 'noise_profile = "used.json"\n\n[rotor]\n', 1)
+    cal_path.write_text(text)
+    out, _ = export_calibration(cal_path, "kalibr")
+    assert yaml.safe_load(out)["accelerometer_noise_density"] == pytest.approx(4e-4)
+    assert "measured (bench noise" in out
+    (tmp_path / "used.json").unlink()
+    with pytest.raises(CalibrationError, match="noise_profile: 'used.json' is neither there"):
+        export_calibration(cal_path, "kalibr")
