@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint format bench clean
+.PHONY: demo test test-long lint format bench clean
 DEMO_OUT := sessions/demo-$(shell date +%Y%m%d-%H%M%S).mcap
 NODE_TOOLS := tools/mcap-check/node_modules/.installed
 
@@ -29,7 +29,11 @@ demo: $(STAMP)
 	@echo "      a Kalibr imu.yaml $(BIN)/bench export $(DEMO_OUT:.mcap=.toml) --format kalibr --out imu.yaml"
 
 test: $(STAMP) $(NODE_TOOLS)
-	$(BIN)/pytest -q -n 2 --dist loadfile
+	$(BIN)/pytest -q -n 2 --dist loadfile -m "not long"
+
+# the long fuzz runs (1,000 configs, 500 damaged recordings): minutes, not in make test
+test-long: $(STAMP) $(NODE_TOOLS)
+	$(BIN)/pytest -q -n 2 --dist loadfile -m long
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -228,7 +228,7 @@ def test_raw_text_edits_are_refused_cleanly(doc, data):
     _check_and_run(text[:at] + junk + text[at + cut :])
 
 
-@pytest.mark.slow
+@pytest.mark.long
 @fuzz(1000, derandomize=False)
 @given(documents())
 def test_config_fuzz_long(doc):

@@ -345,7 +345,7 @@ def test_damaged_recording_fuzz(original, tmp_path, d):
     _fuzz(original, tmp_path, *d)
 
 
-@pytest.mark.slow
+@pytest.mark.long
 @settings(max_examples=500, **FUZZ)
 @given(damages())
 def test_damaged_recording_fuzz_long(original, tmp_path, d):
