@@ -9,7 +9,14 @@ It owns every bus (one owner per bus), and in one loop on one clock it:
   the tilt reads in blocks of their own (``axis="tilt"``);
 * drains each IMU's FIFO every ``drain_s`` and stamps every sample
   (``bench.timebase``: drain time, sample count and a fitted ODR);
-* hands the blocks to its subscribers: the recorder, the live estimator, a display.
+* hands the blocks to its subscribers: the recorder, the live estimator, a display
+  (in real time the recorder and the estimator are queues to threads of their own,
+  ``recordings.background``: handing them a block never waits on the disk);
+* notes how late each drain and read ran against its schedule and how full each
+  FIFO was (``recordings.timing``), warns of a drain within 25 % of an overflow, and
+  counts the samples lost from the chips' FIFO timestamps where they have them;
+* with ``rt``, runs at real-time priority on a core of its own where the OS allows
+  (``bench.priority``).
 
 With simulated devices the clock is virtual: the loop runs as fast as the Python
 stack allows and the same seed gives the same session. ``realtime`` paces it on
