@@ -31,6 +31,7 @@ from bench.devices import BenchDevices, open_bench
 from bench.request import check_output_folder, check_request
 from bench.session import (
     Session,
+    SessionInterruptedError,
     SessionResult,
     SessionSettings,
     Status,
@@ -238,8 +239,14 @@ def run_session(
         recorder = SessionRecorder(plan.out, force=plan.force)
     # (on a virtual clock nothing can be late: the work is done in the loop's thread,
     # which costs less CPU than two threads taking turns, and stays deterministic)
+    # (inline, a signal's exception raised inside a worker's work is the session's)
+    signals = (KeyboardInterrupt, SystemExit, SessionInterruptedError)
     rec = BackgroundRecorder(
-        recorder, max_backlog_s=WRITER_BACKLOG_S, wait_when_full=virtual, inline=virtual
+        recorder,
+        max_backlog_s=WRITER_BACKLOG_S,
+        wait_when_full=virtual,
+        inline=virtual,
+        passthrough=signals,
     )
     est_worker: BackgroundWorker | None = None
     try:
@@ -276,6 +283,7 @@ def run_session(
                 max_backlog_s=ESTIMATOR_BACKLOG_S,
                 wait_when_full=virtual,
                 inline=virtual,
+                passthrough=signals,
             )
         truth_last: dict[str, TruthSamples] = {}
 

@@ -66,9 +66,14 @@ class BackgroundWorker:
         wait_when_full: bool,
         max_items: int = 200_000,
         inline: bool = False,
+        passthrough: tuple[type[BaseException], ...] = (KeyboardInterrupt, SystemExit),
     ) -> None:
+        """``passthrough``: exceptions an inline ``handle`` lets through to the caller
+        instead of keeping them as the worker's failure (a signal's, raised wherever
+        the loop's thread happened to be: the session's interruption, not the worker's)."""
         self.name = name
         self.inline = inline
+        self.passthrough = passthrough
         self._handle = handle
         self.max_backlog_ns = int(max_backlog_s * 1e9)
         self.wait_when_full = wait_when_full
@@ -111,6 +116,8 @@ class BackgroundWorker:
             try:
                 self._handle(item)
                 self.handled += 1
+            except self.passthrough:
+                raise
             except BaseException as e:  # noqa: BLE001 - kept, as the thread would
                 self.error = e
                 return False
@@ -226,6 +233,7 @@ class BackgroundRecorder:
         max_backlog_s: float = 5.0,
         wait_when_full: bool,
         inline: bool = False,
+        passthrough: tuple[type[BaseException], ...] = (KeyboardInterrupt, SystemExit),
     ) -> None:
         self.recorder = recorder
         self.path = recorder.path
@@ -236,6 +244,7 @@ class BackgroundRecorder:
             max_backlog_s=max_backlog_s,
             wait_when_full=wait_when_full,
             inline=inline,
+            passthrough=passthrough,
         )
         self._lock = threading.Lock()  # puts come from the loop and the estimator thread
         self.backed_up: WriterBackedUpError | None = None
