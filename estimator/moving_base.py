@@ -64,3 +64,23 @@ class BaseMotionTrack:
         out["units"] = {"specific_force": "m/s^2", "rate": "rad/s", "t": "ns, session clock"}
         out["decimation"] = "one value per estimator window: its mean"
         return out
+
+
+def base_motion_notes(track: BaseMotionTrack, axis_b: np.ndarray) -> list[str]:
+    """Name what the corrected base motion cannot resolve (``axis_b``: the turntable
+    axis in B): its component along the axis, where only the bias difference is seen."""
+    if not len(track):
+        return []
+    a = track.arrays()
+    out = []
+    for key, unit, scale in (("specific_force", "mg", 9.80665e-3), ("rate", "deg/h", 4.8481e-6)):
+        sig = np.median(a[f"{key}_sigma"], axis=0)
+        along = float(np.abs(axis_b) @ sig)
+        across = float(np.max(sig[np.abs(axis_b) < 0.5])) if np.any(np.abs(axis_b) < 0.5) else 0.0
+        out.append(
+            f"moving base: the corrected base {key.replace('_', ' ')} along the turntable axis "
+            f"keeps the sensors' bias prior ({along / scale:.3g} {unit} per window, median): "
+            "along the axis only the two sensors' bias difference is seen; across it "
+            f"{across / scale:.3g} {unit}"
+        )
+    return out

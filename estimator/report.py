@@ -19,6 +19,7 @@ import numpy as np
 
 from common.specs import DPH, G0
 from estimator.filter import BiasEstimator
+from estimator.moving_base import base_motion_notes
 from estimator.passive import passive_notes
 
 KINDS = ("accel", "gyro")
@@ -715,6 +716,8 @@ def result_from(
     notes = _stator_level_note(est) if est.cfg.tilt is not None else []
     if est.passive:
         notes += passive_notes(est)
+    if len(est.base_motion) and est.model_name == "two-sensor":
+        notes += base_motion_notes(est.base_motion, np.array([0.0, 0.0, 1.0]))
     return EstimateResult(
         model=est.model_name,
         base=est.base,

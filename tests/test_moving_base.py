@@ -151,6 +151,10 @@ def test_across_the_axis_the_base_motion_is_resolved_along_it_not(carts):
             "gyro bias along the turntable axis" in u and "moving" in u for u in res.unobservable
         )
         assert res.base_motion is not None and len(res.base_motion["rate"]) == est.windows
+        assert (
+            sum("along the turntable axis keeps the sensors' bias prior" in n for n in res.notes)
+            == 2
+        )
 
 
 def test_a_cart_session_records_the_corrected_base_motion(tmp_path):
