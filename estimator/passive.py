@@ -336,17 +336,24 @@ def passive_notes(est) -> list[str]:
         "rotor sees across the axis (the horizontal Earth rate, a tilt's share of "
         "gravity) was demodulated, only taken as noise"
     )
-    if "stator" in est.roles():
-        Gs = gyro.bias_selector("stator")
-        Ps = Gs @ P @ Gs.T
-        u_s = est.cfg.stator.mount_matrix.T @ _Z
-        # the largest sigma across the axis, in the stator's axes
-        Q = np.eye(3) - np.outer(u_s, u_s)
-        w, _ = np.linalg.eigh(Q @ Ps @ Q)
-        out.append(
-            "passive: the stator's gyro bias across the axis is known to "
-            f"{math.sqrt(max(w[-1], 0.0)) / DPH:.3g} deg/h, the heading prior of the "
-            "horizontal Earth rate: without the plate's angle it is not found by "
-            "gyrocompassing (the active estimate's encoder gives the angle)"
-        )
     return out
+
+
+def passive_unobservable(est) -> list[str]:
+    """The direction a passive estimate leaves at a prior that the loosened-prior test of
+    ``estimator.report`` cannot see (it is pinned by the heading prior of the horizontal
+    Earth rate, which that test counts as knowledge): the stator's gyro bias across the
+    axis."""
+    if "stator" not in est.roles() or est.base != "still":
+        return []
+    P = est.kf["gyro"].P
+    Gs = est.gyro.bias_selector("stator")
+    u_s = est.cfg.stator.mount_matrix.T @ _Z
+    Q = np.eye(3) - np.outer(u_s, u_s)
+    w, _ = np.linalg.eigh(Q @ (Gs @ P @ Gs.T) @ Q)
+    return [
+        "stator gyro bias across the turntable axis (sigma "
+        f"{math.sqrt(max(w[-1], 0.0)) / DPH:.3g} deg/h, the heading prior of the horizontal "
+        "Earth rate): passive (no encoder): without the plate's angle the horizontal Earth "
+        "rate is not found by gyrocompassing (the active estimate's encoder gives the angle)"
+    ]

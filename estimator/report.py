@@ -20,7 +20,7 @@ import numpy as np
 from common.specs import DPH, G0
 from estimator.filter import BiasEstimator
 from estimator.moving_base import base_motion_notes
-from estimator.passive import passive_notes
+from estimator.passive import passive_notes, passive_unobservable
 
 KINDS = ("accel", "gyro")
 UNITS = {"accel": (1e-3 * G0, "mg"), "gyro": (DPH, "deg/h")}
@@ -724,7 +724,8 @@ def result_from(
         windows=est.windows,
         sessions=est.sessions,
         sensors=sensors,
-        unobservable=unobservable_directions(est),
+        unobservable=unobservable_directions(est)
+        + (passive_unobservable(est) if est.passive else []),
         truth=truth,
         session=session,
         sensor_geometry=sensor_geometry,

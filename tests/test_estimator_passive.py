@@ -181,8 +181,9 @@ def test_passive_against_active_state_by_state(seeds):
         assert not any(u.startswith("rotor gyro") for u in active.unobservable)
         stator_across = sigma_in(p["stator"].gyro_cov, across(u_s))
         assert stator_across > 2 * sigma_in(a["stator"].gyro_cov, across(u_s))
-        note = next(n for n in passive.notes if "stator's gyro bias across the axis" in n)
-        assert f"{stator_across / DPH:.3g} deg/h" in note
+        named = next(u for u in passive.unobservable if u.startswith("stator gyro bias across"))
+        assert f"{stator_across / DPH:.3g} deg/h" in named and "passive" in named
+        assert not any(u.startswith("stator gyro") for u in active.unobservable)
 
 
 def test_the_default_session_passive_gyro_biases_within_three_sigma(seeds):
