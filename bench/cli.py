@@ -299,6 +299,9 @@ def _record_history(result, calibration: Path | None, configured: str = "") -> N
 @click.option("--no-estimate", is_flag=True, help="record only, no live estimator")
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
 @click.option("--dry-run", is_flag=True, help="check and print the plan; move nothing")
+@click.option(
+    "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
+)
 @NO_REPORT
 def run_cmd(
     config,
@@ -314,13 +317,17 @@ def run_cmd(
     no_estimate,
     quiet,
     dry_run,
+    noise,
     no_report,
 ) -> None:
     """Run a calibration session: turn the plate through a profile, record to MCAP.
 
     With no CONFIG and --sim it runs the built-in simulated bench.
     """
+    from dataclasses import replace
+
     from bench.run import plan_session, run_session
+    from estimator.noise_profile import load_noise_profile
 
     if config is None and not sim:
         raise UserError("give a bench CONFIG file, or --sim for the built-in simulated bench")
@@ -338,7 +345,11 @@ def run_cmd(
         create_folder=not dry_run,
         rt=rt,
     )
-    inputs = [p for p in (config, Path(plan.profile.source)) if p is not None and p.exists()]
+    if noise is not None:
+        if no_estimate:
+            raise UserError("--noise is for the estimator; drop --no-estimate")
+        plan = replace(plan, noise=load_noise_profile(noise, plan.cfg))
+    inputs = [p for p in (config, Path(plan.profile.source), noise) if p is not None and p.exists()]
     for inp in inputs:
         if plan.out.resolve() == inp.resolve():
             raise UserError(
@@ -409,7 +420,9 @@ def run_cmd(
     click.echo(f"stop: {result.stop_reason}; turntable: {result.stop_report}")
     for name, st in result.imu.items():
         click.echo(
-            f"  {name}: {st.samples} samples, {st.gaps} gaps, {st.overflows} overflows, "
+            f"  {name}: {st.samples} samples, {st.gaps} gaps, {st.overflows} overflows"
+            + (f" ({st.samples_lost} samples lost)" if st.samples_lost else "")
+            + ", "
             f"{st.rate_hz:.3f} Hz (fitted ODR {st.odr_hz:.3f} Hz)"
         )
     click.echo(
@@ -475,7 +488,7 @@ def info_cmd(file: Path, as_json: bool) -> None:
     from recordings.info import human, info
 
     s = info(file)
-    click.echo(json.dumps(s, indent=2) if as_json else human(s))
+    click.echo(json.dumps(s, indent=2, allow_nan=False) if as_json else human(s))
 
 
 @main.command("replay")
@@ -496,6 +509,11 @@ def info_cmd(file: Path, as_json: bool) -> None:
 @click.option("--calibration", type=click.Path(path_type=Path), help="write a calibration TOML")
 @click.option("--force", is_flag=True, help="replace an existing calibration file")
 @click.option(
+    "--accept-damaged",
+    is_flag=True,
+    help="a damaged or unfinished file: estimate on what is clean and exit 0",
+)
+@click.option(
     "--accel-unit", type=click.Choice(["auto", "ug", "mg"]), default="auto",
     help="the table's accelerometer unit (auto: by size)",
 )  # fmt: skip
@@ -503,30 +521,72 @@ def info_cmd(file: Path, as_json: bool) -> None:
     "--gyro-unit", type=click.Choice(["auto", "deg/h", "deg/s"]), default="auto",
     help="the table's gyro unit (auto: by size)",
 )  # fmt: skip
+@click.option(
+    "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
+)
 def replay_cmd(
-    files, as_json: bool, model: str, base: str, passive, calibration, force, accel_unit, gyro_unit
+    files,
+    as_json: bool,
+    model: str,
+    base: str,
+    passive,
+    calibration,
+    force,
+    accept_damaged,
+    accel_unit,
+    gyro_unit,
+    noise,
 ) -> None:
     """Estimate the biases from a recording (the live estimator, fed from the file).
 
     Several FILES of the same sensors, each a session with the bench set up
     differently (e.g. the axis up, then down), are estimated together: that
-    separates what one orientation cannot.
+    separates what one orientation cannot. A damaged file is estimated on its
+    clean part before the damage, an unfinished one on what was written: the
+    output says so (JSON: "recording_problems") and the exit code is 1, and no
+    calibration is written, unless --accept-damaged.
     """
     import json
 
     from estimator.replay import replay
+    from recordings.info import finite
 
     if calibration is not None:
         check_writable_file(calibration, force, "--calibration", not_one_of=list(files))
     from bench.progress import Progress
 
+    problems: list[str] = []
     prog = Progress("replay", quiet=not sys.stderr.isatty())  # a CI log: the result only
     try:
-        res = replay(list(files), model=model, base=base, passive=passive, progress=prog)
+        res = replay(
+            list(files),
+            model=model,
+            base=base,
+            passive=passive,
+            progress=prog,
+            problems=problems,
+            noise=noise,
+        )
     finally:
         prog.done()
     units = {"accel": accel_unit, "gyro": gyro_unit}
-    click.echo(json.dumps(res.to_json(), indent=2) if as_json else res.table(units))
+    if as_json:
+        out = res.to_json()
+        if problems:  # (a sound file's output is the estimate alone)
+            out["recording_problems"] = problems
+        click.echo(json.dumps(finite(out), indent=2, allow_nan=False))
+    else:
+        click.echo(res.table(units))
+        for line in problems:
+            click.echo(f"WARNING: {line}")
+    if problems and not accept_damaged:
+        click.echo(
+            f"Error: {problems[0]}"
+            + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else "")
+            + "; no calibration written; --accept-damaged takes this estimate",
+            err=True,
+        )
+        raise click.exceptions.Exit(EXIT_FAULT)
     if calibration is not None:
         calibration.write_text(res.calibration_toml(), encoding="utf-8")
         if not as_json:
@@ -597,9 +657,12 @@ def noise_cmd(files, as_json: bool, plot: Path | None, force: bool, ci_level: fl
 )
 @click.option("--force", is_flag=True, help="replace the files of an existing --out folder")
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
+@click.option(
+    "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
+)
 @NO_REPORT
 def calibrate_cmd(
-    config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet, no_report
+    config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet, noise, no_report
 ):
     """A complete calibration: every session the bench needs, then the estimate.
 
@@ -665,6 +728,11 @@ def calibrate_cmd(
             )
     except cal.CalibrateError as e:
         raise UserError(str(e)) from None
+    if noise is not None:  # checked against the bench before anything moves
+        from estimator.noise_profile import load_noise_profile
+
+        load_noise_profile(noise, plan.cfg)
+        plan.noise_path = noise
     for line in plan.describe():
         say(line)
     live = _Live(quiet)

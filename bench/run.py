@@ -41,6 +41,7 @@ from common.config import BenchConfig, ConfigError
 from common.profiles import DryRun, Profile
 from common.specs import CHIP_SPECS, DPH
 from estimator.filter import BiasEstimator, base_model_for
+from estimator.noise_profile import NoiseProfile
 from estimator.report import EstimateResult, result_from
 from estimator.truth import truth_of
 from recordings.background import BackgroundRecorder, BackgroundWorker, log_time_ns
@@ -81,6 +82,8 @@ class RunPlan:
     pause_s: float | None = None
     #: ask for real-time priority for the acquisition loop (``--rt``)
     rt: bool = False
+    #: the chips' noise profile for the live estimator (`--noise`), or None: datasheet
+    noise: NoiseProfile | None = None
 
 
 def plan_session(
@@ -189,6 +192,8 @@ def _metadata(plan: RunPlan, clock_kind: str, world: Any) -> dict[str, dict[str,
     }
     if plan.pause_s is not None:
         meta["session"]["pause_before_s"] = plan.pause_s
+    if plan.noise is not None:  # the live estimate's noise model (replay takes --noise)
+        meta["session"]["noise_profile"] = plan.noise.source
     if world is not None:
         meta["session"]["world_elapsed_s"] = world.elapsed_s
         from drivers.mock.world import describe_truth_constants
@@ -258,6 +263,7 @@ def run_session(
                 plan.cfg,
                 base=base_model_for(plan.cfg),
                 on_estimate=on_estimate,
+                noise=plan.noise,
                 on_base_motion=on_base_motion,
             )
             if estimate
@@ -344,6 +350,12 @@ def run_session(
     held = result.held if result.held is not None else hold_signals()
     try:
         est_result = None
+        # the writer first catches up with the session's data: a write failure it hits
+        # there fails the session too (no estimate for a file that lacks its data)
+        rec.worker.wait_until_idle()
+        if rec.failed is not None and result.ok:
+            result.ok, result.fault = False, f"{type(rec.failed).__name__}: {rec.failed}"
+            result.stop_reason = f"fault: {rec.failed}"
         if est_worker is not None:
             if not result.ok or held.arrived:
                 est_worker.abandon("the session did not complete")
@@ -417,6 +429,7 @@ def summary_of(r: SessionResult) -> dict[str, Any]:
                 "samples": s.samples,
                 "gaps": s.gaps,
                 "overflows": s.overflows,
+                "samples_lost": s.samples_lost,
                 "rate_hz": round(s.rate_hz, 4),
                 "fitted_odr_hz": round(s.odr_hz, 4),
             }

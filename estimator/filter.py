@@ -17,6 +17,7 @@ from common.config import BenchConfig
 from estimator.kalman import ExtendedKalmanFilter, numerical_jacobian
 from estimator.models import AccelModel, GyroModel
 from estimator.moving_base import BaseMotionTrack
+from estimator.noise_profile import NoiseProfile
 from estimator.passive import (
     GyroAngleTrack,
     PassiveAccelModel,
@@ -54,16 +55,27 @@ class FilterTrack:
 
 
 def models_for(
-    cfg: BenchConfig, base: str, single: bool, passive: bool = False
+    cfg: BenchConfig,
+    base: str,
+    single: bool,
+    passive: bool = False,
+    noise: NoiseProfile | None = None,
 ) -> tuple[AccelModel, GyroModel]:
     """The accelerometer and gyro models of a bench: one axis, or two with [tilt];
-    ``passive``: without the encoder (``estimator.passive``)."""
+    ``passive``: without the encoder (``estimator.passive``); ``noise``: a chip's
+    noise profile (else the datasheet figures)."""
     if passive:
         refuse_passive(cfg, single)
-        return PassiveAccelModel(cfg, base, single), PassiveGyroModel(cfg, base, single)
+        return (
+            PassiveAccelModel(cfg, base, single, noise),
+            PassiveGyroModel(cfg, base, single, noise),
+        )
     if cfg.tilt is not None:
-        return TwoAxisAccelModel(cfg, base, single), TwoAxisGyroModel(cfg, base, single)
-    return AccelModel(cfg, base, single), GyroModel(cfg, base, single)
+        return (
+            TwoAxisAccelModel(cfg, base, single, noise),
+            TwoAxisGyroModel(cfg, base, single, noise),
+        )
+    return AccelModel(cfg, base, single, noise), GyroModel(cfg, base, single, noise)
 
 
 def window_builder(cfg: BenchConfig, window_s: float, sensors: set[str]) -> WindowBuilder:
@@ -88,10 +100,14 @@ class BiasEstimator:
         on_estimate: Callable[[str, int, list[str], np.ndarray, np.ndarray], None] | None = None,
         linearize_at: dict[str, np.ndarray] | None = None,
         passive: bool = False,
+        noise: NoiseProfile | None = None,
         on_base_motion: Callable[[str, int, int, np.ndarray, np.ndarray], None] | None = None,
     ) -> None:
         """``passive``: use no encoder; the rotor's turn is integrated from the two gyros
         (``estimator.passive``), so any recording can be estimated both ways.
+        ``noise``: a chip's noise profile (``estimator.noise_profile``, `--noise`): the
+        white noise, flicker and random walk of each sensor, per axis; without one,
+        the datasheet's figures.
         ``on_base_motion(kind, t0_ns, t1_ns, value, sigma)``: on a moving base, each
         window's bias-corrected base motion (``specific_force`` or ``rate``, in B), live
         (``estimator.moving_base``)."""
@@ -106,7 +122,8 @@ class BiasEstimator:
         self.base = base
         self.passive = passive
         self.window_s = window_s
-        self.accel, self.gyro = models_for(cfg, base, single, passive)
+        self.noise = noise
+        self.accel, self.gyro = models_for(cfg, base, single, passive, noise)
         xa, Pa = self.accel.prior()
         xg, Pg = self.gyro.prior()
         self.prior = {"accel": (xa.copy(), Pa.copy()), "gyro": (xg.copy(), Pg.copy())}
@@ -264,7 +281,7 @@ class BiasEstimator:
 
     def _use_session(self, cfg: BenchConfig) -> None:
         single = self.model_name == "single-sensor"
-        accel, gyro = models_for(cfg, self.base, single, self.passive)
+        accel, gyro = models_for(cfg, self.base, single, self.passive, self.noise)
         self.cfg, self.accel, self.gyro = cfg, accel, gyro
         self.builder = window_builder(cfg, self.window_s, {imu.name for _, imu in accel.sensors()})
         self.track = GyroAngleTrack(cfg.rotor, cfg.stator) if self.passive else None
@@ -376,6 +393,9 @@ class BiasEstimator:
         if step is not None:
             x_lin[step] += 1.0
         sd = np.sqrt(np.diag(self.prior[kind][1]))
+        # a state with no prior spread (a noise profile's flicker of 0 on some axis)
+        # still needs a difference step; the model is linear in the bias states
+        sd = np.where(sd > 0, sd, 1e-3)
         if kind == "gyro":  # augmented with the far boundaries' encoder errors
             names, sigmas = model.BOUNDARIES, model.boundary_sigmas()
             nb = len(names)
@@ -437,13 +457,9 @@ class BiasEstimator:
             hs.append(rho @ A)
             Hs.append(np.tensordot(rho, J, axes=1))
             vs.append(var)
-        return (
-            np.concatenate(zs),
-            np.concatenate(hs),
-            np.vstack(Hs),
-            np.diag(np.repeat(vs, 3)),
-            x_lin,
-        )
+        # one variance for all three axes, or one per axis (a noise profile)
+        var = np.concatenate([np.broadcast_to(np.asarray(v, float), 3) for v in vs])
+        return (np.concatenate(zs), np.concatenate(hs), np.vstack(Hs), np.diag(var), x_lin)
 
     def _update_with_new_boundary(
         self, kf: ExtendedKalmanFilter, rows, renewed: tuple[bool, ...], win: Window
