@@ -257,4 +257,7 @@ def main(seed: int = 1) -> None:
         "reading, and the cart's motion model (horizontal acceleration steps of 3 m/s^2 a "
         "second, roll and pitch rates 0.5 deg/s) lets the motion absorb the bias"
     )
-    print(f"  ({time.perf_counter() - wall0:.0f} s wall)")
+    from perf.__main__ import the_loop
+
+    wall, loop = time.perf_counter() - wall0, the_loop()
+    print(f"  ({wall:.0f} s wall = {wall / loop:.0f} loops; the loop now {loop:.2f} s)")

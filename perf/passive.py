@@ -104,11 +104,14 @@ def main() -> None:
             rows.setdefault(k, []).append(v)
         for kind in total:
             total[kind] += nees(p, kind)
-    wall = time.perf_counter() - t0
+    from perf.__main__ import the_loop
+
+    wall, loop = time.perf_counter() - t0, the_loop()
     n = len(SEEDS)
     print(
         f"  default one-axis session, {DURATION_S / 60:.0f} min, {n} seeds, the same blocks "
-        f"to both (largest 1-sigma in each direction, mean over seeds; {wall:.0f} s wall):"
+        f"to both (largest 1-sigma in each direction, mean over seeds; {wall:.0f} s wall = "
+        f"{wall / loop:.0f} loops, the loop now {loop:.2f} s):"
     )
     for k, v in rows.items():
         act, pas = (float(np.mean(x)) / DPH for x in zip(*v, strict=True))
