@@ -19,7 +19,8 @@ import numpy as np
 
 from common.specs import DPH, G0
 from estimator.filter import BiasEstimator
-from estimator.passive import passive_notes
+from estimator.moving_base import base_motion_notes
+from estimator.passive import passive_notes, passive_unobservable
 
 KINDS = ("accel", "gyro")
 UNITS = {"accel": (1e-3 * G0, "mg"), "gyro": (DPH, "deg/h")}
@@ -715,13 +716,16 @@ def result_from(
     notes = _stator_level_note(est) if est.cfg.tilt is not None else []
     if est.passive:
         notes += passive_notes(est)
+    if len(est.base_motion) and est.model_name == "two-sensor":
+        notes += base_motion_notes(est.base_motion, np.array([0.0, 0.0, 1.0]))
     return EstimateResult(
         model=est.model_name,
         base=est.base,
         windows=est.windows,
         sessions=est.sessions,
         sensors=sensors,
-        unobservable=unobservable_directions(est),
+        unobservable=unobservable_directions(est)
+        + (passive_unobservable(est) if est.passive else []),
         truth=truth,
         session=session,
         sensor_geometry=sensor_geometry,
