@@ -299,6 +299,11 @@ def _record_history(result, calibration: Path | None, configured: str = "") -> N
 @click.option("--no-estimate", is_flag=True, help="record only, no live estimator")
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
 @click.option("--dry-run", is_flag=True, help="check and print the plan; move nothing")
+@click.option(
+    "--fix-servo-settings",
+    is_flag=True,
+    help="set the servos' persistent settings (Drive Mode, Secondary ID) if they are wrong",
+)
 @NO_REPORT
 def run_cmd(
     config,
@@ -314,6 +319,7 @@ def run_cmd(
     no_estimate,
     quiet,
     dry_run,
+    fix_servo_settings,
     no_report,
 ) -> None:
     """Run a calibration session: turn the plate through a profile, record to MCAP.
@@ -338,6 +344,7 @@ def run_cmd(
         create_folder=not dry_run,
         rt=rt,
     )
+    plan.fix_servo_settings = fix_servo_settings
     inputs = [p for p in (config, Path(plan.profile.source)) if p is not None and p.exists()]
     for inp in inputs:
         if plan.out.resolve() == inp.resolve():

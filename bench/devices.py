@@ -53,6 +53,8 @@ class BenchDevices:
     group: TurntableGroup | None = None
     #: the exclusive locks on the real port and buses (released by stop_and_close)
     locks: list[Lock] = field(default_factory=list)
+    #: the technician's consent to set the servos' persistent settings at connect
+    fix_servo_settings: bool = False
 
     @property
     def simulated(self) -> bool:
@@ -69,13 +71,16 @@ class BenchDevices:
 
     def connect(self) -> None:
         """Connect every device; the plate ends up in velocity mode, at rest, torque on;
-        the tilt servo (if any) in extended position mode, holding where it is."""
+        the tilt servo (if any) in extended position mode, holding where it is.
+        ``fix_servo_settings``: set the servos' persistent settings that would change
+        what the commands mean (else they are refused: PersistentSettingsError)."""
         tt = self.cfg.turntable
         watchdog_s = tt.watchdog_ms / 1000.0
-        self.turntable.connect(tt.baud, watchdog_s=watchdog_s)
+        fix = self.fix_servo_settings
+        self.turntable.connect(tt.baud, watchdog_s=watchdog_s, fix_settings=fix)
         self.connected = True
         if self.tilt is not None:
-            self.tilt.connect(tt.baud, watchdog_s=watchdog_s)  # same bus, same baud
+            self.tilt.connect(tt.baud, watchdog_s=watchdog_s, fix_settings=fix)  # one bus
             self.group = TurntableGroup([self.turntable, self.tilt])
         for imu in self.imus.values():
             imu.connect()

@@ -81,6 +81,9 @@ class RunPlan:
     pause_s: float | None = None
     #: ask for real-time priority for the acquisition loop (``--rt``)
     rt: bool = False
+    #: the technician's consent to set the servos' persistent settings (Drive Mode,
+    #: Secondary ID) when they would change what the commands mean
+    fix_servo_settings: bool = False
 
 
 def plan_session(
@@ -227,6 +230,7 @@ def run_session(
         devices = open_bench(
             plan.cfg, sim=plan.sim, realtime=plan.realtime, elapsed_s=plan.elapsed_s
         )
+    devices.fix_servo_settings = plan.fix_servo_settings
     # a virtual clock stands still while the loop waits: there a full queue waits
     virtual = _is_virtual(devices)
     if recorder is None:

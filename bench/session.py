@@ -38,6 +38,7 @@ from bench.timebase import SampleClock
 from common.config import TiltConfig
 from common.plate import PlatePlant
 from common.profiles import TILT_SETTLE_S, Command, Profile
+from drivers.turntable.errors import PersistentSettingsError
 from recordings.blocks import ImuSamples, TruthSamples
 from recordings.timing import TimingLog, count_gaps
 
@@ -343,7 +344,10 @@ class Session:
         )
 
     def _start(self) -> int:
-        self.dev.connect()
+        try:
+            self.dev.connect()
+        except PersistentSettingsError as e:  # found before anything moved
+            raise SessionRefusedError(str(e)) from None
         # the FIFOs were started by connect(): drop what they gathered meanwhile (before
         # the session's clock starts: the schedule's first drains are not late for it)
         for imu in self.dev.imus.values():

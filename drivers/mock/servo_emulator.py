@@ -26,6 +26,10 @@ bytes. What it models, from the e-manual:
 * hardware errors on demand (overload, overheating, input voltage, ...): the bit is
   latched in Hardware Error Status, torque drops if the bit is in Shutdown(63), and
   only REBOOT clears it;
+* Drive Mode (10, EEPROM): the direction bit (bit 0, Reverse mode) mirrors the
+  plate: positive goals and present values turn it clockwise; the time-based profile
+  bit (bit 2) is stored but not modelled (the driver refuses it, as it refuses a
+  Secondary ID, which the emulator stores but does not answer to);
 * Present Position from the plant's angle (4096 counts/rev, 32-bit multi-turn,
   reset to one turn at boot, on switching to Position Control Mode and on torque-on
   in it, as the e-manual says), Present Velocity (0.229 rpm units), trajectories,
@@ -141,7 +145,8 @@ class ServoEmulator:
             raise ValueError(f"baud {baud} is not a Dynamixel baud rate: {sorted(BAUD_CODES)}")
         if not 0 <= servo_id <= sp.MAX_ID:
             raise ValueError(f"servo id {servo_id} outside 0..{sp.MAX_ID}")
-        self.plant = plant
+        self._plant = plant
+        self._mirrored = _Mirrored(plant)
         self.clock = clock
         self.table: ControlTable = control_table(model)
         self.model = model
@@ -258,6 +263,14 @@ class ServoEmulator:
                 self._mem[item.address : item.end] = item.encode(item.default)
         self._set("Model Number", self.table.model_number)
         self._set("Firmware Version", self.firmware)
+
+    @property
+    def plant(self) -> PlatePlant:
+        """The plate as this servo sees it: Drive Mode's direction bit (bit 0, EEPROM)
+        set, positive goals and present values turn the plate the other way
+        (e-manual: Reverse mode, clockwise positive)."""
+        reverse = self._get("Drive Mode") & 0x01
+        return self._mirrored if reverse else self._plant  # type: ignore[return-value]
 
     # -- faults on demand -----------------------------------------------------------
     def inject_reply_fault(self, kind: str, count: int = 1) -> None:
@@ -869,3 +882,31 @@ __all__ = [
     "UNLIMITED_ACCEL_RAD_S2",
     "as_bus",
 ]
+
+
+class _Mirrored:
+    """A plant seen through Drive Mode's reverse bit: every angle, rate and command
+    with the other sign."""
+
+    def __init__(self, plant: PlatePlant) -> None:
+        self._p = plant
+
+    def at(self, t_s: float) -> tuple[float, float, float, float, float]:
+        a, r, acc, na, nr = self._p.at(t_s)
+        return -a, -r, -acc, -na, -nr
+
+    def state(self, t_s):
+        st = self._p.state(t_s)
+        return type(st)(t_s=st.t_s, angle=-st.angle, rate=-st.rate, accel=-st.accel)
+
+    def command_velocity(self, t_s: float, rate: float, accel: float) -> None:
+        self._p.command_velocity(t_s, -rate, accel)
+
+    def command_position(self, t_s: float, angle: float, rate: float, accel: float) -> None:
+        self._p.command_position(t_s, -angle, rate, accel)
+
+    def torque_off(self, t_s: float) -> None:
+        self._p.torque_off(t_s)
+
+    def __getattr__(self, name: str):
+        return getattr(self._p, name)

@@ -66,6 +66,7 @@ from drivers.turntable.errors import (
     CommTimeoutError,
     ModelMismatchError,
     NoServoError,
+    PersistentSettingsError,
     PortError,
     PortLostError,
     ServoStatusError,
@@ -217,11 +218,17 @@ class Turntable:
         return self._mode
 
     # -- connect / close ---------------------------------------------------------------
-    def connect(self, baud: int = 57600, *, watchdog_s: float = 0.5) -> ServoInfo:
+    def connect(
+        self, baud: int = 57600, *, watchdog_s: float = 0.5, fix_settings: bool = False
+    ) -> ServoInfo:
         """Open the port at ``baud``, ping, check the model, read the configuration.
 
         ``watchdog_s`` arms the Bus Watchdog (0.02..2.54 s; 0 leaves it off): the servo
         stops the plate if no packet comes for that long while torque is on.
+        EEPROM settings that would change what commands and readings mean (Drive
+        Mode's direction bit, Secondary ID: :meth:`persistent_problems`) are refused
+        with PersistentSettingsError, or set with ``fix_settings`` (the technician's
+        consent).
         """
         try:
             opened = self.port.setBaudRate(baud)
@@ -251,6 +258,7 @@ class Turntable:
         config = self.read_block(CONFIG_START, CONFIG_END)
         if config["Status Return Level"] != 2:
             self._restore_status_return_level(config["Status Return Level"])
+        config = self._check_persistent(config, fix_settings)
         self._mode = OperatingMode(config["Operating Mode"])
         self._velocity_limit_raw = config["Velocity Limit"]
         self._position_limits = (config["Min Position Limit"], config["Max Position Limit"])
@@ -287,6 +295,66 @@ class Turntable:
         self.read_state()  # the first reply that cannot be stale: it anchors the checks
         log.info("connected: %s firmware v%d, %s", self.model, self.info.firmware, self._where())
         return self.info
+
+    def persistent_problems(self, config: dict[str, int]) -> list[tuple[str, int, int, str]]:
+        """EEPROM settings (kept across power-off, so another program may have left them)
+        that would change what the driver's commands and readings mean: (item, found,
+        wanted, why) for each one that is not as the driver needs it."""
+        out = []
+        if config["Drive Mode"] & 0x01:
+            out.append(
+                (
+                    "Drive Mode",
+                    config["Drive Mode"],
+                    config["Drive Mode"] & ~0x01,
+                    "its direction bit is set (Reverse mode): a positive goal would turn "
+                    "the plate clockwise and the rotor's angle would have the wrong sign",
+                )
+            )
+        if config["Drive Mode"] & 0x04:
+            out.append(
+                (
+                    "Drive Mode",
+                    config["Drive Mode"],
+                    config["Drive Mode"] & ~0x05,
+                    "its time-based profile bit is set: Profile Velocity and Acceleration "
+                    "would be read as times, not the rate and acceleration limits sent",
+                )
+            )
+        if config["Secondary ID"] != 255:
+            out.append(
+                (
+                    "Secondary ID",
+                    config["Secondary ID"],
+                    255,
+                    f"the servo also obeys writes to id {config['Secondary ID']} (another "
+                    "servo's commands could move this plate)",
+                )
+            )
+        return out
+
+    def _check_persistent(self, config: dict[str, int], fix: bool) -> dict[str, int]:
+        """Refuse (or, with the technician's consent ``fix``, set) the EEPROM settings
+        :meth:`persistent_problems` finds; returns the config as it now is."""
+        problems = self.persistent_problems(config)
+        if not problems:
+            return config
+        said = "; ".join(f"{n} = {v} (wanted {w}): {why}" for n, v, w, why in problems)
+        if not fix:
+            raise PersistentSettingsError(
+                f"{self._where()}: {said}. These settings are kept across power-off (another "
+                "program left them); give consent to set them (bench run "
+                "--fix-servo-settings), or set them with Dynamixel Wizard"
+            )
+        if config["Torque Enable"]:
+            self.write_item("Torque Enable", 0, alarm_ok=True)  # (EEPROM: torque off)
+        wanted = {}
+        for name, _value, want, _why in problems:
+            wanted[name] = wanted.get(name, want) & want if name == "Drive Mode" else want
+        for name, want in wanted.items():
+            log.warning("%s: %s was %d; setting it to %d", self._where(), name, config[name], want)
+            self.write_item(name, want, alarm_ok=True)
+        return self.read_block(CONFIG_START, CONFIG_END)
 
     def _restore_status_return_level(self, level: int) -> None:
         """Writes are unacknowledged below level 2; the driver needs every status packet.

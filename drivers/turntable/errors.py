@@ -193,3 +193,8 @@ def alarm(errors: tuple[str, ...], what: str, where: str) -> ServoAlarm:
         f"{hints + '; ' if hints else ''}reboot() clears it once the cause is gone",
         errors,
     )
+
+
+class PersistentSettingsError(TurntableError):
+    """An EEPROM setting another program left would change what the driver's commands
+    mean (a reversed Drive Mode, a Secondary ID); refused unless set with consent."""
