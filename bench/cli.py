@@ -304,6 +304,9 @@ def _record_history(result, calibration: Path | None, configured: str = "") -> N
     is_flag=True,
     help="set the servos' persistent settings (Drive Mode, Secondary ID) if they are wrong",
 )
+@click.option(
+    "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
+)
 @NO_REPORT
 def run_cmd(
     config,
@@ -320,13 +323,17 @@ def run_cmd(
     quiet,
     dry_run,
     fix_servo_settings,
+    noise,
     no_report,
 ) -> None:
     """Run a calibration session: turn the plate through a profile, record to MCAP.
 
     With no CONFIG and --sim it runs the built-in simulated bench.
     """
+    from dataclasses import replace
+
     from bench.run import plan_session, run_session
+    from estimator.noise_profile import load_noise_profile
 
     if config is None and not sim:
         raise UserError("give a bench CONFIG file, or --sim for the built-in simulated bench")
@@ -345,7 +352,11 @@ def run_cmd(
         rt=rt,
     )
     plan.fix_servo_settings = fix_servo_settings
-    inputs = [p for p in (config, Path(plan.profile.source)) if p is not None and p.exists()]
+    if noise is not None:
+        if no_estimate:
+            raise UserError("--noise is for the estimator; drop --no-estimate")
+        plan = replace(plan, noise=load_noise_profile(noise, plan.cfg))
+    inputs = [p for p in (config, Path(plan.profile.source), noise) if p is not None and p.exists()]
     for inp in inputs:
         if plan.out.resolve() == inp.resolve():
             raise UserError(
@@ -416,7 +427,9 @@ def run_cmd(
     click.echo(f"stop: {result.stop_reason}; turntable: {result.stop_report}")
     for name, st in result.imu.items():
         click.echo(
-            f"  {name}: {st.samples} samples, {st.gaps} gaps, {st.overflows} overflows, "
+            f"  {name}: {st.samples} samples, {st.gaps} gaps, {st.overflows} overflows"
+            + (f" ({st.samples_lost} samples lost)" if st.samples_lost else "")
+            + ", "
             f"{st.rate_hz:.3f} Hz (fitted ODR {st.odr_hz:.3f} Hz)"
         )
     click.echo(
@@ -515,6 +528,9 @@ def info_cmd(file: Path, as_json: bool) -> None:
     "--gyro-unit", type=click.Choice(["auto", "deg/h", "deg/s"]), default="auto",
     help="the table's gyro unit (auto: by size)",
 )  # fmt: skip
+@click.option(
+    "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
+)
 def replay_cmd(
     files,
     as_json: bool,
@@ -526,6 +542,7 @@ def replay_cmd(
     accept_damaged,
     accel_unit,
     gyro_unit,
+    noise,
 ) -> None:
     """Estimate the biases from a recording (the live estimator, fed from the file).
 
@@ -555,6 +572,7 @@ def replay_cmd(
             passive=passive,
             progress=prog,
             problems=problems,
+            noise=noise,
         )
     finally:
         prog.done()
@@ -646,9 +664,12 @@ def noise_cmd(files, as_json: bool, plot: Path | None, force: bool, ci_level: fl
 )
 @click.option("--force", is_flag=True, help="replace the files of an existing --out folder")
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
+@click.option(
+    "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
+)
 @NO_REPORT
 def calibrate_cmd(
-    config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet, no_report
+    config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet, noise, no_report
 ):
     """A complete calibration: every session the bench needs, then the estimate.
 
@@ -714,6 +735,11 @@ def calibrate_cmd(
             )
     except cal.CalibrateError as e:
         raise UserError(str(e)) from None
+    if noise is not None:  # checked against the bench before anything moves
+        from estimator.noise_profile import load_noise_profile
+
+        load_noise_profile(noise, plan.cfg)
+        plan.noise_path = noise
     for line in plan.describe():
         say(line)
     live = _Live(quiet)

@@ -28,7 +28,11 @@ known from the latitude and its horizontal part (heading) left free. With
 
 Priors come from the chip specs (``common.specs``): turn-on bias bounds, scale and
 cross-axis tolerances, mount misalignment. Bias drift (instability and random walk)
-is the process noise of the bias states.
+is the process noise of the bias states: the bias is a constant that random-walks
+plus a wander of Gauss-Markov states, one (the datasheet's bias instability,
+correlation ``bias_correlation_s``) or a bank that together is flicker (a noise
+profile from `bench noise`, ``estimator.noise_profile``; or the datasheet's flicker
+figure when the bench file's ``[simulation] bias_drift`` says its chips drift so).
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ import numpy as np
 from common.config import BenchConfig, ImuConfig
 from common.site import base_attitude, earth_rate_enu, normal_gravity
 from common.specs import CHIP_SPECS, DPH, GM_ADEV_PEAK
+from estimator.noise_profile import NoiseProfile, datasheet_noise
 from estimator.windows import EDGE_ACCEL_NOISE, SensorWindow, Window
 
 #: one-sigma prior of the base's level (tilt) on a bench set up with a spirit level
@@ -61,6 +66,22 @@ ENCODER_DELAY_SIGMA = 2e-3
 #: random-walk intensity of a moving base: specific force (m/s^2)^2/s, rate (rad/s)^2/s
 MOVING_F_Q = 1.0
 MOVING_W_Q = (math.radians(1.0)) ** 2
+#: a cart on level ground ([base] motion = "cart"): its horizontal acceleration and its
+#: yaw rate change by steps (up to 3 m/s^2 and 30 deg/s from one second to the next),
+#: its vertical acceleration and roll/pitch rates little: the random walk's intensity
+#: per direction, (horizontal, vertical)
+CART_F_Q = (3.0**2, 0.1**2)
+CART_W_Q = (math.radians(0.5) ** 2, math.radians(30.0) ** 2)
+
+
+def moving_noise(cfg: BenchConfig, kind: str) -> np.ndarray:
+    """Per B axis, the random-walk intensity of a moving base's f (accel) or w (gyro)."""
+    if cfg.base.motion != "cart":
+        return np.full(3, MOVING_F_Q if kind == "accel" else MOVING_W_Q)
+    b = cfg.base
+    up = base_attitude(b.axis, b.heading_deg, b.tilt_deg).T @ np.array([0.0, 0.0, 1.0])
+    h, v = CART_F_Q if kind == "accel" else CART_W_Q
+    return h + (v - h) * up**2  # exact where the vertical is a B axis (no static tilt)
 
 
 def _uniform_sigma(bound: float) -> float:
@@ -158,9 +179,13 @@ class _Model:
 
     kind = ""
 
-    def __init__(self, cfg: BenchConfig, base: str, single_sensor: bool) -> None:
+    def __init__(
+        self, cfg: BenchConfig, base: str, single_sensor: bool, noise: NoiseProfile | None = None
+    ) -> None:
         self.cfg = cfg
         self.base = base
+        #: a chip's noise profile (``estimator.noise_profile``), or None: datasheet figures
+        self.noise = noise
         self.rotor: ImuConfig = cfg.rotor  # type: ignore[assignment]
         if self.rotor is None:
             raise ValueError("the estimator needs a rotor IMU in the config")
@@ -198,18 +223,58 @@ class _Model:
         return rows
 
     # -- biases: a constant (turn-on, random walk) plus a Gauss-Markov wander ----------
+    # (with a noise profile: a bank of Gauss-Markov states that together are flicker)
     @property
     def _p(self) -> str:
         return "d" if self.kind == "accel" else "b"
 
+    def _profile(self, imu: ImuConfig):
+        """The noise profile's figures of this sensor and kind, or None."""
+        if self.noise is None:
+            return None
+        return self.noise.sensors.get(imu.role, {}).get(self.kind)
+
+    def _components(self, imu: ImuConfig) -> tuple[np.ndarray, np.ndarray]:
+        """(correlation times (m,), sigmas (m, 3)) of the sensor's wander states."""
+        prof = self._profile(imu)
+        if prof is not None:
+            return prof.bank()
+        # the datasheet's figures, in the drift shape the bench file names
+        # ([simulation] bias_drift; a real bench's file leaves it at gauss-markov)
+        _on, gm, tau, _k = self._bias_figures(imu)
+        drift = self.cfg.simulation.bias_drift
+        taus, sig = np.zeros(0), np.zeros((0, 3))
+        if drift in ("gauss-markov", "both"):
+            taus, sig = np.array([tau]), np.full((1, 3), gm)
+        if drift in ("flicker", "both"):
+            b = CHIP_SPECS[imu.chip].si()[f"{self.kind}_flicker"]
+            ft, fs = datasheet_noise(b).bank()
+            taus, sig = np.concatenate([taus, ft]), np.vstack([sig, fs])
+        return taus, sig
+
+    def _random_walk(self, imu: ImuConfig) -> np.ndarray:
+        prof = self._profile(imu)
+        return prof.random_walk if prof is not None else np.full(3, self._bias_figures(imu)[3])
+
+    def _white_sigma(self, imu: ImuConfig) -> np.ndarray | float:
+        """One sample's white-noise sigma per axis (datasheet: ND sqrt(ODR / 2), the
+        one-sided density; a profile's IEEE N: N sqrt(ODR))."""
+        prof = self._profile(imu)
+        if prof is not None:
+            return prof.white * math.sqrt(imu.odr_hz)
+        si = CHIP_SPECS[imu.chip].si()
+        return si[f"{self.kind}_noise_density"] * math.sqrt(imu.odr_hz / 2)
+
     def _add_bias_blocks(self) -> None:
         for r, _imu in self.sensors():
             self.L.add(f"{self._p}_{r}", 3)  # turn-on offset, slowly random-walking
-        for r, _imu in self.sensors():
-            self.L.add(f"{self._p}w_{r}", 3)  # bias-instability wander (Gauss-Markov)
+        for r, imu in self.sensors():
+            m = self._components(imu)[0].size  # bias-instability wander (Gauss-Markov)
+            self.L.add(f"{self._p}w_{r}", 3 * m)  # component-major: [c0 xyz, c1 xyz, ...]
 
     def _bias_figures(self, imu: ImuConfig) -> tuple[float, float, float, float]:
-        """(turn-on sigma, GM sigma, GM correlation time, random-walk intensity), SI."""
+        """(turn-on sigma, GM sigma, GM correlation time, random-walk intensity), SI,
+        from the datasheet."""
         si = CHIP_SPECS[imu.chip].si()
         k = self.kind
         return (
@@ -221,40 +286,91 @@ class _Model:
 
     def _bias_prior(self, P: np.ndarray) -> None:
         for r, imu in self.sensors():
-            on, gm, _tau, _k = self._bias_figures(imu)
+            on = self._bias_figures(imu)[0]
+            _taus, sig = self._components(imu)
             P[self.L[f"{self._p}_{r}"], self.L[f"{self._p}_{r}"]] = np.eye(3) * on**2
-            P[self.L[f"{self._p}w_{r}"], self.L[f"{self._p}w_{r}"]] = np.eye(3) * gm**2
+            P[self.L[f"{self._p}w_{r}"], self.L[f"{self._p}w_{r}"]] = np.diag(sig.ravel() ** 2)
 
     def _bias_noise(self, q: np.ndarray, dt: float) -> None:
         for r, imu in self.sensors():
-            _on, gm, tau, k = self._bias_figures(imu)
-            q[self.L[f"{self._p}_{r}"]] = k**2 * dt
-            q[self.L[f"{self._p}w_{r}"]] = gm**2 * (1 - math.exp(-2 * dt / tau))
+            taus, sig = self._components(imu)
+            q[self.L[f"{self._p}_{r}"]] = self._random_walk(imu) ** 2 * dt
+            decay = 1 - np.exp(-2 * dt / taus)
+            q[self.L[f"{self._p}w_{r}"]] = (sig**2 * decay[:, None]).ravel()
 
     def transition(self, dt: float) -> np.ndarray:
         """The diagonal of the state transition over dt (the Gauss-Markov decay)."""
         F = np.ones(self.L.size)
         for r, imu in self.sensors():
-            tau = self._bias_figures(imu)[2]
-            F[self.L[f"{self._p}w_{r}"]] = math.exp(-dt / tau)
+            taus = self._components(imu)[0]
+            F[self.L[f"{self._p}w_{r}"]] = np.repeat(np.exp(-dt / taus), 3)
         return F
 
     def bias_selector(self, role: str) -> np.ndarray:
         """G (3 x n): one sensor's current bias is G @ x (constant plus wander)."""
         G = np.zeros((3, self.L.size))
-        for name in (f"{self._p}_{role[0]}", f"{self._p}w_{role[0]}"):
-            G[:, self.L[name]] = np.eye(3)
+        G[:, self.L[f"{self._p}_{role[0]}"]] = np.eye(3)
+        blk = self.L.blocks[f"{self._p}w_{role[0]}"]
+        G[:, blk.sl] = np.tile(np.eye(3), blk.size // 3)
         return G
 
     def bias_value(self, x: np.ndarray, r: str) -> np.ndarray:
-        return x[self.L[f"{self._p}_{r}"]] + x[self.L[f"{self._p}w_{r}"]]
+        wander = x[self.L[f"{self._p}w_{r}"]].reshape(-1, 3).sum(axis=0)
+        return x[self.L[f"{self._p}_{r}"]] + wander
+
+    # -- a moving base: linearise each window at its own base motion --------------------
+    def moving_block(self) -> str | None:
+        """The block of the base's motion a moving base re-points each window: the model
+        is bilinear in it and the sensors' geometry ``E``, and its value changes from
+        window to window by far more than a fixed linearisation point can stand for
+        (a cart's 25 deg/s turn times a 0.5 % scale error is 450 deg/h)."""
+        block = "f" if self.kind == "accel" else "w"
+        if self.base != "moving" or self.cfg.tilt is not None or block not in self.L:
+            return None
+        return block
+
+    def window_motion(self, win: Window, x_lin: np.ndarray) -> np.ndarray | None:
+        """The base's motion over this window (``moving_block``, in B) as the stator saw
+        it, less its bias and geometry at the linearisation point (the rotor's, turned
+        back by the plate, on a single-sensor bench); None where there is no moving base
+        or no such reading."""
+        block = self.moving_block()
+        if block is None:
+            return None
+        L = self.L
+        for r, imu in self.sensors():
+            w = win.sensors.get(imu.name)
+            if w is None or w.span_s <= 0:
+                continue
+            E = x_lin[L[f"E_{r}"]].reshape(3, 3)
+            if self.kind == "accel":
+                z = w.accel_mean - self.bias_value(x_lin, r)
+            else:
+                z = w.gyro_integral / w.span_s - self.bias_value(x_lin, r)
+            v = np.linalg.solve(np.eye(3) + E, z)
+            if r == "s":
+                return self.M_s @ v
+            u = self.M_r @ v  # in T, mean over the window: Rbar^T (motion) + plate terms
+            if self.kind == "gyro":
+                u = u - np.array([0.0, 0.0, w.dtheta / w.span_s])
+            rt = _rbar_t(w)
+            if abs(np.linalg.det(rt)) < 0.25:  # turned too far within the window
+                return None
+            return np.linalg.solve(rt, u)
+        return None
 
 
 class AccelModel(_Model):
     kind = "accel"
 
-    def __init__(self, cfg: BenchConfig, base: str = "still", single_sensor: bool = False) -> None:
-        super().__init__(cfg, base, single_sensor)
+    def __init__(
+        self,
+        cfg: BenchConfig,
+        base: str = "still",
+        single_sensor: bool = False,
+        noise: NoiseProfile | None = None,
+    ) -> None:
+        super().__init__(cfg, base, single_sensor, noise)
         L = self.L
         if base == "still":
             L.add("tilt", 2)  # the base's tilt: gravity's direction off nominal, 2 angles
@@ -304,7 +420,7 @@ class AccelModel(_Model):
         q = np.zeros(L.size)
         self._bias_noise(q, dt)
         if "f" in L:
-            q[L["f"]] = MOVING_F_Q * dt
+            q[L["f"]] = moving_noise(self.cfg, "accel") * dt
         else:
             q[L["tilt"]] = (1e-7) ** 2 * dt  # a still bench settles very slowly
         return q
@@ -335,14 +451,14 @@ class AccelModel(_Model):
             return [_window()]
         return [_window(), _window(c=1.0), _window(s=1.0), _window(r2=1.0), _window(acc=1.0)]
 
-    def variance(self, imu: ImuConfig, w: SensorWindow) -> float:
-        """Per-axis variance of the window's mean accelerometer sample.
+    def variance(self, imu: ImuConfig, w: SensorWindow) -> float | np.ndarray:
+        """Per-axis variance of the window's mean accelerometer sample (one number for
+        all three, or three with a noise profile).
 
         A vibrating base adds its own acceleration noise (taken as white: its
         window mean shrinks at least that fast for vibration well above 1 Hz).
         """
-        si = CHIP_SPECS[imu.chip].si()
-        sigma = si["accel_noise_density"] * math.sqrt(imu.odr_hz / 2)
+        sigma = self._white_sigma(imu)
         vib = self.cfg.base.vibration_rms_mps2 if self.cfg.base.motion == "vibrating" else 0.0
         var = (sigma**2 + vib**2) / w.n
         if imu.role == "rotor" and w.span_s > 0:
@@ -367,8 +483,14 @@ class GyroModel(_Model):
     #: (the spin encoder's angle error there: consecutive windows share it)
     BOUNDARIES: tuple[str, ...] = ("e",)
 
-    def __init__(self, cfg: BenchConfig, base: str = "still", single_sensor: bool = False) -> None:
-        super().__init__(cfg, base, single_sensor)
+    def __init__(
+        self,
+        cfg: BenchConfig,
+        base: str = "still",
+        single_sensor: bool = False,
+        noise: NoiseProfile | None = None,
+    ) -> None:
+        super().__init__(cfg, base, single_sensor, noise)
         L = self.L
         L.add("w", 3)
         self._add_bias_blocks()
@@ -405,7 +527,7 @@ class GyroModel(_Model):
         q = np.zeros(L.size)
         self._bias_noise(q, dt)
         if self.base != "still":
-            q[L["w"]] = MOVING_W_Q * dt
+            q[L["w"]] = moving_noise(self.cfg, "gyro") * dt
         else:
             q[L["w"]] = (0.01 * DPH) ** 2 * dt
         return q
@@ -445,10 +567,9 @@ class GyroModel(_Model):
             _window(span=1.0, acc=1.0),
         ]
 
-    def variance(self, imu: ImuConfig, w: SensorWindow) -> float:
-        """Per-axis variance of the window's gyro integral."""
-        si = CHIP_SPECS[imu.chip].si()
-        sigma = si["gyro_noise_density"] * math.sqrt(imu.odr_hz / 2)
+    def variance(self, imu: ImuConfig, w: SensorWindow) -> float | np.ndarray:
+        """Per-axis variance of the window's gyro integral (one or three numbers)."""
+        sigma = self._white_sigma(imu)
         period = w.span_s / w.n
         return (sigma * period) ** 2 * w.n
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from common.config import BenchConfig, ConfigError, parse_config
 from estimator.filter import DEFAULT_GAP_S, BiasEstimator, base_model_for
+from estimator.noise_profile import load_noise_profile
 from estimator.passive import PassiveNotApplicableError
 from estimator.report import EstimateResult, result_from
 from estimator.truth import truth_of
@@ -139,16 +140,16 @@ def replay(
     problems: list[str] | None = None,
     progress: Callable[[str, float], None] | None = None,
     on_estimate: Callable[..., None] | None = None,
+    noise: str | Path | None = None,
 ) -> EstimateResult:
     """Estimate from one recording, or several of the same sensors in order.
 
     ``passive``: without the encoder's reads (the rotor's turn from the two gyros:
     ``estimator.passive``), so active and passive compare on the same data.
-    ``passive``: without the encoder's reads (the rotor's turn from the two gyros:
-    ``estimator.passive``), so active and passive compare on the same data.
     ``progress(what, fraction)`` is told how far it is (by session time);
     ``on_estimate(file_index, kind, t_ns, names, x, sigma)`` gets the filter's state
     after each window of its first pass (what the live filter records).
+    ``noise``: a noise profile file (`bench noise --json`) for the filter.
 
     A damaged file is estimated on its clean prefix (reading stops at the damage)
     and an unfinished one on what was written; each such file adds a line to
@@ -167,6 +168,7 @@ def replay(
     if base is None:
         base = "moving" if any(base_model_for(o[2]) == "moving" for o in opened) else "still"
     _check_same_world(opened)
+    profile = load_noise_profile(noise, opened[0][2]) if noise is not None else None
     est: BiasEstimator | None = None
     prev: Recording | None = None
     state = None
@@ -184,6 +186,7 @@ def replay(
                     on_estimate=None
                     if on_estimate is None
                     else (lambda *a: on_estimate(current[0], *a)),
+                    noise=profile,
                 )
             else:
                 est.next_session(cfg, _gap_s(prev, state)[0])

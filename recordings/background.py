@@ -36,6 +36,10 @@ from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
 from recordings.timing import TimingSamples
 from recordings.writer import RecordingError, SessionRecorder
 
+#: a worker's thread looks for work this often, or when this many items wait
+WAKE_S = 0.02
+WAKE_ITEMS = 64
+
 
 class WriterBackedUpError(RecordingError):
     """The recording fell too far behind the session (the disk cannot keep up)."""
@@ -99,8 +103,8 @@ class BackgroundWorker:
 
     def put(self, item: Any, t_ns: int | None = None) -> bool:
         """Queue one item; False if the worker has stopped (failed or abandoned) and
-        takes nothing more. Full: waits (``wait_when_full``) or returns False with
-        ``full()`` true, the caller decides."""
+        took nothing, or is full. Full: waits (``wait_when_full``), or takes the item
+        all the same and returns False with ``full()`` true: the caller decides."""
         if self.inline:
             if self.error is not None or self.abandoned is not None or self._stopping:
                 return False
@@ -116,18 +120,25 @@ class BackgroundWorker:
                 return False
             if t_ns is not None and (self._newest_t is None or t_ns > self._newest_t):
                 self._newest_t = t_ns
+            over = False
             if self.full():
-                if not self.wait_when_full:
-                    return False
-                while self.full() and self.error is None and self._thread.is_alive():
-                    self._cv.wait(0.1)
-                if self.error is not None:
-                    return False
+                if self.wait_when_full:
+                    while self.full() and self.error is None and self._thread.is_alive():
+                        self._cv.wait(0.1)
+                    if self.error is not None:
+                        return False
+                else:
+                    # taken all the same (the bound is overrun by what comes until the
+                    # caller has stopped): the caller is told, and nothing is dropped
+                    over = True
             self._q.append((t_ns, item))
             self.max_items_seen = max(self.max_items_seen, len(self._q))
             self.max_lag_s = max(self.max_lag_s, self.lag_ns() * 1e-9)
-            self._cv.notify_all()
-            return True
+            # the worker looks every WAKE_S on its own; woken only when much is waiting
+            # (a wake-up per item costs the loop more CPU than the item's own work)
+            if len(self._q) >= WAKE_ITEMS:
+                self._cv.notify_all()
+            return not over
 
     def abandon(self, why: str) -> None:
         """Give up the queue: what waits is dropped, nothing more is taken."""
@@ -145,6 +156,20 @@ class BackgroundWorker:
         finally:
             self.busy.release()
 
+    def wait_until_idle(self) -> None:
+        """Until everything put so far is handled (or the worker stopped)."""
+        if self.inline:
+            return
+        with self._cv:
+            self._cv.notify_all()
+            while (
+                (self._q or self._busy_t is not None or self.busy.locked())
+                and self.error is None
+                and self.abandoned is None
+                and self._thread.is_alive()
+            ):
+                self._cv.wait(0.05)
+
     def finish(self, timeout_s: float | None = None) -> bool:
         """Let the worker handle what is queued, then stop its thread; False if it was
         still busy after ``timeout_s`` (it is then left to finish on its own)."""
@@ -161,7 +186,7 @@ class BackgroundWorker:
         while True:
             with self._cv:
                 while not self._q and not self._stopping:
-                    self._cv.wait()
+                    self._cv.wait(WAKE_S)
                 if not self._q:
                     return
                 t_ns, item = self._q.popleft()
@@ -242,6 +267,7 @@ class BackgroundRecorder:
 
     def __call__(self, block: Any) -> None:
         if not self._put(log_time_ns(block), self.recorder, block):
+            # (backed up: the block was queued all the same; failed: it was not)
             raise self.failed or RecordingError(f"{self.path}: the recorder has stopped")
 
     def event(self, t_ns: int, kind: str, message: str, data: dict | None = None) -> None:
@@ -252,6 +278,9 @@ class BackgroundRecorder:
 
     def estimate(self, kind: str, t_ns, state_names: list[str], x, sigma) -> None:
         self._put(int(t_ns[-1]), self.recorder.estimate, kind, t_ns, state_names, x, sigma)
+
+    def base_motion(self, kind: str, t0_ns, t1_ns, value, sigma) -> None:
+        self._put(int(t1_ns[-1]), self.recorder.base_motion, kind, t0_ns, t1_ns, value, sigma)
 
     def metadata(self, name: str, data: dict[str, Any]) -> None:
         self._put(None, self.recorder.metadata, name, data)

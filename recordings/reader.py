@@ -33,11 +33,14 @@ from mcap.stream_reader import StreamReader
 
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples, concat_imu
 from recordings.schemas import (
+    BASE_MOTION_BLOCK,
     COMMAND_SCHEMA,
     ESTIMATE_BLOCK,
     EVENT_SCHEMA,
     IMU_BLOCK,
     TIMING_BLOCK,
+    TOPIC_BASE_FORCE,
+    TOPIC_BASE_RATE,
     TOPIC_COMMANDS,
     TOPIC_ESTIMATE,
     TOPIC_EVENTS,
@@ -79,6 +82,9 @@ class Recording:
     events: list[dict[str, Any]] = field(default_factory=list)
     commands: list[dict[str, Any]] = field(default_factory=list)
     estimates: dict[str, EstimateTrack] = field(default_factory=dict)  # by filter kind
+    #: a moving base's live corrected motion: "specific_force"/"rate" -> t0_ns, t1_ns,
+    #: value (n, 3), sigma (n, 3) (/base/specific_force, /base/rate)
+    base_motion: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     #: per device (each IMU, "turntable"): the scheduler's drain/read timings, if recorded
     timing: dict[str, TimingSamples] = field(default_factory=dict)
     overflows: dict[str, int] = field(default_factory=dict)  # IMU blocks after an overflow
@@ -176,7 +182,15 @@ _TT_FIELDS = tuple(f for f in TurntableSamples.__dataclass_fields__ if f != "axi
 
 #: what modbench writes on each kind of topic: (message encoding, schema name)
 _OURS_CDR = {
-    m.name: m for m in (IMU_BLOCK, TURNTABLE_BLOCK, TRUTH_BLOCK, ESTIMATE_BLOCK, TIMING_BLOCK)
+    m.name: m
+    for m in (
+        IMU_BLOCK,
+        TURNTABLE_BLOCK,
+        TRUTH_BLOCK,
+        ESTIMATE_BLOCK,
+        TIMING_BLOCK,
+        BASE_MOTION_BLOCK,
+    )
 }
 _OURS_JSON = {TOPIC_EVENTS: EVENT_SCHEMA["title"], TOPIC_COMMANDS: COMMAND_SCHEMA["title"]}
 
@@ -195,6 +209,8 @@ def _expected_schema(topic: str) -> tuple[str, str] | None:
         return "cdr", ESTIMATE_BLOCK.name
     if topic.startswith("/timing/") and len(topic) > 8:
         return "cdr", TIMING_BLOCK.name
+    if topic in (TOPIC_BASE_FORCE, TOPIC_BASE_RATE):
+        return "cdr", BASE_MOTION_BLOCK.name
     return None
 
 
@@ -414,6 +430,13 @@ def _block(ch: Channel, data: bytes) -> Any:
         return _turntable_block(TURNTABLE_BLOCK.decode(data), "tilt")
     if topic.startswith("/truth/"):
         return _truth_block(topic[7:], TRUTH_BLOCK.decode(data))
+    if topic in (TOPIC_BASE_FORCE, TOPIC_BASE_RATE):
+        d = BASE_MOTION_BLOCK.decode(data)
+        n = _rows(d, "t0_ns")
+        _n1(d, "t1_ns", n)
+        _n3(d, "value", n)
+        _n3(d, "sigma", n)
+        return d
     if topic.startswith("/timing/"):
         d = TIMING_BLOCK.decode(data)
         n = _rows(d, "t_ns")
@@ -500,6 +523,7 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
     tt: list[dict[str, Any]] = []
     tilt: list[dict[str, Any]] = []
     est: dict[str, list[dict[str, Any]]] = {}
+    base: dict[str, list[dict[str, Any]]] = {}
     timing: dict[str, list[dict[str, Any]]] = {}
     for topic, d in iter_records(path, rec, () if truth else ("/truth/",)):
         if topic.startswith("/imu/"):
@@ -517,6 +541,8 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
             rec.commands.append(d)
         elif topic.startswith(TOPIC_ESTIMATE + "/"):
             est.setdefault(topic[len(TOPIC_ESTIMATE) + 1 :], []).append(d)
+        elif topic in (TOPIC_BASE_FORCE, TOPIC_BASE_RATE):
+            base.setdefault(topic.rsplit("/", 1)[1], []).append(d)
         elif topic.startswith("/timing/"):
             timing.setdefault(d["device"], []).append(d)
     rec.imu = {k: concat_imu(v) for k, v in imu.items()}
@@ -550,4 +576,11 @@ def read_recording(path: str | Path, *, truth: bool = True) -> Recording:
             x=np.concatenate([d["x"] for d in ds]).reshape(-1, k),
             sigma=np.concatenate([d["sigma"] for d in ds]).reshape(-1, k),
         )
+    for kind, ds in base.items():
+        rec.base_motion[kind] = {
+            "t0_ns": np.concatenate([d["t0_ns"] for d in ds]),
+            "t1_ns": np.concatenate([d["t1_ns"] for d in ds]),
+            "value": np.concatenate([d["value"] for d in ds]).reshape(-1, 3),
+            "sigma": np.concatenate([d["sigma"] for d in ds]).reshape(-1, 3),
+        }
     return rec
