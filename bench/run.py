@@ -231,20 +231,29 @@ def run_session(
     likewise (tests hand one writing through a faulty file); ``wrap_estimator`` wraps
     the live estimator's intake on its thread (tests slow it down).
     """
-    if devices is None:
-        devices = open_bench(
-            plan.cfg, sim=plan.sim, realtime=plan.realtime, elapsed_s=plan.elapsed_s
+    # from here on an ending signal (Ctrl-C, SIGTERM, SIGHUP) is held until the session
+    # has its own handlers; one that came meanwhile ends the session at once, cleanly
+    # (the file says so), instead of killing the process over a file just created
+    early = hold_signals()
+    try:
+        if devices is None:
+            devices = open_bench(
+                plan.cfg, sim=plan.sim, realtime=plan.realtime, elapsed_s=plan.elapsed_s
+            )
+        devices.fix_servo_settings = plan.fix_servo_settings
+        # a virtual clock stands still while the loop waits: there a full queue waits
+        virtual = _is_virtual(devices)
+        if recorder is None:
+            recorder = SessionRecorder(plan.out, force=plan.force)
+        _signal_point("recorder-created")
+        # (on a virtual clock nothing can be late: the work is done in the loop's thread,
+        # which costs less CPU than two threads taking turns, and stays deterministic)
+        rec = BackgroundRecorder(
+            recorder, max_backlog_s=WRITER_BACKLOG_S, wait_when_full=virtual, inline=virtual
         )
-    devices.fix_servo_settings = plan.fix_servo_settings
-    # a virtual clock stands still while the loop waits: there a full queue waits
-    virtual = _is_virtual(devices)
-    if recorder is None:
-        recorder = SessionRecorder(plan.out, force=plan.force)
-    # (on a virtual clock nothing can be late: the work is done in the loop's thread,
-    # which costs less CPU than two threads taking turns, and stays deterministic)
-    rec = BackgroundRecorder(
-        recorder, max_backlog_s=WRITER_BACKLOG_S, wait_when_full=virtual, inline=virtual
-    )
+    except BaseException:
+        restore_signals(early)
+        raise
     est_worker: BackgroundWorker | None = None
     try:
         clock_kind = (
@@ -341,6 +350,8 @@ def run_session(
         session = Session(
             devices, settings, subs, on_status=status_cb, on_event=event, on_command=command
         )
+        session.held_before = early  # (it takes over the held signals)
+        _signal_point("session-starting")
         result = session.run(keep_holding=True)  # stops the plate on every way out
     except BaseException:
         # the session never ran (it stops its own plate otherwise): nothing moved
@@ -348,7 +359,9 @@ def run_session(
             est_worker.abandon("the session could not start")
             est_worker.finish()
         rec.close("fault: the session could not start", devices.clock.now_ns())
+        restore_signals(early)
         raise
+    _signal_point("session-ended")
     # the plate is at rest and the ending signals are still held: finish the estimate
     # and the file first, then honour a signal that came meanwhile
     held = result.held if result.held is not None else hold_signals()
@@ -394,6 +407,9 @@ def run_session(
         result.writer_max_lag_s = rec.worker.max_lag_s
         rec.close(result.stop_reason, devices.clock.now_ns(), summary_of(result))
         result.kept_old_file = recorder.kept_old
+        _signal_point("file-closed")
+        if held.arrived and result.late_signal is None:  # (came while the file closed)
+            result.late_signal = signal.Signals(held.arrived[0]).name
         failed = rec.failed
         if failed is not None:
             result.recording_error = str(failed)
@@ -405,6 +421,16 @@ def run_session(
         result.held = None
         restore_signals(held)
     return result, est_result
+
+
+#: a fault-injection hook for tests: at the named point of run_session the process
+#: sends itself the signal named by MODBENCH_SIGNAL (signals in every window)
+ENV_SIGNAL_AT, ENV_SIGNAL = "MODBENCH_SIGNAL_AT", "MODBENCH_SIGNAL"
+
+
+def _signal_point(name: str) -> None:
+    if os.environ.get(ENV_SIGNAL_AT) == name:
+        signal.raise_signal(signal.Signals[os.environ.get(ENV_SIGNAL, "SIGTERM")])
 
 
 def _is_virtual(devices: BenchDevices) -> bool:

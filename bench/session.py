@@ -252,6 +252,9 @@ class Session:
         self._status_from = {name: 0 for name in self.timing}  # entries at the last status
         self._near_full_said: dict[str, int] = {}  # session ns of the last near-full warning
         self._fed_ns: dict[str, int] = {}  # host ns each IMU last delivered samples
+        #: signals the caller held while setting up (see run_session), taken over by run
+        self.held_before: HeldSignals | None = None
+        self._signalled: int | None = None  # an ending signal that came (see run)
         self.rt_message: str | None = None  # what --rt got (bench.priority)
 
     # -- plumbing --------------------------------------------------------------------
@@ -264,7 +267,12 @@ class Session:
             self.on_event(self.clock.now_ns(), kind, message, data or {})
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
-        raise SessionInterruptedError(signal.Signals(signum).name)
+        if self._signalled is None:
+            self._signalled = signum
+
+    def _check_signalled(self) -> None:
+        if self._signalled is not None:
+            raise SessionInterruptedError(signal.Signals(self._signalled).name)
 
     # -- the loop ----------------------------------------------------------------------
     def run(self, keep_holding: bool = False) -> SessionResult:
@@ -278,9 +286,13 @@ class Session:
         wall0 = time.perf_counter()
         cpu0 = _cpu_s()
         # SIGTERM (a service manager) and SIGHUP (the technician's terminal closed)
-        # end the session like Ctrl-C does: through the stop below
+        # end the session like Ctrl-C does: through the stop below. The handler only
+        # notes the signal; the loop acts on it between its steps, so it never lands
+        # inside a bus transaction or a write to the file (an exception raised there
+        # could leave the MCAP writer with a channel it never wrote out)
         old_handlers: dict[int, Any] = {}
-        for sig in (signal.SIGTERM, signal.SIGHUP):
+        self._signalled = None
+        for sig in ENDING_SIGNALS:
             with contextlib.suppress(ValueError):  # not the main thread: caller's job
                 old_handlers[sig] = signal.signal(sig, self._on_signal)
         reason, fault, ok, refused = "completed", None, True, None
@@ -293,6 +305,9 @@ class Session:
             self.rt_message = prio.message
             self._event("realtime", prio.message, {"granted": prio.granted})
         try:
+            pending = self._take_over_held(old_handlers)
+            if pending:  # (came while the caller was setting up: nothing moved yet)
+                raise SessionInterruptedError(signal.Signals(pending[0]).name)
             t_start = self._start()
             self._loop(t_start)
         except (KeyboardInterrupt, SessionInterruptedError) as e:
@@ -346,6 +361,21 @@ class Session:
             rt_message=self.rt_message,
         )
 
+    def _take_over_held(self, old_handlers: dict[int, Any]) -> list[int]:
+        """The caller's held signals (``held_before``): Ctrl-C back to its own handler,
+        what to restore at the end the handlers from before the hold; returns what
+        arrived while they were held."""
+        held, self.held_before = self.held_before, None
+        if held is None:
+            return []
+        for sig, handler in held.items():
+            if sig in old_handlers:
+                old_handlers[sig] = handler
+            else:
+                with contextlib.suppress(ValueError):
+                    signal.signal(sig, handler)
+        return list(held.arrived)
+
     def _start(self) -> int:
         try:
             self.dev.connect()
@@ -398,6 +428,7 @@ class Session:
         next_status = t_start + int(s.status_every_s * 1e9)
         segment = -1
         while True:
+            self._check_signalled()
             now = self.clock.now_ns()
             due: list[Command] = []
             while ci < len(cmds) and t_start + int(cmds[ci].t_s * 1e9) <= now:
