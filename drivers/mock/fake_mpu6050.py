@@ -23,9 +23,15 @@ independently of the driver):
 - data registers ACCEL_*OUT, TEMP_OUT = (T - 36.53) * 340, GYRO_*OUT with the
   latest sample.
 
-Not modelled: the DLPF itself (the ImuSource's noise is what comes out), the
-accelerometer's 1 kHz update when the sample rate is 8 kHz, cycle mode, the
-auxiliary I2C master (SLVx FIFO data), self-test, FSYNC.
+- the accelerometer's 1 kHz output rate: at an 8 kHz sample rate each accelerometer
+  value repeats until the next millisecond's (the gyro's are new every sample).
+
+Known differences from the datasheet, not modelled: the DLPF itself (DLPF_CFG only
+picks the 8 or 1 kHz gyro rate here; the ImuSource's white noise, drawn for the
+configured ODR, is what comes out, so a 5 Hz DLPF does not cut the noise the ~7x it
+would, nor delay the signal by its 19 ms); cycle mode, the auxiliary I2C master
+(SLVx FIFO data), self-test, FSYNC. The error model's bounds (zero-g offsets and
+their temperature drift) are those of ``common.specs``, not re-drawn here.
 """
 
 from __future__ import annotations
@@ -89,6 +95,7 @@ class FakeMpu6050(RegisterChip):
         self._count_latch: int | None = None
         self._timer.stop()
         self._rate: float | None = None
+        self._accel_ms: tuple[int, np.ndarray] | None = None  # see _accel_at_1khz
 
     @property
     def fifo_level_bytes(self) -> int:
@@ -170,11 +177,13 @@ class FakeMpu6050(RegisterChip):
         # only the samples that can still be in the FIFO afterwards need computing
         take = ks[-(FIFO_SIZE // record + 1) :] if collecting else ks[:0]
         needed = take if take.size else ks[-1:]
-        reading = self.source.read(self._timer.times_ns(needed) * 1e-9)
+        times_ns = self._timer.times_ns(needed)
+        reading = self.source.read(times_ns * 1e-9)
+        accel = self._accel_at_1khz(times_ns, reading.accel)
         a_lsb = G0 / ACCEL_LSB_PER_G[(self._regs[ACCEL_CONFIG] >> 3) & 0x03]
         g_lsb = (np.pi / 180.0) / GYRO_LSB_PER_DPS[(self._regs[GYRO_CONFIG] >> 3) & 0x03]
         codes = {
-            "accel": quantise(reading.accel, a_lsb),
+            "accel": quantise(accel, a_lsb),
             "gyro": quantise(reading.gyro, g_lsb),
             "temp": quantise((np.asarray(reading.temperature) - 36.53)[:, None], 1 / 340.0),
         }
@@ -183,6 +192,22 @@ class FakeMpu6050(RegisterChip):
         self._latch_data_registers(codes)
         if self._regs[INT_ENABLE] & 0x01:
             self._status |= 0x01  # DATA_RDY_INT
+
+    def _accel_at_1khz(self, times_ns: np.ndarray, accel: np.ndarray) -> np.ndarray:
+        """The register map (SMPLRT_DIV): the accelerometer's output rate is 1 kHz; at a
+        faster sample rate (8 kHz gyro, DLPF_CFG 0 or 7) an accelerometer sample repeats
+        until the next one: each sample holds the value of the first in its millisecond."""
+        if self._rate is None or self._rate <= 1000.0 or times_ns.size == 0:
+            self._accel_ms = None
+            return accel
+        ms = np.asarray(times_ns, dtype=np.int64) // 1_000_000
+        first = np.r_[True, ms[1:] != ms[:-1]]
+        idx = np.maximum.accumulate(np.where(first, np.arange(ms.size), 0))
+        held = accel[idx].copy()
+        if self._accel_ms is not None:  # (the millisecond the last batch ended in)
+            held[ms == self._accel_ms[0]] = self._accel_ms[1]
+        self._accel_ms = (int(ms[-1]), held[-1].copy())
+        return held
 
     def _push(self, n_due: int, n_take: int, layout, codes) -> None:
         columns = np.stack([codes[what][:, axis] for what, axis in layout], axis=1)
