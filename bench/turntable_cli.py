@@ -155,6 +155,7 @@ def _connected(port: str, baud: int, servo_id: int, model: str) -> Iterator[Turn
     port_handler, clock = make_port(port, model, servo_id, baud)
     tt = Turntable(port_handler, servo_id, model, clock=clock)
     silent = False
+    interrupted: str | None = None
     try:
         with _sigterm_raises():
             try:
@@ -167,18 +168,29 @@ def _connected(port: str, baud: int, servo_id: int, model: str) -> Iterator[Turn
         raise _Refused(str(exc)) from None
     except TurntableError as exc:
         raise click.ClickException(str(exc)) from None
+    except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM, SIGHUP: said below, once stopped
+        words = str(exc).split()
+        interrupted = (
+            signal.Signals(int(words[1])).name
+            if len(words) == 2 and words[0] == "signal" and words[1].isdigit()
+            else "Ctrl-C"
+        )
     finally:
         # a second Ctrl-C, SIGTERM or SIGHUP must not cut the stop short
         held = hold_signals()
         try:
             if port_handler.is_open and not silent:
                 report = tt.close()
-                if not report.ok:
+                if interrupted:
+                    click.echo(f"interrupted ({interrupted}): {report.summary()}", err=True)
+                elif not report.ok:
                     click.echo(f"warning: stop: {report.summary()}", err=True)
             elif port_handler.is_open:
                 port_handler.closePort()
         finally:
             restore_signals(held)
+    if interrupted:
+        raise click.exceptions.Exit(130)
 
 
 def servo_options(f: Any) -> Any:
@@ -299,7 +311,7 @@ def spin(
         click.echo(f"stopped{where}: {report.summary()}")
 
 
-@turntable.command("goto")
+@turntable.command("goto", context_settings={"ignore_unknown_options": True})
 @servo_options
 @click.argument("degrees", type=float, callback=_finite(-360_000.0, 360_000.0, "deg"))
 @click.option(
@@ -309,7 +321,8 @@ def spin(
 def goto(
     port: str, baud: int, servo_id: int, model: str, degrees: float, rpm: float, accel: float
 ) -> None:
-    """Turn to DEGREES (absolute, multi-turn; `-- -90` for negative), then torque off."""
+    """Turn to DEGREES (absolute, multi-turn; negative ones too: goto -90), then torque
+    off."""
     with connected(port, baud, servo_id, model) as tt:
         here = tt.read_state()
         _check_alarm(here, port)

@@ -67,3 +67,31 @@ def test_a_reader_that_stops_reading_is_not_an_error():
     p.stdout.close()  # (before the command has written anything: it takes a while to start)
     assert p.wait(timeout=60) == 0
     assert b"Traceback" not in p.stderr.read()
+
+
+def test_goto_takes_a_negative_angle_as_the_help_shows():
+    for args in (["-90", "--port", "sim"], ["--port", "sim", "--", "-90"]):
+        r = CliRunner().invoke(main, ["turntable", "goto", *args])
+        assert r.exit_code == 0, r.output
+        assert "at -90.00 deg: plate stopped, torque off" in r.output
+
+
+@pytest.mark.parametrize(("sig", "said"), [("SIGINT", "Ctrl-C"), ("SIGTERM", "SIGTERM")])
+def test_ctrl_c_during_spin_says_the_plate_stopped(sig, said):
+    import signal
+
+    p = subprocess.Popen(
+        [sys.executable, "-m", "bench", "turntable", "spin", "--rpm", "5", "--seconds", "60"]
+        + ["--port", "sim"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert p.stdout is not None
+    line = p.stdout.readline()
+    assert "spinning" in line, line
+    p.send_signal(getattr(signal, sig))
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130, (out, err)
+    assert f"interrupted ({said})" in err and "plate stopped, torque off" in err, err
+    assert "Aborted" not in err and "Traceback" not in err
