@@ -643,7 +643,8 @@ def _reason(
     if not est.reversed_direction and along:
         return (
             "the plate turned one way only, so the bias cannot be told from the axis "
-            "scale factor; use the carousel (CW/CCW) profile"
+            "scale factor; the plate must reverse within the session (the carousel "
+            "profile, CW/CCW, run for longer than its first leg)"
         )
     if along:
         return (
