@@ -302,6 +302,11 @@ def _record_history(result, calibration: Path | None, configured: str = "") -> N
 @click.option("--quiet", "-q", is_flag=True, help="no live line")
 @click.option("--dry-run", is_flag=True, help="check and print the plan; move nothing")
 @click.option(
+    "--fix-servo-settings",
+    is_flag=True,
+    help="set the servos' persistent settings (Drive Mode, Secondary ID) if they are wrong",
+)
+@click.option(
     "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
 )
 @NO_REPORT
@@ -319,6 +324,7 @@ def run_cmd(
     no_estimate,
     quiet,
     dry_run,
+    fix_servo_settings,
     noise,
     no_report,
 ) -> None:
@@ -347,6 +353,7 @@ def run_cmd(
         create_folder=not dry_run,
         rt=rt,
     )
+    plan.fix_servo_settings = fix_servo_settings
     if noise is not None:
         if no_estimate:
             raise UserError("--noise is for the estimator; drop --no-estimate")
