@@ -1,6 +1,6 @@
 """The calibration as a product, on the command line: `bench apply`, `bench export`.
 
-Errors in what was asked end in one line and exit code 2 (see ``bench.cli``).
+Errors in what was asked end in one line and exit code 2 (see ``bench.user_errors``).
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import click
 
 
 def _user_error(msg: str) -> click.ClickException:
-    from bench.cli import UserError
+    from bench.user_errors import UserError
 
     return UserError(msg)
 
@@ -35,7 +35,7 @@ def apply_cmd(calibration: Path, recording: Path, out: Path, as_csv, frame, forc
     CSV line per sample.
     """
     from bench.apply import apply_calibration
-    from bench.cli import check_writable_file
+    from bench.user_errors import check_writable_file
 
     check_writable_file(out, force, "--out", not_one_of=[calibration, recording])
     res = apply_calibration(calibration, recording, out, csv=as_csv, frame=frame, force=force)
@@ -78,8 +78,8 @@ def export_cmd(source: Path, fmt, ros2, sensor, topic, calibration, noise, out, 
     Noise figures come from the calibration's noise table where present, else the
     chip's datasheet; the file says which.
     """
-    from bench.cli import check_writable_file
     from bench.export import export_calibration, export_ros2, write_atomically
+    from bench.user_errors import check_writable_file
 
     if ros2 == (fmt is not None):
         raise _user_error("give --format FORMAT (a calibration file) or --ros2 (a recording)")
@@ -125,9 +125,9 @@ def report_cmd(files, out, spec, force, quiet) -> None:
     """One self-contained HTML report of a calibration's recordings (FILES of the same
     sensors, estimated together as `bench replay` does): facts, pass/fail, the
     result, the observability in words, and the figures."""
-    from bench.cli import check_writable_file
     from bench.progress import Progress
     from bench.report_html import ReportError, make_report
+    from bench.user_errors import check_writable_file
 
     paths = [Path(f) for f in files]
     if out is None:

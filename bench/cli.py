@@ -14,18 +14,14 @@ from pathlib import Path
 
 import click
 
+from bench.user_errors import (  # noqa: F401 - the CLI's vocabulary, also from here
+    EXIT_FAULT,
+    EXIT_INTERRUPTED,
+    EXIT_USAGE,
+    UserError,
+    check_writable_file,
+)
 from common.config import DEFAULT_BENCH_TOML, ConfigError, default_bench_toml, load_config
-
-#: exit codes
-EXIT_USAGE = 2  # bad config, profile, arguments: nothing moved
-EXIT_FAULT = 1  # a device or the session failed; the plate was stopped
-EXIT_INTERRUPTED = 130  # Ctrl-C or SIGTERM; the plate was stopped, the file finished
-
-
-class UserError(click.ClickException):
-    """A one-line error about what the user asked for (exit code 2)."""
-
-    exit_code = EXIT_USAGE
 
 
 class BenchGroup(click.Group):
@@ -149,24 +145,6 @@ def parse_duration(text: str) -> float:
     if not 0.1 <= value <= MAX_DURATION_S:
         raise UserError(f"--duration {text!r}: out of range; allowed: 0.1 s to 7 days")
     return value
-
-
-def check_writable_file(path: Path, force: bool, what: str, *, not_one_of: list[Path]) -> None:
-    """Refuse, before anything runs, a file that cannot or should not be written."""
-    p = path.resolve()
-    for other in not_one_of:
-        if p == other.resolve():
-            raise UserError(f"{what} {path}: is also {other}; give it a name of its own")
-    if p.exists() and p.is_dir():
-        raise UserError(f"{what} {path}: is a folder; give a file name")
-    if p.exists() and not force:
-        raise UserError(f"{what} {path}: already exists; use --force to replace it")
-    if p.exists() and not p.is_file():
-        raise UserError(f"{what} {path}: is not a regular file; refusing to replace it")
-    if not p.parent.is_dir():
-        raise UserError(f"{what} {path}: folder {p.parent} does not exist")
-    if not os.access(p.parent, os.W_OK):
-        raise UserError(f"{what} {path}: folder {p.parent} is not writable")
 
 
 def _clock(seconds: float) -> str:
