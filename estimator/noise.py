@@ -385,6 +385,15 @@ def format_noise(
                 tr = truth.get(role, {}).get(kind, {}).get(term)
                 t = f"   truth {tr[0] * f:.3g}" if tr else ""
                 lines.append(f"  {kind:5s} {term:20s} {unit:14s} " + "  ".join(cells) + t)
+            gm = truth.get(role, {}).get(kind, {}).get("gauss_markov") or {}
+            if gm.get("sigma"):
+                unit, f = CUSTOMARY[kind]["bias_instability"]
+                lines.append(
+                    f"  {kind:5s} truth also holds a Gauss-Markov wander of sigma "
+                    f"{gm['sigma'] * f:.3g} {unit}, correlation {gm['correlation_s']:g} s "
+                    "(no IEEE term: it shows as part white noise, bias instability and "
+                    "random walk)"
+                )
             n = [fit.coeffs["white_noise_density"] * DATASHEET_PER_IEEE for fit in fits]
             unit, f = CUSTOMARY[kind]["white_noise_density"]
             ds = "ug/sqrt(Hz)" if kind == "accel" else "mdps/sqrt(Hz)"

@@ -5,8 +5,10 @@ What the filter takes from it, per sensor (by role) and kind, per axis: the whit
 noise N (the measurement noise of every window), the flicker coefficient B (the
 bias-instability process, as a bank of Gauss-Markov states: ``FILTER_BANK_*``) and
 the rate random walk K (the random walk of the constant bias state). A term the
-record did not resolve (``<term>_resolved`` false) is taken at its interval's upper
-end: the record bounds it, no more, and the filter's sigmas then err on the safe side. Without a
+record did not resolve (``<term>_resolved`` false: a short record rarely resolves
+the random walk) is the datasheet's figure, or the record's upper bound where that is
+smaller: the record bounds it, no more (an upper bound itself, from a short record,
+would make the sigmas many times too wide). Without a
 profile the filter uses the datasheet figures of ``common.specs`` as before: one
 Gauss-Markov wander of the bias-instability figure, correlation time
 ``bias_correlation_s`` (and, when the bench file's ``[simulation] bias_drift`` says
@@ -28,9 +30,11 @@ from pathlib import Path
 import numpy as np
 
 from common.config import BenchConfig, ConfigError
-from common.noise_model import flicker_bank
+from common.noise_model import DATASHEET_PER_IEEE, flicker_bank
+from common.specs import CHIP_SPECS
 
 FORMAT = "modbench noise 1"
+NOISE_POLICY = "fit"
 KINDS = ("accel", "gyro")
 TERMS = ("white_noise_density", "bias_instability", "rate_random_walk")
 #: the filter's flicker bank: one Gauss-Markov state per decade of correlation time
@@ -86,6 +90,16 @@ class NoiseProfile:
         )
 
 
+def _datasheet(chip: str, kind: str, term: str) -> float:
+    """The datasheet's figure of a term (SI, the IEEE convention)."""
+    si = CHIP_SPECS[chip].si()
+    if term == "white_noise_density":
+        return si[f"{kind}_noise_density"] / DATASHEET_PER_IEEE
+    if term == "bias_instability":
+        return si[f"{kind}_flicker"]
+    return si[f"{kind}_random_walk"]
+
+
 def parse_noise_profile(doc: object, source: str, cfg: BenchConfig) -> NoiseProfile:
     """Check a parsed `bench noise --json` object against the bench it is for."""
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
@@ -117,8 +131,8 @@ def parse_noise_profile(doc: object, source: str, cfg: BenchConfig) -> NoiseProf
             vals = []
             for term in TERMS:
                 v = k.get(term)
-                # a term the record did not resolve: the filter takes its upper bound
-                # (its sigmas then err on the safe side)
+                # a term the record did not resolve: the datasheet's figure, or the
+                # record's upper bound where that is smaller
                 res, ci = k.get(f"{term}_resolved"), k.get(f"{term}_ci")
                 if isinstance(v, list) and isinstance(res, list) and isinstance(ci, list):
                     ok_ci = len(res) == len(ci) == len(v) == 3 and all(
@@ -129,7 +143,11 @@ def parse_noise_profile(doc: object, source: str, cfg: BenchConfig) -> NoiseProf
                             f"{where}.{kind}.{term}_ci: {ci!r}; allowed: three [low, high] "
                             f"pairs with three {term}_resolved flags"
                         )
-                    v = [x if r is True else c[1] for x, r, c in zip(v, res, ci, strict=True)]
+                    ds = _datasheet(chip, kind, term)
+                    v = [
+                        x if (r is True or NOISE_POLICY == "fit") else min(ds, c[1])
+                        for x, r, c in zip(v, res, ci, strict=True)
+                    ]
                 ok = (
                     isinstance(v, list)
                     and len(v) == 3

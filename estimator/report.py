@@ -202,6 +202,12 @@ class EstimateResult:
     notes: list[str] = field(default_factory=list)
     #: estimated without the encoder (``estimator.passive``)
     passive: bool = False
+    #: kind -> the joint covariance of every reported bias (``bias_covariance_of``)
+    bias_covariance: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: the unobservable directions as data (``unobservable_entries``)
+    unobservable_entries: list[dict[str, Any]] = field(default_factory=list)
+    #: the host time (ns) at which the reported biases hold: the last window's end
+    valid_at_ns: int | None = None
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -234,6 +240,10 @@ class EstimateResult:
         if self.notes:
             out["notes"] = list(self.notes)
         out["unobservable"] = list(self.unobservable)
+        out["unobservable_entries"] = self.unobservable_entries
+        if self.bias_covariance:
+            out["bias_covariance"] = self.bias_covariance
+        out["valid_at_ns"] = self.valid_at_ns
         if self.truth:
             out["truth"] = {
                 role: {k: np.asarray(v).tolist() for k, v in t.items()}
@@ -503,6 +513,9 @@ PRIOR_LIMITED_GROWTH = 1.5
 #: this factor from the bias's own prior (a direction known to microunits, whose last
 #: few percent a better level would sharpen, is resolved, not unobservable)
 RESOLVED_SHRINK = 20.0
+#: a gyro direction whose sigma grows by at least this fraction of the priors'
+#: loosening is prior-limited whatever the data shrank it by
+WHOLLY_PRIOR = 0.5
 #: states that carry knowledge of the bench rather than a guess (gravity, Earth rate,
 #: the measured lever arm, the encoder's resolution, the chips' bias-instability
 #: process): their priors stay
@@ -524,6 +537,15 @@ def _loosened(est: BiasEstimator, kind: str) -> tuple[np.ndarray, np.ndarray]:
         if name not in KNOWLEDGE:
             loose[blk.sl] = PRIOR_LOOSENING
     P0l = P0n * np.outer(loose, loose)
+    if kind == "gyro" and est.base == "still" and est.cfg.tilt is None and "w" in model.L:
+        # Earth rate's horizontal part rests on a heading nobody measured (its prior
+        # is as wide as itself): not knowledge. Loosen it too, the vertical part
+        # (latitude) stays, so a bias seen only through it is named unobservable.
+        sl = model.L["w"]
+        c = model.C_NB
+        level = c @ P0[sl, sl] @ c.T
+        widen = np.diag([PRIOR_LOOSENING, PRIOR_LOOSENING, 1.0])
+        P0l[sl, sl] = (c.T @ widen @ level @ widen @ c) / np.outer(d[sl], d[sl])
     Pl = np.linalg.inv(info_data + np.linalg.inv(P0l))
     return Pn * np.outer(d, d), Pl * np.outer(d, d)
 
@@ -545,7 +567,12 @@ def prior_limited_directions(
     for i in range(3):
         v = Lc @ U[:, i]
         shrink = math.sqrt(float(v @ P0b @ v) / float(v @ Pb @ v))
-        if lam[i] > PRIOR_LIMITED_GROWTH**2 and shrink < RESOLVED_SHRINK:
+        # prior-limited: grows with looser priors and was not shrunk far by the data;
+        # or grows at least half as fast as the priors loosen, however far the data
+        # shrank it (the gyro along a horizontal axis: known only as well as Earth
+        # rate's heading-dependent part, though that is 100x the turn-on bound)
+        wholly = kind == "gyro" and lam[i] > (WHOLLY_PRIOR * PRIOR_LOOSENING) ** 2
+        if lam[i] > PRIOR_LIMITED_GROWTH**2 and (shrink < RESOLVED_SHRINK or wholly):
             dirs.append((float(lam[i]), v))
     return dirs
 
@@ -724,7 +751,65 @@ def result_from(
         bench_geometry=bench_geometry,
         notes=notes,
         passive=est.passive,
+        bias_covariance=bias_covariance_of(est),
+        unobservable_entries=unobservable_entries(est),
+        valid_at_ns=est.last_t_ns,
     )
+
+
+def bias_covariance_of(est: BiasEstimator) -> dict[str, dict[str, Any]]:
+    """Per kind, the joint covariance of every reported bias, rotor and stator together
+    (they are strongly correlated on several benches: each is measured against the
+    other), SI, each sensor's own axes, in the order of ``order``."""
+    out = {}
+    for kind in KINDS:
+        G = np.vstack([est.bias_selector(role, kind) for role in est.roles()])
+        C = G @ est.kf[kind].P @ G.T
+        out[kind] = {
+            "order": [f"{role} {ax}" for role in est.roles() for ax in "xyz"],
+            "matrix": ((C + C.T) / 2).tolist(),
+            "unit": "(m/s^2)^2" if kind == "accel" else "(rad/s)^2",
+        }
+    return out
+
+
+def unobservable_entries(est: BiasEstimator) -> list[dict[str, Any]]:
+    """``unobservable_directions`` as data: per prior-limited direction its sensor,
+    kind, unit direction (the sensor's own axes), sigma (SI) and the reason."""
+    out: list[dict[str, Any]] = []
+    gravity_along_axis = est.cfg.tilt is None and all(abs(d[2]) > 0.9 for d in est.gravity_dirs)
+    for kind in KINDS:
+        model = est.accel if kind == "accel" else est.gyro
+        P = _loosened(est, kind)[0]
+        for role in est.roles():
+            dirs = prior_limited_directions(est, kind, role)
+            if not dirs:
+                continue
+            axis = _axis_in_sensor(est, role)
+            G = model.bias_selector(role)
+            Pb = G @ P @ G.T
+            for _lam, v in dirs:
+                v = v / np.linalg.norm(v)
+                along = len(dirs) < 3 and abs(float(v @ axis)) > 0.9
+                out.append(
+                    {
+                        "sensor": role,
+                        "kind": kind,
+                        "direction": v.tolist(),
+                        "along_turntable_axis": bool(abs(float(v @ axis)) > 0.9),
+                        "sigma": math.sqrt(float(v @ Pb @ v)),
+                        "unit": "m/s^2" if kind == "accel" else "rad/s",
+                        "reason": _reason(
+                            est,
+                            role,
+                            kind,
+                            gravity_along_axis,
+                            all_dirs=len(dirs) == 3,
+                            along=along,
+                        ),
+                    }
+                )
+    return out
 
 
 def _stator_level_note(est: BiasEstimator) -> list[str]:

@@ -1,4 +1,5 @@
-"""`make bench`: `bench noise`'s analysis on 3-hour simulated stationary records.
+"""`make bench`: `bench noise`'s analysis on 3-hour simulated stationary records, and
+the filter's NEES under flicker drift.
 
 For each chip (ICM-42688-P and MPU-6050 figures on both sensors), a world whose bias
 drift is flicker (``[simulation] bias_drift = "flicker"``, no warm-up) is sampled for
@@ -8,6 +9,11 @@ the emulated I2C and Dynamixel buses takes about 25 minutes here, the blocks abo
 half a minute), then analysed as ``bench noise`` analyses a recording. Prints, per
 sensor, kind, axis and term, the fit, its 95 % interval and the truth, and how many
 of the intervals hold the truth (at 95 % and 99 %).
+
+Then the NEES of the bias estimates over 8 seeds of the default 10-minute session
+with flicker drift: at the datasheet level with the datasheet default, and at 0.3x
+and 3x with the chips' noise profile from a 20-minute stationary record of the same
+simulated chips (``tests/test_estimator_flicker.py`` asserts the same).
 """
 
 from __future__ import annotations
@@ -73,9 +79,34 @@ def run_chip(chip: str, duration_s: float = DURATION_S, seed: int = 1) -> dict:
     return out
 
 
+def nees_figures() -> None:
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from tests.test_estimator_flicker import SEEDS, nees_band, nees_over_seeds, stationary_profile
+
+    k = 3 * 2 * len(SEEDS)
+    lo, hi = nees_band(k)
+    for scale, with_profile in ((1.0, False), (1.0, True), (0.3, True), (3.0, True)):
+        t0 = time.perf_counter()
+        prof = stationary_profile(scale) if with_profile else None
+        nees = nees_over_seeds(scale, prof, 600.0)
+        how = "noise profile from a 20-min stationary record" if with_profile else "datasheet"
+        cells = ", ".join(
+            f"{kind} {v / k:.2f}{'' if lo < v < hi else ' (OUT)'}" for kind, v in nees.items()
+        )
+        print(
+            f"  flicker drift {scale:g}x, {how}: NEES per dof over {len(SEEDS)} seeds x 10 min, "
+            f"both sensors: {cells} (99 % band {lo / k:.2f} to {hi / k:.2f}; "
+            f"{time.perf_counter() - t0:.0f} s)"
+        )
+
+
 def main() -> None:
     from perf.__main__ import the_loop
 
+    nees_figures()
     for chip in ("ICM-42688-P", "MPU-6050"):
         r = run_chip(chip)
         loop = the_loop()

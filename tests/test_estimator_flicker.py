@@ -1,10 +1,15 @@
-"""The filter's sigmas under flicker (1/f) bias drift: NEES over seeds of the default
-10-minute session, with the datasheet's figures and with a chip's noise profile made
-by `bench noise`'s analysis of a stationary record of the same simulated chip."""
+"""The filter's sigmas under flicker (1/f) bias drift: NEES over 8 seeds of the
+session, with the datasheet's figures and with a chip's noise profile made by
+`bench noise`'s analysis of a stationary record of the same simulated chip.
+
+The suite runs 3-minute sessions (the whole file then takes about a minute);
+``MODBENCH_LONG_TESTS=1`` runs the default 10-minute session, as `make bench` does
+(perf/noise.py prints those figures)."""
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -21,7 +26,8 @@ from estimator.report import result_from
 from recordings.blocks import ImuSamples, TruthSamples, concat_imu
 
 SEEDS = range(300, 308)  # 8 seeds
-DURATION_S = 600.0  # the default session
+#: the default session is 10 minutes; the suite's is shorter (the docstring)
+DURATION_S = 600.0 if os.environ.get("MODBENCH_LONG_TESTS") else 180.0
 
 
 def flicker_cfg(seed: int, scale: float = 1.0):
@@ -37,13 +43,14 @@ def nees_band(k: int) -> tuple[float, float]:
     return k * (1 - a - z * math.sqrt(a)) ** 3, k * (1 - a + z * math.sqrt(a)) ** 3
 
 
-def nees_over_seeds(scale: float, profile=None) -> dict[str, float]:
+def nees_over_seeds(scale: float, profile=None, duration_s: float | None = None) -> dict:
+    duration_s = DURATION_S if duration_s is None else duration_s
     nees = {"accel": 0.0, "gyro": 0.0}
     for seed in SEEDS:
         cfg = flicker_cfg(seed, scale)
         est = BiasEstimator(cfg, noise=profile)
         last: dict[str, TruthSamples] = {}
-        for b in simulate_blocks(cfg, resolve_profile(cfg.session.profile), DURATION_S, 0.5):
+        for b in simulate_blocks(cfg, resolve_profile(cfg.session.profile), duration_s, 0.5):
             if isinstance(b, TruthSamples):
                 last[b.name] = b
             else:
