@@ -255,12 +255,16 @@ def run_session(
         def on_estimate(kind: str, t_ns: int, names: list[str], x, sigma) -> None:
             rec.estimate(kind, [t_ns], names, x, sigma)
 
+        def on_base_motion(kind: str, t0_ns: int, t1_ns: int, value, sigma) -> None:
+            rec.base_motion(kind, [t0_ns], [t1_ns], value, sigma)
+
         estimator = (
             BiasEstimator(
                 plan.cfg,
                 base=base_model_for(plan.cfg),
                 on_estimate=on_estimate,
                 noise=plan.noise,
+                on_base_motion=on_base_motion,
             )
             if estimate
             else None
@@ -346,6 +350,12 @@ def run_session(
     held = result.held if result.held is not None else hold_signals()
     try:
         est_result = None
+        # the writer first catches up with the session's data: a write failure it hits
+        # there fails the session too (no estimate for a file that lacks its data)
+        rec.worker.wait_until_idle()
+        if rec.failed is not None and result.ok:
+            result.ok, result.fault = False, f"{type(rec.failed).__name__}: {rec.failed}"
+            result.stop_reason = f"fault: {rec.failed}"
         if est_worker is not None:
             if not result.ok or held.arrived:
                 est_worker.abandon("the session did not complete")
@@ -419,6 +429,7 @@ def summary_of(r: SessionResult) -> dict[str, Any]:
                 "samples": s.samples,
                 "gaps": s.gaps,
                 "overflows": s.overflows,
+                "samples_lost": s.samples_lost,
                 "rate_hz": round(s.rate_hz, 4),
                 "fitted_odr_hz": round(s.odr_hz, 4),
             }

@@ -34,12 +34,12 @@ from typing import Any
 import numpy as np
 
 from bench.devices import BenchDevices
-from bench.timebase import SampleClock
+from bench.timebase import ChipTicks, SampleClock
 from common.config import TiltConfig
 from common.plate import PlatePlant
 from common.profiles import TILT_SETTLE_S, Command, Profile
 from recordings.blocks import ImuSamples, TruthSamples
-from recordings.timing import TimingLog, count_gaps
+from recordings.timing import GAP_FACTOR, TimingLog
 
 Subscriber = Callable[[Any], None]
 
@@ -104,6 +104,10 @@ def level_move(tilt: TiltConfig, angle: float) -> tuple[Command | None, float]:
     return c, plant.at_rest_from() + TILT_SETTLE_S
 
 
+#: an IMU that delivers no sample for this long (or 20 periods, if longer) stops the session
+STALL_S = 0.25
+
+
 class SessionRefusedError(ValueError):
     """The bench is not as a session needs it (found after connecting, before anything
     moved): the session is refused, the plate stopped, the file says why."""
@@ -144,6 +148,8 @@ class ImuStats:
     blocks: int = 0
     overflows: int = 0
     gaps: int = 0  # steps of more than 1.5 periods in the sample times (recordings.timing)
+    #: samples lost, counted from the chip's FIFO timestamps (None: a chip without them)
+    samples_lost: int | None = None
     first_t_ns: int | None = None
     last_t_ns: int | None = None
     odr_hz: float = 0.0
@@ -228,6 +234,7 @@ class Session:
         self.clock = devices.clock
         self.stats = {name: ImuStats() for name in devices.imus}
         self._clocks = {name: SampleClock(imu.nominal_odr_hz) for name, imu in devices.imus.items()}
+        self._ticks = {name: ChipTicks(imu.nominal_odr_hz) for name, imu in devices.imus.items()}
         self._truth_phase = {name: 0 for name in devices.imus}
         self._tt_rows: list[Any] = []
         self._tt_reads = 0
@@ -243,6 +250,7 @@ class Session:
         self.timing["turntable"] = TimingLog("turntable")
         self._status_from = {name: 0 for name in self.timing}  # entries at the last status
         self._near_full_said: dict[str, int] = {}  # session ns of the last near-full warning
+        self._fed_ns: dict[str, int] = {}  # host ns each IMU last delivered samples
         self.rt_message: str | None = None  # what --rt got (bench.priority)
 
     # -- plumbing --------------------------------------------------------------------
@@ -444,6 +452,14 @@ class Session:
             self._tilt_rows.append(tilt)
             self._tilt_reads += 1
             self._last_tilt = tilt.angle_rad
+        for servo in self.dev.servos:
+            if servo.unexpected_reboots:
+                what = "turntable" if servo is self.dev.turntable else "tilt servo"
+                raise DeviceFaultError(
+                    f"the {what} (id {servo.servo_id}) restarted by itself (its Realtime "
+                    "Tick began again): its torque went off and its RAM settings back to "
+                    "their defaults; check the 12 V supply and the cable"
+                )
         if st.hardware_error_bits:
             raise DeviceFaultError(f"turntable hardware error: {', '.join(st.hardware_errors)}")
         if tilt is not None and tilt.hardware_error_bits:
@@ -479,9 +495,27 @@ class Session:
         if blk.overflow:
             st.overflows += 1
             self._event("warning", f"{name}: FIFO overflow, samples lost", {"imu": name})
-        t_ns = sc.stamp(blk.n, drain_t)
+        self._check_fed(name, blk.n, started)
+        ticks = getattr(blk, "chip_timestamp", None)
+        if ticks is not None and blk.n:
+            # the chip says how many samples it took meanwhile: the count goes on past
+            # the lost ones (after an overflow as after nothing), no new segment
+            if st.samples_lost is None:
+                st.samples_lost = 0
+            first_t = drain_t - (blk.n - 1) * sc.period_ns
+            lost = self._ticks[name].lost_before(ticks, first_t, sc.period_ns, blk.overflow)
+            if lost:
+                sc.skip(lost)
+                st.samples_lost += lost
+        # (an overflowed FIFO had stopped: its samples are older than the drain says)
+        t_ns = sc.stamp(blk.n, drain_t, timed=not (blk.overflow and ticks is not None))
+        if ticks is not None and blk.n:
+            self._ticks[name].note(ticks, float(t_ns[-1]))
         if blk.n:
-            st.gaps += count_gaps(t_ns, sc.period_ns, st.last_t_ns)
+            # (the rule of recordings.timing.count_gaps; within a block the stamps are
+            # a period apart by construction, so only the step into it can be a gap)
+            if st.last_t_ns is not None and t_ns[0] - st.last_t_ns > GAP_FACTOR * sc.period_ns:
+                st.gaps += 1
             st.samples += blk.n
             st.blocks += 1
             st.first_t_ns = st.first_t_ns if st.first_t_ns is not None else int(t_ns[0])
@@ -499,8 +533,25 @@ class Session:
                     overflow=bool(blk.overflow),
                 )
             )
-        if blk.overflow or getattr(blk, "fifo_reset", False):
-            sc.restart()
+        if (blk.overflow or getattr(blk, "fifo_reset", False)) and ticks is None:
+            sc.restart()  # (without chip timestamps the count cannot go on)
+
+    def _check_fed(self, name: str, n: int, now_ns: int) -> None:
+        """An IMU that stops delivering samples (a chip reset or brown-out leaves it
+        asleep with its FIFO off; a dead sensor) stops the session with the reason,
+        instead of recording silence for the rest of it."""
+        fed = self._fed_ns.setdefault(name, now_ns)
+        if n:
+            self._fed_ns[name] = now_ns
+            return
+        odr = self.dev.cfg.imu(name).odr_hz
+        limit_ns = int(max(STALL_S, 20 / odr) * 1e9)
+        if now_ns - fed > limit_ns:
+            raise DeviceFaultError(
+                f"{name}: no samples for {(now_ns - fed) * 1e-9:.2f} s (it runs at {odr:g} Hz): "
+                "the chip stopped sampling (a reset or brown-out: check its supply and "
+                "wiring)"
+            )
 
     def _near_full(self, name: str, log: TimingLog, fill: int, late_ns: int) -> None:
         """Warn of a drain within 25 % of an overflow (at most once per 10 s a device)."""

@@ -66,6 +66,22 @@ ENCODER_DELAY_SIGMA = 2e-3
 #: random-walk intensity of a moving base: specific force (m/s^2)^2/s, rate (rad/s)^2/s
 MOVING_F_Q = 1.0
 MOVING_W_Q = (math.radians(1.0)) ** 2
+#: a cart on level ground ([base] motion = "cart"): its horizontal acceleration and its
+#: yaw rate change by steps (up to 3 m/s^2 and 30 deg/s from one second to the next),
+#: its vertical acceleration and roll/pitch rates little: the random walk's intensity
+#: per direction, (horizontal, vertical)
+CART_F_Q = (3.0**2, 0.1**2)
+CART_W_Q = (math.radians(0.5) ** 2, math.radians(30.0) ** 2)
+
+
+def moving_noise(cfg: BenchConfig, kind: str) -> np.ndarray:
+    """Per B axis, the random-walk intensity of a moving base's f (accel) or w (gyro)."""
+    if cfg.base.motion != "cart":
+        return np.full(3, MOVING_F_Q if kind == "accel" else MOVING_W_Q)
+    b = cfg.base
+    up = base_attitude(b.axis, b.heading_deg, b.tilt_deg).T @ np.array([0.0, 0.0, 1.0])
+    h, v = CART_F_Q if kind == "accel" else CART_W_Q
+    return h + (v - h) * up**2  # exact where the vertical is a B axis (no static tilt)
 
 
 def _uniform_sigma(bound: float) -> float:
@@ -302,6 +318,47 @@ class _Model:
         wander = x[self.L[f"{self._p}w_{r}"]].reshape(-1, 3).sum(axis=0)
         return x[self.L[f"{self._p}_{r}"]] + wander
 
+    # -- a moving base: linearise each window at its own base motion --------------------
+    def moving_block(self) -> str | None:
+        """The block of the base's motion a moving base re-points each window: the model
+        is bilinear in it and the sensors' geometry ``E``, and its value changes from
+        window to window by far more than a fixed linearisation point can stand for
+        (a cart's 25 deg/s turn times a 0.5 % scale error is 450 deg/h)."""
+        block = "f" if self.kind == "accel" else "w"
+        if self.base != "moving" or self.cfg.tilt is not None or block not in self.L:
+            return None
+        return block
+
+    def window_motion(self, win: Window, x_lin: np.ndarray) -> np.ndarray | None:
+        """The base's motion over this window (``moving_block``, in B) as the stator saw
+        it, less its bias and geometry at the linearisation point (the rotor's, turned
+        back by the plate, on a single-sensor bench); None where there is no moving base
+        or no such reading."""
+        block = self.moving_block()
+        if block is None:
+            return None
+        L = self.L
+        for r, imu in self.sensors():
+            w = win.sensors.get(imu.name)
+            if w is None or w.span_s <= 0:
+                continue
+            E = x_lin[L[f"E_{r}"]].reshape(3, 3)
+            if self.kind == "accel":
+                z = w.accel_mean - self.bias_value(x_lin, r)
+            else:
+                z = w.gyro_integral / w.span_s - self.bias_value(x_lin, r)
+            v = np.linalg.solve(np.eye(3) + E, z)
+            if r == "s":
+                return self.M_s @ v
+            u = self.M_r @ v  # in T, mean over the window: Rbar^T (motion) + plate terms
+            if self.kind == "gyro":
+                u = u - np.array([0.0, 0.0, w.dtheta / w.span_s])
+            rt = _rbar_t(w)
+            if abs(np.linalg.det(rt)) < 0.25:  # turned too far within the window
+                return None
+            return np.linalg.solve(rt, u)
+        return None
+
 
 class AccelModel(_Model):
     kind = "accel"
@@ -363,7 +420,7 @@ class AccelModel(_Model):
         q = np.zeros(L.size)
         self._bias_noise(q, dt)
         if "f" in L:
-            q[L["f"]] = MOVING_F_Q * dt
+            q[L["f"]] = moving_noise(self.cfg, "accel") * dt
         else:
             q[L["tilt"]] = (1e-7) ** 2 * dt  # a still bench settles very slowly
         return q
@@ -470,7 +527,7 @@ class GyroModel(_Model):
         q = np.zeros(L.size)
         self._bias_noise(q, dt)
         if self.base != "still":
-            q[L["w"]] = MOVING_W_Q * dt
+            q[L["w"]] = moving_noise(self.cfg, "gyro") * dt
         else:
             q[L["w"]] = (0.01 * DPH) ** 2 * dt
         return q

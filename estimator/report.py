@@ -208,6 +208,8 @@ class EstimateResult:
     unobservable_entries: list[dict[str, Any]] = field(default_factory=list)
     #: the host time (ns) at which the reported biases hold: the last window's end
     valid_at_ns: int | None = None
+    #: a moving base: its bias-corrected motion per window (``estimator.moving_base``)
+    base_motion: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -244,6 +246,8 @@ class EstimateResult:
         if self.bias_covariance:
             out["bias_covariance"] = self.bias_covariance
         out["valid_at_ns"] = self.valid_at_ns
+        if self.base_motion is not None:
+            out["base_motion"] = self.base_motion
         if self.truth:
             out["truth"] = {
                 role: {k: np.asarray(v).tolist() for k, v in t.items()}
@@ -754,6 +758,7 @@ def result_from(
         bias_covariance=bias_covariance_of(est),
         unobservable_entries=unobservable_entries(est),
         valid_at_ns=est.last_t_ns,
+        base_motion=est.base_motion.to_json() if len(est.base_motion) else None,
     )
 
 
