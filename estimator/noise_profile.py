@@ -4,11 +4,11 @@
 What the filter takes from it, per sensor (by role) and kind, per axis: the white
 noise N (the measurement noise of every window), the flicker coefficient B (the
 bias-instability process, as a bank of Gauss-Markov states: ``FILTER_BANK_*``) and
-the rate random walk K (the random walk of the constant bias state). A term the
-record did not resolve (``<term>_resolved`` false: a short record rarely resolves
-the random walk) is the datasheet's figure, or the record's upper bound where that is
-smaller: the record bounds it, no more (an upper bound itself, from a short record,
-would make the sigmas many times too wide). Without a
+the rate random walk K (the random walk of the constant bias state), each as
+fitted. A term the record did not resolve is still its best estimate (its interval
+is in the file; `bench noise` warned): record an hour or more of still data so that
+flicker and random walk resolve (an upper bound instead would make the sigmas many
+times too wide: 20 minutes bound a 0.5 deg/h/sqrt(h) gyro random walk only to 16). Without a
 profile the filter uses the datasheet figures of ``common.specs`` as before: one
 Gauss-Markov wander of the bias-instability figure, correlation time
 ``bias_correlation_s`` (and, when the bench file's ``[simulation] bias_drift`` says
@@ -30,19 +30,17 @@ from pathlib import Path
 import numpy as np
 
 from common.config import BenchConfig, ConfigError
-from common.noise_model import DATASHEET_PER_IEEE, flicker_bank
-from common.specs import CHIP_SPECS
+from common.noise_model import flicker_bank
 
 FORMAT = "modbench noise 1"
-NOISE_POLICY = "fit"
 KINDS = ("accel", "gyro")
 TERMS = ("white_noise_density", "bias_instability", "rate_random_walk")
 #: the filter's flicker bank: one Gauss-Markov state per decade of correlation time
-#: from one window (faster flicker averages out inside a window, as white noise
-#: does) to about three hours (slower flicker is, over a session, a constant and a
-#: random walk: the constant bias state and its random walk take it)
-FILTER_BANK_SHORTEST_S = 1.0
-FILTER_BANK_LONGEST_S = 1e4
+#: from a third of a window (faster flicker averages out inside a window, as white
+#: noise does) to about eight hours (slower flicker is, over a session, a constant
+#: and a random walk: the constant bias state and its random walk take it)
+FILTER_BANK_SHORTEST_S = 0.3
+FILTER_BANK_LONGEST_S = 3e4
 FILTER_BANK_PER_DECADE = 1
 
 
@@ -90,16 +88,6 @@ class NoiseProfile:
         )
 
 
-def _datasheet(chip: str, kind: str, term: str) -> float:
-    """The datasheet's figure of a term (SI, the IEEE convention)."""
-    si = CHIP_SPECS[chip].si()
-    if term == "white_noise_density":
-        return si[f"{kind}_noise_density"] / DATASHEET_PER_IEEE
-    if term == "bias_instability":
-        return si[f"{kind}_flicker"]
-    return si[f"{kind}_random_walk"]
-
-
 def parse_noise_profile(doc: object, source: str, cfg: BenchConfig) -> NoiseProfile:
     """Check a parsed `bench noise --json` object against the bench it is for."""
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
@@ -131,23 +119,6 @@ def parse_noise_profile(doc: object, source: str, cfg: BenchConfig) -> NoiseProf
             vals = []
             for term in TERMS:
                 v = k.get(term)
-                # a term the record did not resolve: the datasheet's figure, or the
-                # record's upper bound where that is smaller
-                res, ci = k.get(f"{term}_resolved"), k.get(f"{term}_ci")
-                if isinstance(v, list) and isinstance(res, list) and isinstance(ci, list):
-                    ok_ci = len(res) == len(ci) == len(v) == 3 and all(
-                        isinstance(c, list) and len(c) == 2 for c in ci
-                    )
-                    if not ok_ci:
-                        raise ConfigError(
-                            f"{where}.{kind}.{term}_ci: {ci!r}; allowed: three [low, high] "
-                            f"pairs with three {term}_resolved flags"
-                        )
-                    ds = _datasheet(chip, kind, term)
-                    v = [
-                        x if (r is True or NOISE_POLICY == "fit") else min(ds, c[1])
-                        for x, r, c in zip(v, res, ci, strict=True)
-                    ]
                 ok = (
                     isinstance(v, list)
                     and len(v) == 3

@@ -12,7 +12,7 @@ of the intervals hold the truth (at 95 % and 99 %).
 
 Then the NEES of the bias estimates over 8 seeds of the default 10-minute session
 with flicker drift: at the datasheet level with the datasheet default, and at 0.3x
-and 3x with the chips' noise profile from a 20-minute stationary record of the same
+and 3x with the chips' noise profile from a 1-hour stationary record of the same
 simulated chips (``tests/test_estimator_flicker.py`` asserts the same).
 """
 
@@ -92,7 +92,7 @@ def nees_figures() -> None:
         t0 = time.perf_counter()
         prof = stationary_profile(scale) if with_profile else None
         nees = nees_over_seeds(scale, prof, 600.0)
-        how = "noise profile from a 20-min stationary record" if with_profile else "datasheet"
+        how = "noise profile from a 1-hour stationary record" if with_profile else "datasheet"
         cells = ", ".join(
             f"{kind} {v / k:.2f}{'' if lo < v < hi else ' (OUT)'}" for kind, v in nees.items()
         )

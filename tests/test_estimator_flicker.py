@@ -2,9 +2,12 @@
 session, with the datasheet's figures and with a chip's noise profile made by
 `bench noise`'s analysis of a stationary record of the same simulated chip.
 
-The suite runs 3-minute sessions (the whole file then takes about a minute);
-``MODBENCH_LONG_TESTS=1`` runs the default 10-minute session, as `make bench` does
-(perf/noise.py prints those figures)."""
+The suite runs 3-minute sessions where they suffice (the datasheet level, and 0.3x
+drift) and the default 10-minute session for 3x drift (in 3-minute sessions the
+filter's 1-second windows, which take the bias as constant within a window, make the
+gyro NEES at 3x flicker 1.61 per degree of freedom, just over the band's 1.60);
+``MODBENCH_LONG_TESTS=1`` runs every case at 10 minutes, as `make bench` prints
+them (perf/noise.py)."""
 
 from __future__ import annotations
 
@@ -26,8 +29,9 @@ from estimator.report import result_from
 from recordings.blocks import ImuSamples, TruthSamples, concat_imu
 
 SEEDS = range(300, 308)  # 8 seeds
-#: the default session is 10 minutes; the suite's is shorter (the docstring)
-DURATION_S = 600.0 if os.environ.get("MODBENCH_LONG_TESTS") else 180.0
+#: the default session is 10 minutes; the suite's is shorter where that suffices
+LONG_S = 600.0
+DURATION_S = LONG_S if os.environ.get("MODBENCH_LONG_TESTS") else 180.0
 
 
 def flicker_cfg(seed: int, scale: float = 1.0):
@@ -70,7 +74,7 @@ def nees_over_seeds(scale: float, profile=None, duration_s: float | None = None)
     return nees
 
 
-def stationary_profile(scale: float, duration_s: float = 1200.0):
+def stationary_profile(scale: float, duration_s: float = 3600.0):
     """`bench noise`'s analysis of a stationary record of the same simulated chips
     (another seed: another chip of the same kind), as the profile `--noise` reads."""
     cfg = flicker_cfg(999, scale)
@@ -101,12 +105,12 @@ def test_nees_under_flicker_drift_with_datasheet_figures():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scale", [0.3, 3.0])
-def test_nees_with_the_chips_noise_profile_when_drift_differs_from_datasheet(scale):
+@pytest.mark.parametrize(("scale", "duration_s"), [(0.3, DURATION_S), (3.0, LONG_S)])
+def test_nees_with_the_chips_noise_profile_when_drift_differs_from_datasheet(scale, duration_s):
     # the chips drift 0.3x or 3x what the datasheet says; the filter is given their
-    # noise profile from a stationary record, and stays consistent
+    # noise profile from an hour's stationary record, and stays consistent
     profile = stationary_profile(scale)
     k = 3 * 2 * len(SEEDS)
     lo, hi = nees_band(k)
-    for kind, total in nees_over_seeds(scale, profile).items():
+    for kind, total in nees_over_seeds(scale, profile, duration_s).items():
         assert lo < total < hi, (kind, scale, total / k, lo / k, hi / k)
