@@ -526,8 +526,11 @@ WHOLLY_PRIOR = 0.5
 KNOWLEDGE = {"g", "lever", "lever_z", "w", "e", "dphi", "dw_r", "dw_s", "bw_r", "bw_s"}
 
 
-def _loosened(est: BiasEstimator, kind: str) -> tuple[np.ndarray, np.ndarray]:
-    """(posterior P, P had the bias and geometry priors been 10x looser), normalised."""
+def _loosened(
+    est: BiasEstimator, kind: str, heading_is_prior: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """(posterior P, P had the bias and geometry priors been 10x looser), normalised;
+    ``heading_is_prior``: Earth rate's heading-dependent part loosened too."""
     model = est.accel if kind == "accel" else est.gyro
     P0 = est.prior[kind][1]
     P = est.kf[kind].P
@@ -541,7 +544,7 @@ def _loosened(est: BiasEstimator, kind: str) -> tuple[np.ndarray, np.ndarray]:
         if name not in KNOWLEDGE:
             loose[blk.sl] = PRIOR_LOOSENING
     P0l = P0n * np.outer(loose, loose)
-    if kind == "gyro" and est.base == "still" and est.cfg.tilt is None and "w" in model.L:
+    if heading_is_prior and kind == "gyro" and est.base == "still" and est.cfg.tilt is None:
         # Earth rate's horizontal part rests on a heading nobody measured (its prior
         # is as wide as itself): not knowledge. Loosen it too, the vertical part
         # (latitude) stays, so a bias seen only through it is named unobservable.
@@ -555,12 +558,17 @@ def _loosened(est: BiasEstimator, kind: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def prior_limited_directions(
-    est: BiasEstimator, kind: str, role: str
+    est: BiasEstimator, kind: str, role: str, heading_is_prior: bool = False
 ) -> list[tuple[float, np.ndarray]]:
     """The bias directions (sensor axes) of one sensor that its priors, not the
-    session, determined: (growth of the variance had the priors been looser, direction)."""
+    session, determined: (growth of the variance had the priors been looser, direction).
+
+    ``heading_is_prior``: count Earth rate's heading-dependent part as a prior too (the
+    unobservable report does: the gyro along a horizontal axis is known only through
+    it; the calibration's resolved/prior-limited status does not, since that bias is
+    still known far better than its turn-on bound and is worth applying)."""
     model = est.accel if kind == "accel" else est.gyro
-    P, Pl = _loosened(est, kind)
+    P, Pl = _loosened(est, kind, heading_is_prior)
     G = model.bias_selector(role)
     Pb, Plb = G @ P @ G.T, G @ Pl @ G.T
     P0b = G @ est.prior[kind][1] @ G.T
@@ -575,7 +583,9 @@ def prior_limited_directions(
         # or grows at least half as fast as the priors loosen, however far the data
         # shrank it (the gyro along a horizontal axis: known only as well as Earth
         # rate's heading-dependent part, though that is 100x the turn-on bound)
-        wholly = kind == "gyro" and lam[i] > (WHOLLY_PRIOR * PRIOR_LOOSENING) ** 2
+        wholly = (
+            heading_is_prior and kind == "gyro" and lam[i] > (WHOLLY_PRIOR * PRIOR_LOOSENING) ** 2
+        )
         if lam[i] > PRIOR_LIMITED_GROWTH**2 and (shrink < RESOLVED_SHRINK or wholly):
             dirs.append((float(lam[i]), v))
     return dirs
@@ -607,7 +617,7 @@ def unobservable_directions(est: BiasEstimator) -> list[str]:
             axis = _axis_in_sensor(est, role)
             G = model.bias_selector(role)
             Pb = G @ P @ G.T
-            dirs = prior_limited_directions(est, kind, role)
+            dirs = prior_limited_directions(est, kind, role, heading_is_prior=True)
             if not dirs:
                 continue
             scale, unit = UNITS[kind]
@@ -787,7 +797,7 @@ def unobservable_entries(est: BiasEstimator) -> list[dict[str, Any]]:
         model = est.accel if kind == "accel" else est.gyro
         P = _loosened(est, kind)[0]
         for role in est.roles():
-            dirs = prior_limited_directions(est, kind, role)
+            dirs = prior_limited_directions(est, kind, role, heading_is_prior=True)
             if not dirs:
                 continue
             axis = _axis_in_sensor(est, role)
