@@ -19,7 +19,8 @@ import numpy as np
 
 from common.specs import DPH, G0
 from estimator.filter import BiasEstimator
-from estimator.passive import passive_notes
+from estimator.moving_base import base_motion_notes
+from estimator.passive import passive_notes, passive_unobservable
 
 KINDS = ("accel", "gyro")
 UNITS = {"accel": (1e-3 * G0, "mg"), "gyro": (DPH, "deg/h")}
@@ -33,7 +34,8 @@ class SensorResult:
     gyro_bias: np.ndarray
     gyro_cov: np.ndarray
     temperature_c: float | None
-    #: the sensor's identity and nominal mount (sensor axes in the bench frame: rows)
+    #: the sensor's identity and nominal mount M (columns: the sensor's axes in the bench's
+    #: frame; a bench vector v reads M^T v in the sensor's axes)
     name: str = ""
     serial: str | None = None
     chip: str = ""
@@ -114,7 +116,8 @@ def resolution_of(
     mount: np.ndarray | None = None,
 ) -> Resolution:
     """Split bias ``b`` (posterior P, prior P0, prior-limited rows U, sensor axes);
-    with ``mount`` (rows: sensor axes in the bench frame) in the bench's axes."""
+    with ``mount`` (M: the sensor's axes as its columns, in the bench frame) in the
+    bench's axes."""
     U = np.asarray(U, dtype=float).reshape(-1, 3)
     if mount is not None:
         M = np.asarray(mount, dtype=float)
@@ -210,6 +213,8 @@ class EstimateResult:
     valid_at_ns: int | None = None
     #: a moving base: its bias-corrected motion per window (``estimator.moving_base``)
     base_motion: dict[str, Any] | None = None
+    #: the noise profile the filter used (``--noise FILE``), else "" (the datasheet's)
+    noise_profile: str = ""
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -377,6 +382,8 @@ class EstimateResult:
             f"passive = {'true' if self.passive else 'false'}",
             "unobservable = [" + ", ".join(_q(u) for u in self.unobservable) + "]",
         ]
+        if self.noise_profile:  # the filter's noise: `bench export` takes it from there
+            out.append(f"noise_profile = {_q(self.noise_profile)}")
         if self.notes:
             out.append("notes = [" + ", ".join(_q(n) for n in self.notes) + "]")
         for role, s in self.sensors.items():
@@ -389,9 +396,7 @@ class EstimateResult:
                 out.append(f"chip = {_q(s.chip)}")
             if s.odr_hz:
                 out.append(f"odr_hz = {s.odr_hz:g}")
-            out.append(
-                "frame = \"sensor\"  # the sensor's nominal axes; mount: rows in the bench's"
-            )
+            out.append('frame = "sensor"  # the sensor\'s nominal axes; mount M: v_bench = M v')
             out.append(f"mount = {_mat(s.mount)}")
             for kind, unit in (("accel", "mps2"), ("gyro", "rad_s")):
                 r = s.resolution(kind)
@@ -752,13 +757,16 @@ def result_from(
     notes = _stator_level_note(est) if est.cfg.tilt is not None else []
     if est.passive:
         notes += passive_notes(est)
+    if len(est.base_motion) and est.model_name == "two-sensor":
+        notes += base_motion_notes(est.base_motion, np.array([0.0, 0.0, 1.0]))
     return EstimateResult(
         model=est.model_name,
         base=est.base,
         windows=est.windows,
         sessions=est.sessions,
         sensors=sensors,
-        unobservable=unobservable_directions(est),
+        unobservable=unobservable_directions(est)
+        + (passive_unobservable(est) if est.passive else []),
         truth=truth,
         session=session,
         sensor_geometry=sensor_geometry,
@@ -769,6 +777,7 @@ def result_from(
         unobservable_entries=unobservable_entries(est),
         valid_at_ns=est.last_t_ns,
         base_motion=est.base_motion.to_json() if len(est.base_motion) else None,
+        noise_profile=est.noise.source if getattr(est, "noise", None) is not None else "",
     )
 
 
