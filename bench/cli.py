@@ -608,10 +608,15 @@ def noise_cmd(files, as_json: bool, plot: Path | None, force: bool, ci_level: fl
         if plot.suffix.lower() != ".png":
             raise UserError(f"--plot {plot}: give a .png file name")
         check_writable_file(plot, force, "--plot", not_one_of=list(files))
+    from bench.progress import Progress
+
+    prog = Progress("noise", quiet=not sys.stderr.isatty())  # a CI log: the result only
     try:
-        sensors, truth, warnings = analyse_recordings(list(files), ci_level)
+        sensors, truth, warnings = analyse_recordings(list(files), ci_level, progress=prog)
     except RuntimeError as e:  # allantools missing
         raise UserError(str(e)) from None
+    finally:
+        prog.done()
     if as_json:
         res = noise_result(sensors, truth, warnings, [str(f) for f in files], ci_level=ci_level)
         click.echo(json.dumps(res, indent=2))

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -216,9 +217,13 @@ def _rec_config(rec) -> BenchConfig:
 
 
 def analyse_recordings(
-    paths: list[Path], ci_level: float = CI_LEVEL
+    paths: list[Path],
+    ci_level: float = CI_LEVEL,
+    progress: Callable[[str, float], None] | None = None,
 ) -> tuple[dict[str, SensorNoise], dict, list[str]]:
-    """Every sensor of the recordings: (by role, truth from the first file, warnings)."""
+    """Every sensor of the recordings: (by role, truth from the first file, warnings).
+    ``progress(what, fraction)`` is told how far it is: reading counts for the first
+    half, the Allan analysis of each sensor for the second."""
     from recordings.reader import NotARecordingError, read_recording
 
     if not paths:
@@ -233,7 +238,9 @@ def analyse_recordings(
     ident: dict[str, tuple[str, str, Path]] = {}
     truth: dict[str, Any] = {}
     warnings: list[str] = []
-    for p in paths:
+    for i, p in enumerate(paths):
+        if progress is not None:
+            progress(f"reading {Path(p).name}", 0.5 * i / len(paths))
         rec = read_recording(p, truth=False)
         if not rec.imu:
             why = f" ({rec.error})" if rec.error else ""
@@ -278,9 +285,13 @@ def analyse_recordings(
                 if allan:
                     truth[key] = allan
     out = {}
-    for role, blocks in per_role.items():
+    for j, (role, blocks) in enumerate(per_role.items()):
+        if progress is not None:
+            progress(f"Allan deviation of the {role}", 0.5 + 0.5 * j / len(per_role))
         name, chip, _p = ident[role]
         out[role] = analyse_sensor(role, name, chip, blocks, ci_level)
+    if progress is not None:
+        progress("done", 1.0)
     warnings += sensor_warnings(out)
     return out, truth, warnings
 

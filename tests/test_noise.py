@@ -204,3 +204,18 @@ def test_noise_profile_feeds_replay_and_bad_profiles_are_refused(short_recording
     ghost = json.loads(json.dumps(doc))
     ghost["sensors"]["tilt"] = ghost["sensors"]["rotor"]
     refused(ghost, ["sensors.tilt", "allowed: "])
+
+
+def test_progress_goes_from_reading_to_the_analysis_of_each_sensor(short_recording):
+    from estimator.noise import analyse_recordings
+
+    seen: list[tuple[str, float]] = []
+    analyse_recordings([short_recording], progress=lambda what, f: seen.append((what, f)))
+    fracs = [f for _, f in seen]
+    assert fracs == sorted(fracs) and fracs[0] == 0.0 and fracs[-1] == 1.0
+    whats = [w for w, _ in seen]
+    assert whats[0].startswith("reading st.mcap")
+    assert any("rotor" in w for w in whats) and any("stator" in w for w in whats)
+    # off a terminal (CliRunner's output is not one) the command prints the result only
+    r = CliRunner().invoke(main, ["noise", str(short_recording)])
+    assert r.exit_code == 0 and "noise:" not in r.output and "\r" not in r.output
