@@ -29,11 +29,11 @@ demo: $(STAMP)
 	@echo "      a Kalibr imu.yaml $(BIN)/bench export $(DEMO_OUT:.mcap=.toml) --format kalibr --out imu.yaml"
 
 test: $(STAMP) $(NODE_TOOLS)
-	$(BIN)/pytest -q -n 2 --dist loadfile -m "not long"
+	$(BIN)/pytest -q -n 2 --dist worksteal -m "not long"
 
 # the long fuzz runs (1,000 configs, 500 damaged recordings): minutes, not in make test
 test-long: $(STAMP) $(NODE_TOOLS)
-	$(BIN)/pytest -q -n 2 --dist loadfile -m long
+	$(BIN)/pytest -q -n 2 --dist worksteal -m long
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
