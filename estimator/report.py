@@ -665,8 +665,9 @@ def _reason(
             return (
                 "gravity lies along the turntable axis, so turning the plate does not "
                 "modulate it and the bias cannot be told from the sensor's own scale, "
-                "cross-axis and mount errors times g; add a session with the axis the "
-                "other way up (bench replay UP.mcap DOWN.mcap), or tilt the axis"
+                "cross-axis and mount errors times g; bench calibrate adds a session with "
+                "the axis the other way up and estimates both (or bench replay UP.mcap "
+                "DOWN.mcap); a bench with a tilt axis ([tilt]) resolves it in one session"
             )
         if along:
             return (
