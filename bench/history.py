@@ -147,7 +147,8 @@ def record(
             s.name or role,
             role,
             s.chip,
-            str(calibration_file) if calibration_file is not None else None,
+            # absolute: a store shared by several benches and folders must say where
+            str(Path(calibration_file).absolute()) if calibration_file is not None else None,
             json.dumps(sessions),
             f"modbench {_software_version()}",
             socket.gethostname(),

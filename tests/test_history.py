@@ -51,7 +51,8 @@ def test_changes_in_sigmas_and_the_flags(tmp_path):
     history.record(db, result("SN1", 110, 51.5), calibration_file="c2.toml", simulated=True,
                    created_utc=mid)  # fmt: skip
     es = history.entries(db, "SN1")
-    assert [e.calibration_file for e in es] == ["c1.toml", "c2.toml"]
+    assert [Path(e.calibration_file).name for e in es] == ["c1.toml", "c2.toml"]
+    assert all(Path(e.calibration_file).is_absolute() for e in es)  # a shared store
     assert es[0].change_sigma == {"accel": None, "gyro": None}
     assert es[1].change_sigma["accel"] == pytest.approx(10 / (20 * 2**0.5), rel=1e-9)
     assert es[1].change_sigma["gyro"] == pytest.approx(1.5 / (1.5 * 2**0.5), rel=1e-9)
@@ -129,7 +130,8 @@ def test_bench_run_records_and_bench_history_lists(tmp_path):
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     cals = out["sensors"]["R-77"]["calibrations"]
-    assert [c["calibration_file"] for c in cals] == ["c1.toml", "c2.toml"]
+    assert [Path(c["calibration_file"]).name for c in cals] == ["c1.toml", "c2.toml"]
+    assert all(Path(c["calibration_file"]).is_absolute() for c in cals)
     assert cals[0]["simulated"] and set(cals[1]["change_sigma"]) == {"accel", "gyro"}
     assert out["sensors"]["R-77"]["stale"] is False
     r = bench("history", "--db", str(db), cwd=tmp_path)
