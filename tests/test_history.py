@@ -101,7 +101,7 @@ def test_several_processes_writing_at_once_do_not_corrupt_the_store(tmp_path):
     assert len(es) == procs * per * 2  # every calibration, both sensors, none lost
     assert len({e.id for e in es}) == len(es)
     for k in range(procs):  # each writer's own order kept
-        files = [e.calibration_file for e in history.entries(db, f"P{k}")]
+        files = [Path(e.calibration_file).name for e in history.entries(db, f"P{k}")]
         assert sorted(files, key=lambda f: int(f.split("-")[1])) == files
         assert len(files) == per
 
