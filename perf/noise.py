@@ -13,7 +13,7 @@ of the intervals hold the truth (at 95 % and 99 %).
 Then the NEES of the bias estimates over 8 seeds of the default 10-minute session
 with flicker drift: at the datasheet level with the datasheet default, and at 0.3x
 and 3x with the chips' noise profile from a 1-hour stationary record of the same
-simulated chips (``tests/test_estimator_flicker.py`` asserts the same).
+simulated chips (``simbench.flicker``; ``tests/test_estimator_flicker.py`` asserts the same).
 """
 
 from __future__ import annotations
@@ -27,6 +27,8 @@ from drivers.mock.streams import simulate_blocks
 from drivers.mock.world import World, allan_truth
 from estimator.noise import CUSTOMARY, analyse_sensor
 from recordings.blocks import ImuSamples, concat_imu
+from simbench.estimate import chi2_band
+from simbench.flicker import SEEDS, SESSION_S, nees_over_seeds, stationary_profile
 
 DURATION_S = 3 * 3600.0
 CORE = ("white_noise_density", "bias_instability", "rate_random_walk")
@@ -80,18 +82,12 @@ def run_chip(chip: str, duration_s: float = DURATION_S, seed: int = 1) -> dict:
 
 
 def nees_figures() -> None:
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from tests.test_estimator_flicker import SEEDS, nees_band, nees_over_seeds, stationary_profile
-
     k = 3 * 2 * len(SEEDS)
-    lo, hi = nees_band(k)
+    lo, hi = chi2_band(k)
     for scale, with_profile in ((1.0, False), (1.0, True), (0.3, True), (3.0, True)):
         t0 = time.perf_counter()
         prof = stationary_profile(scale) if with_profile else None
-        nees = nees_over_seeds(scale, prof, 600.0)
+        nees = nees_over_seeds(scale, prof, SESSION_S)
         how = "noise profile from a 1-hour stationary record" if with_profile else "datasheet"
         cells = ", ".join(
             f"{kind} {v / k:.2f}{'' if lo < v < hi else ' (OUT)'}" for kind, v in nees.items()

@@ -16,12 +16,9 @@ from dataclasses import replace
 import numpy as np
 
 from common.config import load_config
-from common.profiles import resolve_profile
 from common.specs import DPH
-from drivers.mock.streams import simulate_blocks
 from estimator.filter import BiasEstimator
-from estimator.report import EstimateResult, result_from
-from recordings.blocks import TruthSamples
+from simbench.estimate import bias_nees, chi2_band, estimate_against_truth
 
 SEEDS = range(300, 308)
 DURATION_S = 600.0
@@ -29,23 +26,9 @@ DURATION_S = 600.0
 
 def active_and_passive(cfg, duration: float, profile: str = "carousel"):
     """(active, passive) results of one simulated session, fed the same blocks."""
-    ests = [BiasEstimator(cfg), BiasEstimator(cfg, passive=True)]
-    last: dict[str, TruthSamples] = {}
-    for b in simulate_blocks(cfg, resolve_profile(profile), duration):
-        if isinstance(b, TruthSamples):
-            last[b.name] = b
-        else:
-            for e in ests:
-                e(b)
-    truth = {
-        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
-        for n, t in last.items()
-    }
-    out = []
-    for e in ests:
-        e.finish()
-        out.append(result_from(e, truth))
-    return out
+    return estimate_against_truth(
+        cfg, [BiasEstimator(cfg), BiasEstimator(cfg, passive=True)], profile, duration
+    )
 
 
 def _sigma(cov: np.ndarray, basis: np.ndarray) -> float:
@@ -58,19 +41,6 @@ def _across(u: np.ndarray) -> np.ndarray:
     a = np.cross(u, h)
     a /= np.linalg.norm(a)
     return np.vstack([a, np.cross(u, a)])
-
-
-def chi2_band(k: int, z: float = 2.576) -> tuple[float, float]:
-    a = 2 / (9 * k)
-    return k * (1 - a - z * math.sqrt(a)) ** 3, k * (1 - a + z * math.sqrt(a)) ** 3
-
-
-def nees(res: EstimateResult, kind: str) -> float:
-    out = 0.0
-    for role, s in res.sensors.items():
-        e = s.bias(kind) - res.truth[role][f"{kind}_bias"]
-        out += float(e @ np.linalg.solve(s.accel_cov if kind == "accel" else s.gyro_cov, e))
-    return out
 
 
 def main() -> None:
@@ -103,7 +73,7 @@ def main() -> None:
         for k, v in pairs.items():
             rows.setdefault(k, []).append(v)
         for kind in total:
-            total[kind] += nees(p, kind)
+            total[kind] += bias_nees(p, kind)
     from perf.__main__ import the_loop
 
     wall, loop = time.perf_counter() - t0, the_loop()
@@ -135,7 +105,7 @@ def pushed(seeds=range(1, 7), duration: float = 300.0) -> None:
         for name, res in zip(("active", "passive"), active_and_passive(cfg, duration), strict=True):
             w, V = np.linalg.eigh(res.sensors["rotor"].gyro_cov)
             sig[name].append(math.sqrt(w[1]) if name == "passive" else math.sqrt(w[2]))
-            total[name] += nees(res, "gyro")
+            total[name] += bias_nees(res, "gyro")
     n = len(seeds)
     lo, hi = chi2_band(6 * n)
     print(

@@ -11,6 +11,10 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -46,3 +50,56 @@ os.environ.setdefault("MODBENCH_NO_REPORT", "1")
 os.environ.setdefault(
     "MODBENCH_HISTORY", os.path.join(tempfile.mkdtemp(prefix="modbench-history-"), "h.sqlite")
 )
+
+
+@dataclass
+class SimSession:
+    """One simulated session run in-process (``sim_session``): its plan, the file, the
+    session's result and the live estimate (None when it did not finish)."""
+
+    plan: Any
+    out: Path
+    result: Any
+    estimate: Any
+
+
+@pytest.fixture
+def sim_session(tmp_path: Path) -> Callable[..., SimSession]:
+    """Run a simulated carousel session of the default bench into ``tmp_path``, the way
+    `bench run --sim` does (``bench.run.plan_session`` then ``run_session``), for the
+    tests that misbehave around it: ``wrap_file`` makes the recorder write through a
+    faulty file, ``realtime`` runs it on the wall clock (with real-time priority where
+    permitted: what such a test checks is that the loop does not wait on *this*
+    session's threads, while the machine may be busy with other work); the rest goes to
+    ``run_session`` (``wrap_estimator``, ``extra_subscribers``) or, for ``estimate``, to
+    both."""
+    from bench.run import plan_session, run_session
+    from common.config import load_config
+    from recordings.writer import SessionRecorder
+
+    def run(
+        seconds: float,
+        *,
+        realtime: bool = False,
+        name: str = "s.mcap",
+        wrap_file: Callable[[Any], Any] | None = None,
+        estimate: bool = True,
+        **run_kw: Any,
+    ) -> SimSession:
+        plan = plan_session(
+            load_config(),
+            profile="carousel",
+            duration_s=seconds,
+            out=tmp_path / name,
+            seed=None,
+            sim=True,
+            realtime=realtime,
+            force=False,
+            estimate=estimate,
+            rt=realtime,
+        )
+        rec = SessionRecorder(plan.out, wrap_file=wrap_file) if wrap_file else None
+        result, est = run_session(plan, recorder=rec, estimate=estimate, **run_kw)
+        return SimSession(plan, plan.out, result, est)
+
+    return run

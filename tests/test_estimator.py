@@ -16,9 +16,7 @@ from estimator.filter import BiasEstimator
 from estimator.kalman import ExtendedKalmanFilter, seed_closed_form
 from estimator.report import result_from
 from recordings.blocks import TruthSamples
-
-CHI2_99 = {  # two-sided 99 % bounds of chi-square(k) / k for the sums used below
-}
+from simbench.estimate import bias_nees, chi2_band, estimate_against_truth, feed, final_biases
 
 
 def bench_cfg(seed=1, axis="up", error_model="realistic", **base):
@@ -32,18 +30,8 @@ def bench_cfg(seed=1, axis="up", error_model="realistic", **base):
 
 def estimate(cfg, profile="carousel", duration=120.0, model="two-sensor", base="still"):
     est = BiasEstimator(cfg, model=model, base=base)
-    last: dict[str, TruthSamples] = {}
-    for b in simulate_blocks(cfg, resolve_profile(profile), duration):
-        if isinstance(b, TruthSamples):
-            last[b.name] = b
-        else:
-            est(b)
-    est.finish()
-    truth = {
-        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
-        for n, t in last.items()
-    }
-    return est, result_from(est, truth)
+    (res,) = estimate_against_truth(cfg, [est], profile, duration)
+    return est, res
 
 
 def test_seed_closed_form_is_what_the_filter_finds_for_one_flip():
@@ -150,22 +138,11 @@ def test_nees_is_consistent_over_seeds():
     runs = 10
     for seed in range(100, 100 + runs):
         _, res = estimate(bench_cfg(seed=seed), duration=90.0)
-        for kind in nees:
-            for role in ("rotor", "stator"):
-                s = res.sensors[role]
-                e = s.bias(kind) - res.truth[role][f"{kind}_bias"]
-                cov = s.accel_cov if kind == "accel" else s.gyro_cov
-                nees[kind].append(float(e @ np.linalg.solve(cov, e)))
-    from math import sqrt
-
+        for kind, vals in nees.items():
+            vals += [bias_nees(res, kind, [role]) for role in ("rotor", "stator")]
     for kind, vals in nees.items():
-        k = 3 * len(vals)  # degrees of freedom of the sum
-        total = sum(vals)
-        # chi-square(k) two-sided 99 %: Wilson-Hilferty approximation
-        z = 2.576
-        lo = k * (1 - 2 / (9 * k) - z * sqrt(2 / (9 * k))) ** 3
-        hi = k * (1 - 2 / (9 * k) + z * sqrt(2 / (9 * k))) ** 3
-        assert lo < total < hi, (kind, total, lo, hi, vals)
+        lo, hi = chi2_band(3 * len(vals))  # 3 dof per sensor and seed
+        assert lo < sum(vals) < hi, (kind, sum(vals), lo, hi, vals)
 
 
 def test_window_grid_does_not_depend_on_block_sizes():
@@ -186,20 +163,10 @@ def test_axis_up_then_down_resolves_every_accelerometer_axis():
     """Two sessions, gravity along then against the axis: bias and scale separate."""
     cfgs = [bench_cfg(seed=21, axis="up"), bench_cfg(seed=21, axis="down")]
     est = BiasEstimator(cfgs[0])
-    last: dict[str, TruthSamples] = {}
-    for i, cfg in enumerate(cfgs):
-        if i:
-            est.next_session(cfg)
-        for b in simulate_blocks(cfg, resolve_profile("carousel"), 120.0):
-            if isinstance(b, TruthSamples):
-                last[b.name] = b
-            else:
-                est(b)
+    feed(cfgs[0], [est], "carousel", 120.0)
+    est.next_session(cfgs[1])
+    truth = final_biases(cfgs[1], feed(cfgs[1], [est], "carousel", 120.0))
     est.finish()
-    truth = {
-        cfgs[1].imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
-        for n, t in last.items()
-    }
     res = result_from(est, truth)
     assert res.sessions == 2
     for role in ("rotor", "stator"):

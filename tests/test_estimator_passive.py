@@ -25,8 +25,8 @@ from drivers.mock.streams import simulate_blocks
 from drivers.mock.world import World
 from estimator.filter import BiasEstimator
 from estimator.passive import GyroAngleTrack, PassiveNotApplicableError, whole_turns
-from estimator.report import result_from
 from recordings.blocks import ImuSamples, TruthSamples
+from simbench.estimate import chi2_band, estimate_against_truth, feed
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,29 +50,9 @@ def bench_cfg(seed=1, error_model="realistic"):
 
 def both(cfg, duration=90.0, profile="carousel"):
     """(active result, passive result) of one simulated session, same blocks."""
-    ests = [BiasEstimator(cfg), BiasEstimator(cfg, passive=True)]
-    last: dict[str, TruthSamples] = {}
-    for b in simulate_blocks(cfg, resolve_profile(profile), duration):
-        if isinstance(b, TruthSamples):
-            last[b.name] = b
-        else:
-            for e in ests:
-                e(b)
-    truth = {
-        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
-        for n, t in last.items()
-    }
-    out = []
-    for e in ests:
-        e.finish()
-        out.append(result_from(e, truth))
-    return out
-
-
-def chi2_band(k: int, z: float = 2.576) -> tuple[float, float]:
-    """Two-sided 99 % bounds of chi-square(k) (Wilson-Hilferty)."""
-    a = 2 / (9 * k)
-    return k * (1 - a - z * math.sqrt(a)) ** 3, k * (1 - a + z * math.sqrt(a)) ** 3
+    return estimate_against_truth(
+        cfg, [BiasEstimator(cfg), BiasEstimator(cfg, passive=True)], profile, duration
+    )
 
 
 def sigma_in(cov: np.ndarray, basis: np.ndarray) -> float:
@@ -250,13 +230,7 @@ def test_the_undriven_benches_pushed_plate_and_spring():
     )
     est = BiasEstimator(cfg, passive=True)
     active = BiasEstimator(cfg)
-    last = {}
-    for b in simulate_blocks(cfg, resolve_profile("carousel"), 60.0):
-        if isinstance(b, TruthSamples):
-            last[b.name] = b
-        else:
-            est(b)
-            active(b)
+    last = feed(cfg, [est, active], "carousel", 60.0)
     with pytest.raises(PassiveNotApplicableError, match="swings"):
         est.finish()
     active.finish()

@@ -17,13 +17,12 @@ import pytest
 
 from common.config import load_config
 from common.profiles import resolve_profile
-from drivers.mock.streams import simulate_blocks
 from drivers.mock.world import World, describe_truth_constants
 from estimator.filter import BiasEstimator
 from estimator.plan import observability_plan
 from estimator.report import result_from
 from estimator.truth import truth_linearization, truth_of
-from recordings.blocks import TruthSamples
+from simbench.estimate import chi2_band, feed, final_biases
 
 #: a shorter session of the same scheme (dwells of 45 s through all six tilts)
 SCHEME = "two-axis:dwell_s=45"
@@ -36,12 +35,6 @@ GEOMETRY = {
 }
 
 
-def chi2_bounds(k: int, z: float = 2.5758) -> tuple[float, float]:
-    """Two-sided 99 % bounds of chi-square(k) (Wilson-Hilferty)."""
-    a = 2.0 / (9.0 * k)
-    return tuple(k * (1 - a + s * z * math.sqrt(a)) ** 3 for s in (-1.0, 1.0))
-
-
 def session(seed: int, crb: bool = False, spec: str = SCHEME, duration: float = DURATION):
     cfg = load_config(two_axis=True)
     cfg = replace(cfg, simulation=replace(cfg.simulation, seed=seed))
@@ -49,21 +42,11 @@ def session(seed: int, crb: bool = False, spec: str = SCHEME, duration: float = 
     consts = describe_truth_constants(world)
     est = BiasEstimator(cfg)
     bound = BiasEstimator(cfg, linearize_at=truth_linearization(est, consts)) if crb else None
-    last: dict[str, TruthSamples] = {}
-    for b in simulate_blocks(cfg, resolve_profile(spec), duration, world=world):
-        if isinstance(b, TruthSamples):
-            last[b.name] = b
-        else:
-            est(b)
-            if bound is not None:
-                bound(b)
+    last = feed(cfg, [est] if bound is None else [est, bound], spec, duration, world=world)
     est.finish()
     if bound is not None:
         bound.finish()
-    biases = {
-        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
-        for n, t in last.items()
-    }
+    biases = final_biases(cfg, last)
     return est, bound, consts, biases
 
 
@@ -98,7 +81,7 @@ def test_nees_of_every_bias_and_geometry_state_over_seeds(runs):
             total += v
             dof += k
             per.setdefault(name, []).append((v, k))
-    lo, hi = chi2_bounds(dof)
+    lo, hi = chi2_band(dof)
     mean = {n: sum(v for v, _ in t) / sum(k for _, k in t) for n, t in per.items()}
     detail = ", ".join(f"{n} {m:.2f}" for n, m in mean.items())
     assert lo <= total <= hi, (
@@ -112,7 +95,7 @@ def test_nees_of_every_bias_and_geometry_state_over_seeds(runs):
     # Their looser bound still fails a wrong sign or a missing term (those gave hundreds)
     for name, t in per.items():
         k = sum(k for _, k in t)
-        limit = 4.0 if "backlash" in name else chi2_bounds(k)[1] / k
+        limit = 4.0 if "backlash" in name else chi2_band(k)[1] / k
         assert mean[name] <= limit, f"{name}: NEES per dimension {mean[name]:.2f}: {detail}"
 
 

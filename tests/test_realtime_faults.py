@@ -12,33 +12,16 @@ import time
 import numpy as np
 import pytest
 
-from bench.run import plan_session, run_session
-from common.config import load_config
 from recordings.faulty_file import FaultyFile
 from recordings.info import summarize
 from recordings.reader import read_recording
-from recordings.writer import SessionRecorder
 
 SECONDS = 4.0
 
 
-def _realtime(tmp_path, *, wrap_file=None, wrap_estimator=None):
-    plan = plan_session(
-        load_config(),
-        profile="carousel",
-        duration_s=SECONDS,
-        out=tmp_path / "rt.mcap",
-        seed=None,
-        sim=True,
-        realtime=True,
-        force=False,
-        # real-time priority where permitted: this machine may be busy with other work,
-        # and what is tested is that the loop does not wait on *this* session's threads
-        rt=True,
-    )
-    rec = SessionRecorder(plan.out, wrap_file=wrap_file)
-    result, est = run_session(plan, recorder=rec, wrap_estimator=wrap_estimator)
-    return plan.out, result, est
+def _realtime(sim_session, **kw):
+    r = sim_session(SECONDS, realtime=True, name="rt.mcap", **kw)
+    return r.out, r.result, r.estimate
 
 
 def _whole(out, result) -> None:
@@ -58,20 +41,20 @@ def _whole(out, result) -> None:
         assert result.timing[name]["worst_fill"] < result.timing[name]["capacity"]
 
 
-def test_an_fsync_that_blocks_500_ms_once_a_second(tmp_path):
+def test_an_fsync_that_blocks_500_ms_once_a_second(sim_session):
     files: list[FaultyFile] = []
 
     def slow_disk(f):
         files.append(FaultyFile(f, fsync_stall_s=0.5, fsync_every_s=1.0))
         return files[0]
 
-    out, result, _ = _realtime(tmp_path, wrap_file=slow_disk)
+    out, result, _ = _realtime(sim_session, wrap_file=slow_disk)
     assert files[0].stalls >= 3  # it really blocked, several times
     _whole(out, result)
     assert result.writer_max_lag_s >= 0.3  # the writer fell behind; the drains did not
 
 
-def test_an_estimator_step_that_takes_300_ms(tmp_path):
+def test_an_estimator_step_that_takes_300_ms(sim_session):
     slow: list[float] = []
 
     def slow_estimator(estimate):
@@ -86,42 +69,30 @@ def test_an_estimator_step_that_takes_300_ms(tmp_path):
 
         return step
 
-    out, result, est = _realtime(tmp_path, wrap_estimator=slow_estimator)
+    out, result, est = _realtime(sim_session, wrap_estimator=slow_estimator)
     assert len(slow) >= 2
     _whole(out, result)
     assert est is not None and result.estimate_error is None  # it caught up
     assert result.estimator_max_lag_s >= 0.2
 
 
-def test_random_125_ms_stalls_of_the_writer(tmp_path):
+def test_random_125_ms_stalls_of_the_writer(sim_session):
     files: list[FaultyFile] = []
 
     def stalling(f):
         files.append(FaultyFile(f, write_stall_s=0.125, write_stall_p=0.5, seed=3))
         return files[0]
 
-    out, result, _ = _realtime(tmp_path, wrap_file=stalling)
+    out, result, _ = _realtime(sim_session, wrap_file=stalling)
     assert files[0].stalls >= 2
     _whole(out, result)
 
 
 @pytest.mark.parametrize("stall_s", [0.5])
-def test_the_same_stall_in_the_loop_would_overflow(tmp_path, stall_s):
+def test_the_same_stall_in_the_loop_would_overflow(sim_session, stall_s):
     """The control: a 500 ms stall where the writer used to be, in the loop itself,
     overflows both FIFOs (so the tests above would see it if the loop waited)."""
     done: list[int] = []
-    plan = plan_session(
-        load_config(),
-        profile="carousel",
-        duration_s=SECONDS,
-        out=tmp_path / "loop.mcap",
-        seed=None,
-        sim=True,
-        realtime=True,
-        force=False,
-        estimate=False,
-        rt=True,
-    )
 
     def in_loop(block) -> None:
         if not done and time.monotonic() > t0 + 2.0:
@@ -129,15 +100,17 @@ def test_the_same_stall_in_the_loop_would_overflow(tmp_path, stall_s):
             time.sleep(stall_s)
 
     t0 = time.monotonic()
-    result, _ = run_session(plan, estimate=False, extra_subscribers=[in_loop])
+    result = sim_session(
+        SECONDS, realtime=True, name="loop.mcap", estimate=False, extra_subscribers=[in_loop]
+    ).result
     assert done and result.ok
     assert all(st.overflows == 1 and st.gaps >= 1 for st in result.imu.values())
 
 
-def test_a_disk_full_in_real_time_is_raised_in_the_loop_and_stops_the_plate(tmp_path):
+def test_a_disk_full_in_real_time_is_raised_in_the_loop_and_stops_the_plate(sim_session):
     """The writer's thread hits ENOSPC; the loop learns it at its next block."""
     out, result, est = _realtime(
-        tmp_path, wrap_file=lambda f: FaultyFile(f, fail_after=60_000, fail_errno=errno.ENOSPC)
+        sim_session, wrap_file=lambda f: FaultyFile(f, fail_after=60_000, fail_errno=errno.ENOSPC)
     )
     assert not result.ok and est is None
     assert result.recording_error.startswith(f"disk full writing {out} after ")
@@ -150,7 +123,7 @@ def test_a_disk_full_in_real_time_is_raised_in_the_loop_and_stops_the_plate(tmp_
 
 
 def test_a_disk_that_hangs_longer_than_the_backlog_stops_the_session_losing_nothing(
-    tmp_path, monkeypatch
+    sim_session, monkeypatch
 ):
     """The writer falls more than the backlog behind: the session stops (plate stopped,
     one clear reason); everything the loop handed it is still written, the file complete."""
@@ -163,7 +136,7 @@ def test_a_disk_that_hangs_longer_than_the_backlog_stops_the_session_losing_noth
         files.append(FaultyFile(f, hang_s=2.5, hang_after=50_000))
         return files[0]
 
-    out, result, est = _realtime(tmp_path, wrap_file=hanging)
+    out, result, est = _realtime(sim_session, wrap_file=hanging)
     assert files[0].stalls == 1
     assert not result.ok and est is None and result.plate_stopped
     assert result.stop_reason.startswith("fault: the disk cannot keep up: writing ")

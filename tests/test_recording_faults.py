@@ -19,8 +19,6 @@ import numpy as np
 import pytest
 from test_recording import imu_block
 
-from bench.run import plan_session, run_session
-from common.config import load_config
 from recordings.background import BackgroundRecorder
 from recordings.faulty_file import FaultyFile
 from recordings.reader import read_recording
@@ -76,26 +74,11 @@ def test_nothing_reached_the_disk_still_a_readable_file_with_the_reason(tmp_path
     assert r.imu == {} and r.stop_event["message"] == "fault: disk full"
 
 
-def _plan(tmp_path: Path, seconds: float, **kw):
-    return plan_session(
-        load_config(),
-        profile="carousel",
-        duration_s=seconds,
-        out=tmp_path / "s.mcap",
-        seed=None,
-        sim=True,
-        realtime=False,
-        force=False,
-        **kw,
+def test_a_disk_full_mid_session_stops_the_plate_and_keeps_the_file(sim_session):
+    s = sim_session(
+        60, wrap_file=lambda f: FaultyFile(f, fail_after=1_500_000, fail_errno=errno.ENOSPC)
     )
-
-
-def test_a_disk_full_mid_session_stops_the_plate_and_keeps_the_file(tmp_path):
-    plan = _plan(tmp_path, 60)
-    rec = SessionRecorder(
-        plan.out, wrap_file=lambda f: FaultyFile(f, fail_after=1_500_000, fail_errno=errno.ENOSPC)
-    )
-    result, est = run_session(plan, recorder=rec)
+    plan, result, est = s.plan, s.result, s.estimate
     assert not result.ok and est is None
     assert result.recording_error.startswith(f"disk full writing {plan.out} after ")
     assert result.stop_reason == f"fault: {result.recording_error}"

@@ -1,0 +1,88 @@
+"""Feed one simulated session's blocks to one or several estimators, keep the world's
+last truth per sensor, and judge the estimates against it (NEES, chi-square bands)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from common.config import BenchConfig
+from common.profiles import resolve_profile
+from drivers.mock.streams import simulate_blocks
+from drivers.mock.world import World
+from estimator.filter import BiasEstimator
+from estimator.report import EstimateResult, result_from
+from recordings.blocks import TruthSamples
+
+#: a sensor's true biases at the session's end, by role (what ``result_from`` takes)
+Biases = dict[str, dict[str, np.ndarray]]
+
+
+def feed(
+    cfg: BenchConfig,
+    estimators: Sequence[BiasEstimator],
+    profile: str = "carousel",
+    duration_s: float = 120.0,
+    *,
+    drain_s: float = 0.05,
+    truth_every: int = 10,
+    world: World | None = None,
+) -> dict[str, TruthSamples]:
+    """Play ``profile`` for ``duration_s`` on the simulated world of ``cfg`` and hand
+    every sample block to each estimator (not finished); the last truth block per
+    sensor name."""
+    last: dict[str, TruthSamples] = {}
+    blocks = simulate_blocks(
+        cfg, resolve_profile(profile), duration_s, drain_s, truth_every=truth_every, world=world
+    )
+    for b in blocks:
+        if isinstance(b, TruthSamples):
+            last[b.name] = b
+        else:
+            for e in estimators:
+                e(b)
+    return last
+
+
+def final_biases(cfg: BenchConfig, last: dict[str, TruthSamples]) -> Biases:
+    """The true biases at the last truth sample, by role."""
+    return {
+        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
+        for n, t in last.items()
+    }
+
+
+def estimate_against_truth(
+    cfg: BenchConfig,
+    estimators: Sequence[BiasEstimator],
+    profile: str = "carousel",
+    duration_s: float = 120.0,
+    **kw,
+) -> list[EstimateResult]:
+    """One simulated session fed to every estimator (the same blocks), each finished,
+    and its result with the world's truth beside it."""
+    truth = final_biases(cfg, feed(cfg, estimators, profile, duration_s, **kw))
+    out = []
+    for e in estimators:
+        e.finish()
+        out.append(result_from(e, truth))
+    return out
+
+
+def bias_nees(res: EstimateResult, kind: str, roles: Sequence[str] | None = None) -> float:
+    """Normalised estimation error squared of the ``kind`` biases ("accel" or "gyro"),
+    summed over ``roles`` (every sensor of the result by default): 3 dof each."""
+    out = 0.0
+    for role in res.sensors if roles is None else roles:
+        s = res.sensors[role]
+        e = s.bias(kind) - res.truth[role][f"{kind}_bias"]
+        out += float(e @ np.linalg.solve(s.accel_cov if kind == "accel" else s.gyro_cov, e))
+    return out
+
+
+def chi2_band(k: int, z: float = 2.5758) -> tuple[float, float]:
+    """Two-sided bounds of chi-square(k), 99 % by default (Wilson-Hilferty)."""
+    a = 2.0 / (9.0 * k)
+    return k * (1 - a - z * math.sqrt(a)) ** 3, k * (1 - a + z * math.sqrt(a)) ** 3
