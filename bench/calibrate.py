@@ -513,11 +513,16 @@ def read_specific_force(devices: BenchDevices, name: str, seconds: float = CHECK
     return a.mean(axis=0)
 
 
+def offset_tilt_deg(chip: str) -> float:
+    """The angle the chip's turn-on offset bound (all three axes at it) can tilt the
+    gravity it reads by: an uncalibrated sensor on a level base reads that much."""
+    return math.degrees(math.atan(math.sqrt(3) * CHIP_SPECS[chip].accel_turn_on_mg * 1e-3))
+
+
 def check_tolerance_deg(chip: str) -> float:
     """How far from the plan a still read may point: the base's few degrees plus the
-    angle the chip's turn-on offset bound (all three axes at it) can tilt gravity by."""
-    bound = math.sqrt(3) * CHIP_SPECS[chip].accel_turn_on_mg * 1e-3
-    return CHECK_TOLERANCE_DEG + math.degrees(math.atan(bound))
+    angle the chip's turn-on offset bound can tilt gravity by."""
+    return CHECK_TOLERANCE_DEG + offset_tilt_deg(chip)
 
 
 def _pointing(cos_up: float) -> str:
@@ -578,7 +583,10 @@ def check_orientation(cfg: BenchConfig, devices: BenchDevices) -> OrientationChe
     if ok:
         message = (
             f"orientation checked: the axis points {planned} "
-            f"(gravity {err:.1f} deg from the plan, {imu.name} accelerometer, {CHECK_S:g} s still)"
+            f"(gravity {err:.1f} deg from the plan as the {imu.name} accelerometer reads it, "
+            f"{CHECK_S:g} s still; allowed {tol:.1f} deg: before calibration the chip's "
+            f"offsets and mount errors read as a tilt of their own, up to "
+            f"{offset_tilt_deg(imu.chip):.1f} deg from its offset bound alone)"
         )
     elif found != want:
         if want == "horizontal":
@@ -650,7 +658,15 @@ def wait_for_orientation(
         except Exception as e:  # a device that does not answer: a fault, not a refusal
             raise CalibrationFaultError(f"orientation check: {type(e).__name__}: {e}") from None
         if check.ok:
-            io.say(check.message)
+            if sim:
+                tilt = step.cfg.base.tilt_deg
+                io.say(
+                    f"{check.message}; simulation: the base stands as configured (tilt "
+                    f"{tilt[0]:g}, {tilt[1]:g} deg), the angle read is the simulated chip's "
+                    "drawn offset, cross-axis and mount errors"
+                )
+            else:
+                io.say(check.message)
             return check
         if sim:
             raise CalibrationFaultError(

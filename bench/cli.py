@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import click
@@ -153,18 +154,36 @@ def _clock(seconds: float) -> str:
     return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
 
 
+def live_eta(elapsed_s: float, duration_s: float, wall_s: float, first_s: float) -> str:
+    """The wall time left of a session at its pace so far: session seconds since its
+    first status (``first_s``) over the wall seconds since (``wall_s``); a simulated
+    session's pace is said beside it ("12x real time"). Empty until there is a pace."""
+    done_s = elapsed_s - first_s
+    left_s = duration_s - elapsed_s
+    if done_s <= 0 or wall_s <= 0 or left_s <= 0:
+        return ""
+    pace = done_s / wall_s
+    left = left_s / pace
+    text = f"{left:.1f} s" if left < 10 else f"{left:.0f} s" if left < 60 else _clock(left)
+    if not 0.8 < pace < 1.25:
+        text += f" ({pace:.1f}x real time)" if pace < 10 else f" ({pace:.0f}x real time)"
+    return text
+
+
 class _Live:
     """The live line: elapsed, samples, drops, plate angle; a bar when on a terminal."""
 
-    def __init__(self, quiet: bool) -> None:
+    def __init__(self, quiet: bool, clock: Callable[[], float] | None = None) -> None:
         import time
 
         self.quiet = quiet
         self.tty = sys.stderr.isatty()
         self.last_wall = 0.0
         self.last_pct = -10
-        self._time = time.monotonic
-        self.t0 = time.monotonic()
+        self._time = clock or time.monotonic
+        #: the first status's wall time and session time: the pace is measured from
+        #: there (not from the set-up before the session's first second)
+        self.start: tuple[float, float] | None = None
 
     def __call__(self, st) -> None:
         if self.quiet:
@@ -180,9 +199,11 @@ class _Live:
             f"  plate {st.angle_deg:9.1f} deg"
             f" {st.rate_rpm:+6.2f} rpm" + (f"  {st.note}" if st.note else "")
         )
-        wall = now - self.t0
-        if 2.0 <= pct < 100.0 and wall > 1.0:  # the time left, at this session's pace
-            line += f"  ETA {_clock(wall * (100.0 - pct) / pct)}"
+        if self.start is None:
+            self.start = (now, st.elapsed_s)
+        eta = live_eta(st.elapsed_s, st.duration_s, now - self.start[0], self.start[1])
+        if eta:
+            line += f"  ETA {eta}"
         if self.tty:
             if now - self.last_wall >= 0.2:
                 click.echo("\r" + line, nl=False, err=True)

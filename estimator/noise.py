@@ -421,6 +421,18 @@ def format_noise(
     return "\n".join(lines)
 
 
+def fit_line(curve: AllanCurve, fit: TermFit, n: int = 60) -> tuple[np.ndarray, np.ndarray]:
+    """The fitted terms' Allan deviation over the taus the plot shows points at (those
+    with an interval: ``edf`` finite), not beyond the data it was fitted to."""
+    from common.noise_model import term_avar
+
+    shown = curve.tau_s[np.isfinite(curve.edf)]
+    if not len(shown):
+        return np.zeros(0), np.zeros(0)
+    tau = np.geomspace(shown.min(), shown.max(), n)
+    return tau, np.sqrt(term_avar(tau, fit.coeffs))
+
+
 def plot_noise(sensors: dict[str, SensorNoise], path: Path, ci_level: float = CI_LEVEL) -> None:
     """Allan deviation of every sensor and kind, the points with their intervals and the
     fitted terms' sum, one panel per sensor and kind."""
@@ -432,8 +444,6 @@ def plot_noise(sensors: dict[str, SensorNoise], path: Path, ci_level: float = CI
     except ImportError:
         raise ConfigError("--plot needs matplotlib: pip install 'modbench[noise]'") from None
     from allantools import confidence_interval
-
-    from common.noise_model import term_avar
 
     roles = [r for r, s in sensors.items() if s.fits]
     if not roles:
@@ -467,13 +477,7 @@ def plot_noise(sensors: dict[str, SensorNoise], path: Path, ci_level: float = CI
                     ms=3,
                     label=f"{AXES[a]}",
                 )
-                ax.plot(
-                    c.tau_s,
-                    np.sqrt(term_avar(c.tau_s, fit.coeffs)),
-                    "-",
-                    color=line[0].get_color(),
-                    lw=1,
-                )
+                ax.plot(*fit_line(c, fit), "-", color=line[0].get_color(), lw=1)
             ax.set_xscale("log")
             ax.set_yscale("log")
             ax.set_xlabel("tau (s)")

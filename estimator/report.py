@@ -47,6 +47,11 @@ class SensorResult:
     gyro_prior_cov: np.ndarray | None = None
     accel_unresolved: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     gyro_unresolved: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    #: the gyro directions known only as well as Earth rate's horizontal part, which
+    #: rests on the heading prior (``prior_limited_directions(heading_is_prior=True)``;
+    #: the unobservable report names them): the table says so, the calibration applies
+    #: them (known far better than the turn-on bound)
+    gyro_heading_limited: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def sigma(self, kind: str) -> np.ndarray:
         return np.sqrt(np.diag(self.cov(kind)))
@@ -137,6 +142,27 @@ def resolution_of(
     return Resolution(np.asarray(b).copy(), applied, cov, ratio, status, U)
 
 
+#: the table's status of an axis the calibration calls resolved but that leans on a
+#: direction known only through the heading prior (``SensorResult.gyro_heading_limited``)
+HEADING_PRIOR = "heading-prior"
+
+
+def table_status(s: SensorResult, kind: str, frame: str = "sensor") -> tuple[str, ...]:
+    """Per axis the table's status: the calibration's ("resolved", "prior-limited"), or
+    HEADING_PRIOR for a resolved gyro axis that leans on a heading-limited direction."""
+    status = s.resolution(kind, frame).status
+    U = s.gyro_heading_limited if kind == "gyro" else np.zeros((0, 3))
+    if not len(U):
+        return status
+    if frame == "bench":
+        U = U @ s.mount.T
+    lean = np.sqrt(np.sum(U**2, axis=0))
+    return tuple(
+        HEADING_PRIOR if st == "resolved" and w >= LEANS else st
+        for st, w in zip(status, lean, strict=True)
+    )
+
+
 #: the units the table may be asked for (``bench replay --accel-unit/--gyro-unit``)
 DISPLAY_UNITS = {"ug": 1e-6 * G0, "mg": 1e-3 * G0, "deg/h": DPH, "deg/s": math.pi / 180}
 
@@ -147,6 +173,16 @@ def display_unit(kind: str, magnitude: float) -> tuple[float, str]:
     if kind == "accel":
         return (1e-6 * G0, "ug") if magnitude < 1e-3 * G0 else (1e-3 * G0, "mg")
     return (DPH, "deg/h") if magnitude < 5 * math.pi / 180 else (math.pi / 180, "deg/s")
+
+
+def table_decimals(sigmas: np.ndarray, digits: int = 3) -> int:
+    """Decimals that show the smallest of ``sigmas`` (in the table's unit) to ``digits``
+    significant digits: 3 for 1.41 deg/h, 6 for 0.000392 deg/s (at least 3, at most 9)."""
+    x = np.asarray(sigmas, dtype=float)
+    x = x[np.isfinite(x) & (x > 0)]
+    if not len(x):
+        return 3
+    return int(min(9, max(3, digits - 1 - math.floor(math.log10(float(x.min()))))))
 
 
 @dataclass
@@ -279,8 +315,18 @@ class EstimateResult:
                     lines += self._bias_rows(role, s, kind, "bench", units)
         lines.append(
             "(status: resolved by the session, or prior-limited: held by the datasheet "
-            "prior, not measured, and not applied by a calibration file; post/prior: the "
-            "sigma's ratio to the prior's"
+            "prior, not measured, and not applied by a calibration file"
+            + (
+                "; heading-prior: measured and applied, but known only as well as Earth "
+                "rate's horizontal part, which rests on the heading prior (see below)"
+                if any(
+                    HEADING_PRIOR
+                    in table_status(s, "gyro", "sensor") + table_status(s, "gyro", "bench")
+                    for s in self.sensors.values()
+                )
+                else ""
+            )
+            + "; post/prior: the sigma's ratio to the prior's"
             + (
                 "; axes x_T.., x_B..: the bench's frame"
                 if any(_needs_bench_rows(s, k) for s in self.sensors.values() for k in KINDS)
@@ -335,6 +381,7 @@ class EstimateResult:
         self, role: str, s: SensorResult, kind: str, frame: str, units: dict[str, str] | None
     ) -> list[str]:
         r = s.resolution(kind, frame)
+        status = table_status(s, kind, frame)
         sg = np.sqrt(
             np.diag(s.cov(kind) if frame == "sensor" else s.mount @ s.cov(kind) @ s.mount.T)
         )
@@ -348,15 +395,16 @@ class EstimateResult:
             t = s.mount @ np.asarray(t)
         label = f"{kind} ({unit})"
         names = "xyz" if frame == "sensor" else _bench_axes(role)
+        d = table_decimals(sg / scale)
         rows = []
         for i, ax in enumerate(names):
             row = (
-                f"{role:7s} {label:14s} {ax:4s} {r.estimate[i] / scale:10.3f} "
-                f"{sg[i] / scale:9.3f} {r.status[i]:13s} {r.ratio[i]:10.3f}"
+                f"{role:7s} {label:14s} {ax:4s} {r.estimate[i] / scale:10.{d}f} "
+                f"{sg[i] / scale:9.{d}f} {status[i]:13s} {r.ratio[i]:10.3f}"
             )
             if t is not None:
                 tt = np.asarray(t)[i]
-                row += f" {tt / scale:10.3f} {(r.estimate[i] - tt) / sg[i]:11.2f}"
+                row += f" {tt / scale:10.{d}f} {(r.estimate[i] - tt) / sg[i]:11.2f}"
             rows.append(row)
         return rows
 
@@ -610,44 +658,39 @@ def unobservable_directions(est: BiasEstimator) -> list[str]:
     The test: with the priors of the biases and of the sensor geometry ten times
     looser, would the bias's sigma in that direction grow by more than
     PRIOR_LIMITED_GROWTH, and had the session shrunk it by less than RESOLVED_SHRINK?
-    Then the data did not determine it; the prior did.
+    Then the data did not determine it; the prior did. The text of
+    ``unobservable_entries`` (one computation: the sigmas are the same numbers).
     """
+    return unobservable_text(unobservable_entries(est))
+
+
+def unobservable_text(entries: list[dict[str, Any]]) -> list[str]:
+    """One line per prior-limited direction of ``unobservable_entries``, or one per
+    sensor and kind when all three are (its sigma: the largest of the three)."""
     out: list[str] = []
-    # the explanation "gravity along the axis" holds only if it did in every session
-    gravity_along_axis = est.cfg.tilt is None and all(abs(d[2]) > 0.9 for d in est.gravity_dirs)
-    for kind in KINDS:
-        model = est.accel if kind == "accel" else est.gyro
-        P = _loosened(est, kind)[0]
-        for role in est.roles():
-            axis = _axis_in_sensor(est, role)
-            G = model.bias_selector(role)
-            Pb = G @ P @ G.T
-            dirs = prior_limited_directions(est, kind, role, heading_is_prior=True)
-            if not dirs:
-                continue
-            scale, unit = UNITS[kind]
-            what = "accelerometer" if kind == "accel" else "gyro"
-            if len(dirs) == 3:
-                sig = math.sqrt(np.max(np.diag(Pb))) / scale
-                reason = _reason(est, role, kind, gravity_along_axis, all_dirs=True)
-                out.append(
-                    f"{role} {what} bias, all directions (sigma up to {sig:.3g} {unit}, "
-                    f"prior-limited): {reason}"
-                )
-                continue
-            for _lam_i, v in dirs:
-                v = v / np.linalg.norm(v)
-                sig = math.sqrt(float(v @ Pb @ v)) / scale
-                along = abs(float(v @ axis)) > 0.9
-                where = (
-                    "along the turntable axis"
-                    if along
-                    else "direction [" + ", ".join(f"{c:+.2f}" for c in v) + "]"
-                )
-                reason = _reason(est, role, kind, gravity_along_axis, all_dirs=False, along=along)
-                out.append(
-                    f"{role} {what} bias {where} (sigma {sig:.3g} {unit}, prior-limited): {reason}"
-                )
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for e in entries:
+        groups.setdefault((e["kind"], e["sensor"]), []).append(e)
+    for (kind, role), group in groups.items():
+        scale, unit = UNITS[kind]
+        what = "accelerometer" if kind == "accel" else "gyro"
+        if len(group) == 3:
+            sig = max(e["sigma"] for e in group) / scale
+            out.append(
+                f"{role} {what} bias, all directions (sigma up to {sig:.3g} {unit}, "
+                f"prior-limited): {group[0]['reason']}"
+            )
+            continue
+        for e in group:
+            where = (
+                "along the turntable axis"
+                if e["along_turntable_axis"]
+                else "direction [" + ", ".join(f"{c:+.2f}" for c in e["direction"]) + "]"
+            )
+            out.append(
+                f"{role} {what} bias {where} (sigma {e['sigma'] / scale:.3g} {unit}, "
+                f"prior-limited): {e['reason']}"
+            )
     return out
 
 
@@ -659,6 +702,7 @@ def _reason(
     *,
     all_dirs: bool,
     along: bool = False,
+    heading_only: bool = False,
 ) -> str:
     if kind == "accel":
         if gravity_along_axis:
@@ -696,6 +740,12 @@ def _reason(
         )
     if role == "stator":
         return "the stator is not modulated; its bias is tied to the base rate and its mount"
+    if heading_only:
+        return (
+            "known only as well as Earth rate's horizontal part, which rests on the "
+            "heading prior (nobody measured the heading): the plate must turn the sensor "
+            "to modulate it"
+        )
     return "too short a session to move it far from the prior"
 
 
@@ -727,6 +777,9 @@ def result_from(
             gyro_prior_cov=priors["gyro"],
             accel_unresolved=_orthonormal(prior_limited_directions(est, "accel", role)),
             gyro_unresolved=_orthonormal(prior_limited_directions(est, "gyro", role)),
+            gyro_heading_limited=_orthonormal(
+                prior_limited_directions(est, "gyro", role, heading_is_prior=True)
+            ),
         )
     truth = truth or {}
     sensor_geometry: dict[str, dict[str, Quantity]] = {}
@@ -756,6 +809,7 @@ def result_from(
                 unit,
                 None if t is None else np.atleast_1d(np.asarray(t, dtype=float)),
             )
+    entries = unobservable_entries(est)
     notes = _stator_level_note(est) if est.cfg.tilt is not None else []
     if est.passive:
         notes += passive_notes(est)
@@ -767,7 +821,7 @@ def result_from(
         windows=est.windows,
         sessions=est.sessions,
         sensors=sensors,
-        unobservable=unobservable_directions(est)
+        unobservable=unobservable_text(entries)
         + (passive_unobservable(est) if est.passive else []),
         truth=truth,
         session=session,
@@ -776,7 +830,7 @@ def result_from(
         notes=notes,
         passive=est.passive,
         bias_covariance=bias_covariance_of(est),
-        unobservable_entries=unobservable_entries(est),
+        unobservable_entries=entries,
         valid_at_ns=est.last_t_ns,
         base_motion=est.base_motion.to_json() if len(est.base_motion) else None,
         noise_profile=est.noise.source if getattr(est, "noise", None) is not None else "",
@@ -814,9 +868,12 @@ def unobservable_entries(est: BiasEstimator) -> list[dict[str, Any]]:
             axis = _axis_in_sensor(est, role)
             G = model.bias_selector(role)
             Pb = G @ P @ G.T
+            # prior-limited only because Earth rate's heading part counts as a prior
+            without = _orthonormal(prior_limited_directions(est, kind, role))
             for _lam, v in dirs:
                 v = v / np.linalg.norm(v)
                 along = len(dirs) < 3 and abs(float(v @ axis)) > 0.9
+                heading_only = float(np.linalg.norm(without @ v)) < 0.5
                 out.append(
                     {
                         "sensor": role,
@@ -832,6 +889,7 @@ def unobservable_entries(est: BiasEstimator) -> list[dict[str, Any]]:
                             gravity_along_axis,
                             all_dirs=len(dirs) == 3,
                             along=along,
+                            heading_only=heading_only,
                         ),
                     }
                 )

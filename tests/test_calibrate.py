@@ -63,6 +63,9 @@ def calibrated(tmp_path_factory) -> tuple[Path, dict]:
     assert r.returncode == 0, r.stdout + r.stderr
     assert "simulation: turned the simulated bench over (axis up -> down)" in r.stderr
     assert "orientation checked: the axis points down" in r.stderr
+    # the level default bench reads a degree or two off: the chip's errors, said so
+    checked = [ln for ln in r.stderr.splitlines() if "orientation checked" in ln]
+    assert len(checked) == 2 and all("the base stands as configured" in ln for ln in checked)
     return d, json.loads(r.stdout)
 
 

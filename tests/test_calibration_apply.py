@@ -282,6 +282,11 @@ def test_the_table_marks_status_picks_units_by_size_and_adds_bench_rows():
     assert all(r.split()[6] == "prior-limited" for r in accel[:3])  # the axis leans on each
     gyro = [r for r in rows if r.startswith("rotor   gyro")]
     assert all("(deg/s)" in r and "resolved" in r for r in gyro)
+    # the digits follow the sigma's size: 2 deg/h is 0.000556 deg/s, three digits of it
+    assert [r.split()[4:6] for r in gyro] == [["7.000000", "0.000556"]] + [
+        ["0.000000", "0.000556"]
+    ] * 2
+    assert [r.split()[5] for r in accel[:3]] == ["30.000"] * 3  # 30 ug: three decimals
     forced = res.table({"accel": "mg", "gyro": "deg/h"})
     assert "accel (mg)" in forced and "gyro (deg/h)" in forced and "(ug)" not in forced
 

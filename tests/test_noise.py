@@ -17,7 +17,7 @@ from common.profiles import resolve_profile
 from drivers.mock.streams import simulate_blocks
 from drivers.mock.world import World, allan_truth
 from estimator.allan import allan_curve, fit_terms
-from estimator.noise import analyse_sensor, still_intervals
+from estimator.noise import analyse_sensor, fit_line, still_intervals
 from recordings.blocks import ImuSamples, TurntableSamples, concat_imu
 
 CORE = ("white_noise_density", "bias_instability", "rate_random_walk")
@@ -116,6 +116,15 @@ def test_rotor_uses_only_its_still_stretches():
     # the stretches' gyro is the still gyro: white noise as on a stationary record
     n = s.fits["gyro"][2].coeffs["white_noise_density"]
     assert n == pytest.approx(2.8e-3 * math.pi / 180 / math.sqrt(2), rel=0.05)
+    # the plot's fitted line spans the points it shows (those with an interval), not
+    # the shorter taus the curve also holds
+    for kind in ("accel", "gyro"):
+        for c, fit in zip(s.curves[kind], s.fits[kind], strict=True):
+            shown = c.tau_s[np.isfinite(c.edf)]
+            tau, adev = fit_line(c, fit)
+            assert c.tau_s.min() < shown.min()
+            assert tau[0] == pytest.approx(shown.min()) and tau[-1] == pytest.approx(shown.max())
+            assert np.all(np.isfinite(adev) & (adev > 0))
 
 
 @pytest.fixture(scope="module")
