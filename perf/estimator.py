@@ -24,44 +24,21 @@ from common.config import load_config
 from common.profiles import resolve_profile
 from common.specs import DPH, G0
 from drivers.mock.streams import simulate_blocks
-from drivers.mock.world import World, describe_truth_constants
 from estimator.filter import BiasEstimator
 from estimator.replay import replay
 from estimator.report import result_from
-from estimator.truth import truth_linearization
 from estimator.windows import SensorWindow
-from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples
+from recordings.blocks import ImuSamples, TurntableSamples
 from recordings.writer import SessionRecorder
+from simbench.estimate import estimate_with_bound, feed, final_biases
 
 UG = 1e-6 * G0
 
 
-def estimate_with_bound(cfg, blocks, consts) -> tuple[BiasEstimator, BiasEstimator, dict]:
-    """The estimator and its Cramer-Rao bound (the same filter linearised once at the
-    simulator's truth, ``consts``) fed the same blocks; and the last truth per IMU."""
-    est = BiasEstimator(cfg)
-    crb = BiasEstimator(cfg, linearize_at=truth_linearization(est, consts))
-    last: dict[str, TruthSamples] = {}
-    for b in blocks:
-        if isinstance(b, TruthSamples):
-            last[b.name] = b
-        else:
-            est(b)
-            crb(b)
-    est.finish()
-    crb.finish()
-    return est, crb, last
-
-
 def accuracy(duration: float = 600.0) -> None:
     cfg = load_config()
-    world = World(cfg)
-    blocks = simulate_blocks(cfg, resolve_profile("carousel"), duration, world=world)
-    est, crb, last = estimate_with_bound(cfg, blocks, describe_truth_constants(world))
-    truth = {
-        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
-        for n, t in last.items()
-    }
+    est, crb, _consts, last = estimate_with_bound(cfg, "carousel", duration)
+    truth = final_biases(cfg, last)
     res = result_from(est, truth)
     print(
         f"  default bench, {duration / 60:.0f}-minute carousel session (seed "
@@ -94,15 +71,9 @@ def two_sessions(duration: float = 600.0) -> None:
     base = load_config()
     cfgs = [replace(base, base=replace(base.base, axis=a)) for a in ("up", "down")]
     est = BiasEstimator(cfgs[0])
-    last: dict[str, TruthSamples] = {}
-    for i, cfg in enumerate(cfgs):
-        if i:
-            est.next_session(cfg)
-        for b in simulate_blocks(cfg, resolve_profile("carousel"), duration):
-            if isinstance(b, TruthSamples):
-                last[b.name] = b
-            else:
-                est(b)
+    feed(cfgs[0], [est], "carousel", duration)
+    est.next_session(cfgs[1])
+    last = feed(cfgs[1], [est], "carousel", duration)
     est.finish()
     print(f"  two {duration / 60:.0f}-minute sessions, axis up then down (bench replay UP DOWN):")
     for role in ("rotor", "stator"):

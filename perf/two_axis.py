@@ -197,10 +197,8 @@ def session_walls(loop: float) -> None:
 
 
 def nees(seeds: range = range(1, 9), duration: float = 600.0) -> None:
-    from drivers.mock.streams import simulate_blocks
-    from drivers.mock.world import World, describe_truth_constants
     from estimator.truth import truth_linearization
-    from perf.estimator import estimate_with_bound
+    from simbench.estimate import estimate_with_bound
 
     groups = {
         "accel": ("E_r", "E_s", "beta", "lever", "tilt"),
@@ -212,10 +210,7 @@ def nees(seeds: range = range(1, 9), duration: float = 600.0) -> None:
     for seed in seeds:
         cfg = load_config(two_axis=True)
         cfg = replace(cfg, simulation=replace(cfg.simulation, seed=seed))
-        world = World(cfg)
-        consts = describe_truth_constants(world)
-        blocks = simulate_blocks(cfg, resolve_profile("two-axis"), duration, world=world)
-        est, crb, last = estimate_with_bound(cfg, blocks, consts)
+        est, crb, consts, last = estimate_with_bound(cfg, "two-axis", duration)
         xt = truth_linearization(est, consts)
         for kind in ("accel", "gyro"):
             kf = est.kf[kind]

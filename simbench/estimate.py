@@ -11,9 +11,10 @@ import numpy as np
 from common.config import BenchConfig
 from common.profiles import resolve_profile
 from drivers.mock.streams import simulate_blocks
-from drivers.mock.world import World
+from drivers.mock.world import World, describe_truth_constants
 from estimator.filter import BiasEstimator
 from estimator.report import EstimateResult, result_from
+from estimator.truth import truth_linearization
 from recordings.blocks import TruthSamples
 
 #: a sensor's true biases at the session's end, by role (what ``result_from`` takes)
@@ -86,3 +87,19 @@ def chi2_band(k: int, z: float = 2.5758) -> tuple[float, float]:
     """Two-sided bounds of chi-square(k), 99 % by default (Wilson-Hilferty)."""
     a = 2.0 / (9.0 * k)
     return k * (1 - a - z * math.sqrt(a)) ** 3, k * (1 - a + z * math.sqrt(a)) ** 3
+
+
+def estimate_with_bound(
+    cfg: BenchConfig, profile: str, duration_s: float, world: World | None = None
+) -> tuple[BiasEstimator, BiasEstimator, dict, dict[str, TruthSamples]]:
+    """The estimator and its Cramer-Rao bound (the same filter linearised once at the
+    simulator's truth) fed the same blocks of one session, both finished; the world's
+    truth constants and the last truth block per sensor name."""
+    world = world if world is not None else World(cfg)
+    consts = describe_truth_constants(world)
+    est = BiasEstimator(cfg)
+    crb = BiasEstimator(cfg, linearize_at=truth_linearization(est, consts))
+    last = feed(cfg, [est, crb], profile, duration_s, world=world)
+    est.finish()
+    crb.finish()
+    return est, crb, consts, last

@@ -68,9 +68,14 @@ def nees_terms(est, consts, biases) -> dict[str, tuple[float, int]]:
     return out
 
 
+#: the seed whose session also runs the filter linearised once at the truth (the
+#: Cramer-Rao test: the same blocks, fed beside the session's own filter)
+CRB_SEED = 3
+
+
 @pytest.fixture(scope="module")
 def runs():
-    return [session(s) for s in SEEDS]
+    return [session(s, crb=s == CRB_SEED) for s in SEEDS]
 
 
 def test_nees_of_every_bias_and_geometry_state_over_seeds(runs):
@@ -110,9 +115,9 @@ def test_every_bias_within_three_sigma_and_nothing_unobservable(runs):
                 assert np.all(np.abs(err) < 3.5), (role, kind, err)
 
 
-def test_bias_sigmas_are_the_cramer_rao_bound():
+def test_bias_sigmas_are_the_cramer_rao_bound(runs):
     """Each bias sigma is within 1.2x of the filter linearised once at the truth."""
-    est, bound, _, _ = session(3, crb=True)
+    est, bound, _, _ = runs[list(SEEDS).index(CRB_SEED)]
     for role in est.roles():
         for kind in ("accel", "gyro"):
             s = np.sqrt(np.diag(est.bias(role, kind)[1]))
