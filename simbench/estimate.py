@@ -17,6 +17,12 @@ from estimator.report import EstimateResult, result_from
 from estimator.truth import truth_linearization
 from recordings.blocks import TruthSamples
 
+#: the simulated blocks' length (s): 10x a session's FIFO drain, for speed (each drain
+#: costs a call per IMU). The world's samples and the estimate do not depend on it
+#: (tests/test_estimator.py, ``test_window_grid_does_not_depend_on_block_sizes``): a
+#: two-axis session is estimated bit for bit the same, 2.3x faster than at 50 ms
+DRAIN_S = 0.5
+
 #: a sensor's true biases at the session's end, by role (what ``result_from`` takes)
 Biases = dict[str, dict[str, np.ndarray]]
 
@@ -27,13 +33,13 @@ def feed(
     profile: str = "carousel",
     duration_s: float = 120.0,
     *,
-    drain_s: float = 0.05,
+    drain_s: float = DRAIN_S,
     truth_every: int = 10,
     world: World | None = None,
 ) -> dict[str, TruthSamples]:
     """Play ``profile`` for ``duration_s`` on the simulated world of ``cfg`` and hand
-    every sample block to each estimator (not finished); the last truth block per
-    sensor name."""
+    every sample block (``drain_s`` long) to each estimator (not finished); the last
+    truth block per sensor name."""
     last: dict[str, TruthSamples] = {}
     blocks = simulate_blocks(
         cfg, resolve_profile(profile), duration_s, drain_s, truth_every=truth_every, world=world

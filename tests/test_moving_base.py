@@ -18,6 +18,7 @@ from drivers.mock.world import World
 from estimator.filter import BiasEstimator
 from estimator.report import result_from
 from recordings.blocks import ImuSamples, TruthSamples
+from simbench.estimate import DRAIN_S  # the blocks' length: the estimate does not depend on it
 
 
 def cart_cfg(seed: int):
@@ -40,7 +41,7 @@ def cart_session(seed: int, duration: float = 300.0):
     world = World(cfg)
     est = BiasEstimator(cfg, base="moving")
     times, last = [], {}
-    for b in simulate_blocks(cfg, resolve_profile("carousel"), duration, world=world):
+    for b in simulate_blocks(cfg, resolve_profile("carousel"), duration, DRAIN_S, world=world):
         if isinstance(b, TruthSamples):
             last[b.name] = b
             continue
@@ -210,7 +211,7 @@ def test_single_sensor_modulation_on_the_cart_is_honest():
     world = World(cfg)
     est = BiasEstimator(cfg, base="moving", model="single-sensor")
     times = []
-    for b in simulate_blocks(cfg, resolve_profile("carousel"), 120.0, world=world):
+    for b in simulate_blocks(cfg, resolve_profile("carousel"), 120.0, DRAIN_S, world=world):
         if isinstance(b, TruthSamples):
             continue
         if isinstance(b, ImuSamples) and b.name == cfg.rotor.name:
