@@ -6,6 +6,9 @@
     bench turntable stop --port /dev/ttyUSB0
     bench devices [CONFIG] [--port /dev/ttyUSB0] [--scan-bauds]
 
+The port, baud, id and model come from the bench file (``--config``; without it the
+built-in bench: port ``sim``, 1,000,000 baud, id 1); the flags override them.
+
 ``--port sim`` runs the same commands on an emulated bus (wall clock), to try them
 with no hardware: servos at ids 1 and 2 (the built-in two-axis bench's turntable and
 tilt servo) and at ``--id``, so ``--id 2`` reaches the tilt servo as on a real
@@ -17,6 +20,7 @@ no traceback.
 
 from __future__ import annotations
 
+import functools
 import math
 import signal
 from collections.abc import Iterator
@@ -194,30 +198,91 @@ def _connected(port: str, baud: int, servo_id: int, model: str) -> Iterator[Turn
 
 
 def servo_options(f: Any) -> Any:
-    """--port/--baud/--id/--model, shared by the turntable commands."""
-    f = click.option(
+    """--config/--port/--baud/--id/--model, shared by the turntable commands.
+
+    The port, baud, id and model come from the bench file given with ``--config`` (or,
+    without it, the built-in default bench: port ``sim`` at 1,000,000 baud); each flag
+    given overrides its value. The command gets them resolved, as ``port``, ``baud``,
+    ``servo_id`` and ``model``.
+    """
+
+    @functools.wraps(f)
+    def resolved(
+        config: Path | None,
+        port: str | None,
+        baud: int | None,
+        servo_id: int | None,
+        model: str | None,
+        **kwargs: Any,
+    ) -> Any:
+        target = resolve_servo(config, port, baud, servo_id, model)
+        return f(*target, **kwargs)
+
+    g: Any = resolved
+    g = click.option(
         "--model",
-        default="XM430-W350",
-        show_default=True,
         type=click.Choice(sorted(CONTROL_TABLES)),
-        help="servo model (checked against what answers)",
-    )(f)
-    f = click.option("--id", "servo_id", default=1, show_default=True, type=click.IntRange(0, 252))(
-        f
-    )
-    f = click.option(
+        help="servo model, checked against what answers (default: the bench file's for "
+        "that id, else XM430-W350)",
+    )(g)
+    g = click.option(
+        "--id",
+        "servo_id",
+        type=click.IntRange(0, 252),
+        help="servo id (default: the bench file's turntable servo_id)",
+    )(g)
+    g = click.option(
         "--baud",
-        default=57600,
-        show_default=True,
         type=click.Choice([str(b) for b in sorted(BAUD_CODES)]),
-        callback=lambda ctx, param, value: int(value),
-        help="servo baud rate",
-    )(f)
-    return click.option(
+        callback=lambda ctx, param, value: None if value is None else int(value),
+        help="servo baud rate (default: the bench file's turntable baud)",
+    )(g)
+    g = click.option(
         "--port",
-        required=True,
-        help="serial port of the U2D2 (e.g. /dev/ttyUSB0), or 'sim' for an emulated servo",
-    )(f)
+        help="serial port of the U2D2 (e.g. /dev/ttyUSB0), or 'sim' for an emulated servo "
+        "(default: the bench file's turntable port)",
+    )(g)
+    return click.option(
+        "--config",
+        "-c",
+        type=click.Path(dir_okay=False, path_type=Path),
+        help="bench file to take the port, baud, id and model from (default: the built-in "
+        "bench, port sim at 1000000 baud)",
+    )(g)
+
+
+def _bench(config: Path | None) -> Any:
+    """The bench file (or the built-in bench); a bad one is the one-line error, exit 2."""
+    from bench.user_errors import UserError
+    from common.config import ConfigError, load_config
+
+    try:
+        return load_config(config)
+    except ConfigError as e:
+        raise UserError(str(e)) from None
+
+
+def resolve_servo(
+    config: Path | None,
+    port: str | None,
+    baud: int | None,
+    servo_id: int | None,
+    model: str | None,
+) -> tuple[str, int, int, str]:
+    """(port, baud, servo id, model): the flags given, the rest from the bench file
+    (``config``, or the built-in default bench). The model of a servo at the file's
+    tilt id is the tilt servo's; at an id the file does not name, XM430-W350."""
+    cfg = _bench(config)
+    t = cfg.turntable
+    sid = t.servo_id if servo_id is None else servo_id
+    if model is None:
+        if sid == t.servo_id:
+            model = t.model
+        elif cfg.tilt is not None and sid == cfg.tilt.servo_id:
+            model = cfg.tilt.model
+        else:
+            model = "XM430-W350"
+    return (port or t.port, t.baud if baud is None else baud, sid, model)
 
 
 def _line(state: TurntableState) -> str:
@@ -477,7 +542,7 @@ def _probe_i2c(cfg: Any, problems: list[str]) -> None:
     "--baud",
     type=click.Choice([str(b) for b in sorted(BAUD_CODES)]),
     callback=lambda ctx, param, value: None if value is None else int(value),
-    help="baud rate to ping at (default: the config's)",
+    help="baud rate to ping at (default: the bench file's, or the built-in bench's 1000000)",
 )
 @click.option(
     "--scan-bauds",
@@ -490,25 +555,21 @@ def devices(config: Path | None, port: str | None, baud: int | None, scan_bauds:
     With CONFIG (or none and no --port: the built-in bench), what answers is checked
     against the configuration: the turntable and, on a two-axis bench, the tilt servo.
     """
-    cfg = None
-    if config is not None or port is None:
-        from common.config import load_config
-
-        cfg = load_config(config)
+    cfg = _bench(config)  # (none: the built-in bench, port sim at 1000000 baud)
     problems: list[str] = []
-    port_name = port or cfg.turntable.port  # type: ignore[union-attr]
+    port_name = port or cfg.turntable.port
     expect: list[Expected] = []
-    if cfg is not None and port_name == cfg.turntable.port:
+    if port_name == cfg.turntable.port:
         t = cfg.turntable
         expect.append(("turntable", t.servo_id, t.model, baud or t.baud))
         if cfg.tilt is not None:  # on the same bus, at the same baud
             expect.append(("tilt servo", cfg.tilt.servo_id, cfg.tilt.model, baud or t.baud))
-    default_baud = baud or (cfg.turntable.baud if cfg else 57600)
+    default_baud = baud or cfg.turntable.baud
     bauds = list(SCAN_BAUDS) if scan_bauds else [default_baud]
     if default_baud not in bauds:
         bauds.insert(0, default_baud)
     _scan_dynamixel(port_name, bauds, expect, problems)
-    if cfg is not None:
+    if config is not None or port is None or port_name == cfg.turntable.port:
         _probe_i2c(cfg, problems)
     if problems:
         raise click.ClickException("; ".join(problems))

@@ -55,7 +55,8 @@ def assert_plate_stopped(port: EmulatedPortHandler) -> None:
 def test_status(ports) -> None:
     result = run("status", "--port", "sim")
     assert result.exit_code == 0, result.output
-    assert "XM430-W350 (model 1020), firmware v46, id 1 on sim at 57600 baud" in result.output
+    # no bench file: the built-in bench's servo (1,000,000 baud, as its template says)
+    assert "XM430-W350 (model 1020), firmware v46, id 1 on sim at 1000000 baud" in result.output
     assert "supply    12.0 V, temperature 28 degC" in result.output
     assert "errors    none" in result.output
     assert_plate_stopped(ports[0])
@@ -144,7 +145,7 @@ def test_a_refused_rate_is_one_line_and_nothing_moves(ports) -> None:
 def test_devices_on_the_simulated_port() -> None:
     result = run("devices", "--port", "sim")
     assert result.exit_code == 0, result.output
-    assert "57600 baud  id   1  XM430-W350 (model 1020), firmware v46" in result.output
+    assert "1000000 baud  id   1  XM430-W350 (model 1020), firmware v46" in result.output
 
 
 def test_devices_with_the_built_in_bench() -> None:
@@ -192,7 +193,53 @@ def test_id_2_reaches_the_second_servo_on_the_emulated_bus(ports) -> None:
     assert not two.torque and two.plant.state(now + 0.5).rate[0] == 0.0
     result = run("status", "--port", "sim", "--id", "2")
     assert result.exit_code == 0, result.output
-    assert "id 2 on sim at 57600 baud" in result.output
+    assert "id 2 on sim at 1000000 baud" in result.output
+
+
+def _bench_file(tmp_path, baud: int, servo_id: int = 1):
+    from common.config import DEFAULT_BENCH_TOML
+
+    assert "baud = 1000000" in DEFAULT_BENCH_TOML and "servo_id = 1" in DEFAULT_BENCH_TOML
+    text = DEFAULT_BENCH_TOML.replace("baud = 1000000", f"baud = {baud}", 1)
+    text = text.replace("servo_id = 1", f"servo_id = {servo_id}", 1)
+    config = tmp_path / "bench.toml"
+    config.write_text(text)
+    return config
+
+
+def test_the_turntable_commands_take_port_baud_and_id_from_the_bench_file(tmp_path, ports) -> None:
+    config = _bench_file(tmp_path, 115200, servo_id=3)
+    result = run("status", "--config", str(config))
+    assert result.exit_code == 0, result.output
+    assert "id 3 on sim at 115200 baud" in result.output
+    (port,) = ports
+    assert port.getBaudRate() == 115200 and port.bus.servo(3).packets_received > 0
+    # flags override the file, one by one
+    result = run("status", "-c", str(config), "--baud", "57600")
+    assert result.exit_code == 0, result.output
+    assert "id 3 on sim at 57600 baud" in result.output
+    result = run("spin", "-c", str(config), "--id", "2", "--rpm", "5", "--seconds", "0.2")
+    assert result.exit_code == 0, result.output
+    assert ports[-1].getBaudRate() == 115200
+    assert ports[-1].bus.servo(2).packets_received > 0 and not ports[-1].bus.servo(2).torque
+    for port in ports:
+        assert not port.is_open
+
+
+def test_a_bad_bench_file_for_the_turntable_commands_is_one_line(tmp_path, ports) -> None:
+    config = _bench_file(tmp_path, 12345)
+    for args in (["status", "-c", str(config)], ["devices", str(config)]):
+        line = assert_one_line_error(run(*args))
+        assert "bench.toml" in line and "baud" in line and "12345" in line, line
+    assert ports == []  # refused before any port was opened
+
+
+def test_devices_with_a_bench_file_pings_at_its_baud(tmp_path) -> None:
+    config = _bench_file(tmp_path, 115200)
+    result = run("devices", str(config))
+    assert result.exit_code == 0, result.output
+    assert "115200 baud  id   1  XM430-W350" in result.output
+    assert "<- the configured turntable" in result.output
 
 
 def test_devices_checks_both_servos_of_a_two_axis_bench(tmp_path) -> None:
