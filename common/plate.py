@@ -160,6 +160,13 @@ class PlatePlant:
         t, th, w = self._ramp(t_s, th, w, 0.0, TORQUE_OFF_DECEL)
         self._append(t, th, 0.0, 0.0)
 
+    def reset_to(self, t_s: float, angle: float, rate: float) -> None:
+        """Forget the trajectory: from ``t_s`` the plate is at ``angle`` turning at a
+        steady ``rate`` (a consumer that worked out the motion up to ``t_s`` itself)."""
+        self._t, self._th, self._w, self._a = [float(t_s)], [float(angle)], [float(rate)], [0.0]
+        self._arrays = None
+        self._built_valid = 0
+
     def forget_before(self, t_s: float) -> None:
         """Drop segments that ended before ``t_s`` (bounded memory in long sessions)."""
         k = bisect.bisect_right(self._t, t_s) - 1

@@ -2,10 +2,15 @@
 
 A profile is a sequence of segments; each segment expands to a timeline of servo
 commands (velocity-mode rates or position-mode moves). A profile can be listed,
-dry-run and checked without hardware: :func:`dry_run` plays the timeline through
+dry-run and checked without hardware: :func:`analyse` plays the timeline through
 the same profile-generator model the simulator uses (``common.plate``) and
-reports the largest rate, acceleration and net turns, which :func:`check_limits`
-compares with the bench's limits before anything moves.
+reduces its segments, as they are finished, to the largest rate, acceleration and
+net turns (exactly: the model's motion is piecewise constant acceleration; a sine
+segment's 50 Hz steps are worked out in closed form as arrays), which
+:func:`check_limits` compares with the bench's limits before anything moves. Its
+cost is the profile's commands, not the session's length: a 7-day carousel is
+~20,000 commands. :func:`dry_run` samples the motion on a time grid (for plots and
+tests).
 
 Built in by name (``bench profiles`` lists them):
 
@@ -160,6 +165,37 @@ class Command:
 
 
 @dataclass(frozen=True)
+class SineBlock:
+    """A sine segment's ``n`` velocity commands, made on demand: command ``j`` at
+    ``t0_s + j / SINE_UPDATE_HZ`` ramps to the rate of the angle
+    ``amplitude (1 - cos(omega t))`` at the middle of its step, at ``accel`` (rad/s^2);
+    a rate below half the servo's velocity step is 0 (the servo can only be told 0)."""
+
+    t0_s: float
+    n: int
+    amplitude: float  # rad
+    omega: float  # rad/s
+    accel: float
+    segment: int
+    axis: str = "spin"
+
+    def times(self, j0: int = 0, j1: int | None = None) -> np.ndarray:
+        return self.t0_s + np.arange(j0, self.n if j1 is None else j1) / SINE_UPDATE_HZ
+
+    def rates(self, j0: int = 0, j1: int | None = None) -> np.ndarray:
+        k = np.arange(j0, self.n if j1 is None else j1)
+        r = self.amplitude * self.omega * np.sin(self.omega * (k + 0.5) / SINE_UPDATE_HZ)
+        r[np.abs(r) < SERVO_VELOCITY_STEP_RPM * RPM / 2] = 0.0
+        return r
+
+    def expand(self) -> list[Command]:
+        return [
+            Command(float(t), "velocity", float(r), accel=self.accel, segment=self.segment)
+            for t, r in zip(self.times(), self.rates(), strict=True)
+        ]
+
+
+@dataclass(frozen=True)
 class Segment:
     kind: str
     params: dict[str, Any]
@@ -201,15 +237,26 @@ class Profile:
     def commands(
         self, duration_s: float, max_accel: float, tilt: TiltConfig | None = None
     ) -> list[Command]:
+        """The command timeline as Command objects (see :meth:`timeline`)."""
+        out: list[Command] = []
+        for c in self.timeline(duration_s, max_accel, tilt):
+            out += c.expand() if isinstance(c, SineBlock) else [c]
+        return out
+
+    def timeline(
+        self, duration_s: float, max_accel: float, tilt: TiltConfig | None = None
+    ) -> list[Command | SineBlock]:
         """The command timeline for a session of ``duration_s``.
 
         ``max_accel``: the turntable's acceleration limit (rad/s^2); ``tilt``: the
         bench's ``[tilt]`` servo, needed by a profile that tilts (ConfigError without
         it, or when a segment is too short to hold its tilt move). A profile that
-        does not tilt gives the same commands with or without ``tilt``.
+        does not tilt gives the same commands with or without ``tilt``. A sine segment
+        is one :class:`SineBlock` here (its 50 Hz commands as arrays: a 7-day session
+        holds 30 million), which :meth:`commands` expands into Command objects.
         """
         tl = _Tilting(self, max_accel, tilt) if self.tilts else None
-        out: list[Command] = []
+        out: list[Command | SineBlock] = []
         t = 0.0
         while t < duration_s - 1e-9:
             start_cycle = t
@@ -229,7 +276,9 @@ class Profile:
         return out
 
 
-def _expand(seg: Segment, t0: float, length: float, acc: float, idx: int) -> list[Command]:
+def _expand(
+    seg: Segment, t0: float, length: float, acc: float, idx: int
+) -> list[Command | SineBlock]:
     p = seg.params
     if seg.kind == "stationary":
         return [Command(t0, "velocity", 0.0, accel=acc, segment=idx)]
@@ -245,20 +294,14 @@ def _expand(seg: Segment, t0: float, length: float, acc: float, idx: int) -> lis
             t, sign = t + leg, -sign
         return cmds
     if seg.kind == "sine":
+        # angle a (1 - cos(om t)): starts at rest, swings from the start angle to 2a and
+        # back; the rate staircase is sampled mid-step so it follows the curve; near its
+        # turning points the rate is below half the servo's velocity step: the servo can
+        # only be told 0 there (the driver refuses a rate it would round to 0)
         a = math.radians(p["amplitude_deg"])
         om = 2 * math.pi / p["period_s"]
         n = max(1, int(length * SINE_UPDATE_HZ))
-        ts = t0 + np.arange(n) / SINE_UPDATE_HZ
-        # angle a (1 - cos(om t)): starts at rest, swings from the start angle to 2a and
-        # back; the rate staircase is sampled mid-step so it follows the curve
-        rates = a * om * np.sin(om * (ts - t0 + 0.5 / SINE_UPDATE_HZ))
-        # near its turning points the rate is below half the servo's velocity step:
-        # the servo can only be told 0 there (the driver refuses a rate it would round to 0)
-        rates[np.abs(rates) < SERVO_VELOCITY_STEP_RPM * RPM / 2] = 0.0
-        return [
-            Command(float(t), "velocity", float(r), accel=acc, segment=idx)
-            for t, r in zip(ts, rates, strict=True)
-        ]
+        return [SineBlock(t0, n, a, om, acc, idx)]
     if seg.kind == "flips":
         cmds = []
         angles = [math.radians(a) for a in p["angles_deg"]]
@@ -305,13 +348,13 @@ class _Tilting:
         self.phi_deg = 0.0  # the tilt (from level) the last move went to
         self.last_leg = -1.0  # direction of the two-axis carousel's last leg
 
-    def _play(self, cmds: list[Command]) -> None:
+    def _play(self, cmds: list[Command | SineBlock]) -> None:
         for c in cmds:
             plant = self.tilt if c.axis == "tilt" else self.spin
-            if c.kind == "velocity":
-                plant.command_velocity(c.t_s, c.rate, c.accel)
-            else:
-                plant.command_position(c.t_s, c.angle, c.rate, c.accel)
+            if isinstance(c, SineBlock):
+                play_sine(plant, c)  # (it keeps only the motion from its last command)
+                continue
+            _command(plant, c)
             plant.forget_before(c.t_s)
 
     def _tilt_to(
@@ -354,7 +397,7 @@ class _Tilting:
         end = t0 + length
         if seg.kind == "two-axis":
             return self._two_axis(seg, t0, end, acc, idx)
-        out: list[Command] = []
+        out: list[Command | SineBlock] = []
         start = t0
         if seg.tilt_deg is not None and seg.tilt_deg != self.phi_deg:
             cmds, start, parts = self._tilt_to(seg.tilt_deg, t0, idx)
@@ -514,6 +557,183 @@ def resolve_profile(spec: str) -> Profile:
     return builtin_profile(spec)
 
 
+# -- playing a timeline on the plate model, segment by segment ----------------------------
+#: a sine block's steps are worked out this many at a time (bounded memory)
+_CHUNK = 1 << 20
+
+
+class Extremes:
+    """Running extremes of a ripple-free piecewise-constant-acceleration motion over
+    ``[0, end_s]``, exact: the rate is linear in each segment (largest at an end), the
+    angle a parabola (extreme at an end or where the rate passes 0)."""
+
+    def __init__(self, end_s: float) -> None:
+        self.end_s = end_s
+        self.max_rate = 0.0
+        self.max_accel = 0.0
+        self.min_angle = math.inf
+        self.max_angle = -math.inf
+
+    def add_points(self, angles: np.ndarray, max_rate: float, max_accel: float) -> None:
+        """Extremes worked out by the caller: every angle the motion's extremes can be at,
+        its largest rate and acceleration."""
+        if angles.size:
+            self.min_angle = min(self.min_angle, float(angles.min()))
+            self.max_angle = max(self.max_angle, float(angles.max()))
+        self.max_rate = max(self.max_rate, max_rate)
+        self.max_accel = max(self.max_accel, max_accel)
+
+    def add(self, T, TH, W, A, T1) -> None:
+        """Segments ``k``: from ``T[k]`` at angle ``TH[k]``, rate ``W[k]``, acceleration
+        ``A[k]``, until ``T1[k]`` (arrays)."""
+        T, TH, W, A, T1 = (np.asarray(x, dtype=float) for x in (T, TH, W, A, T1))
+        t0 = np.clip(T, 0.0, self.end_s)
+        t1 = np.clip(T1, 0.0, self.end_s)
+        inside = (self.end_s >= T) & (T1 >= 0.0) & (t1 >= t0)
+        if not inside.any():
+            return
+        T, TH, W, A, t0, t1 = (x[inside] for x in (T, TH, W, A, t0, t1))
+        d0, d1 = t0 - T, t1 - T
+        w0, w1 = W + A * d0, W + A * d1
+        th0 = TH + W * d0 + 0.5 * A * d0 * d0
+        th1 = TH + W * d1 + 0.5 * A * d1 * d1
+        self.max_rate = max(self.max_rate, float(np.abs(w0).max()), float(np.abs(w1).max()))
+        moving = (t1 > t0) & (A != 0.0)
+        if moving.any():
+            self.max_accel = max(self.max_accel, float(np.abs(A[moving]).max()))
+        lo, hi = np.minimum(th0, th1), np.maximum(th0, th1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tv = np.where(A != 0.0, -W / A, np.nan)
+        turn = (tv > d0) & (tv < d1)
+        if turn.any():
+            v = TH[turn] + W[turn] * tv[turn] + 0.5 * A[turn] * tv[turn] ** 2
+            lo[turn] = np.minimum(lo[turn], v)
+            hi[turn] = np.maximum(hi[turn], v)
+        self.min_angle = min(self.min_angle, float(lo.min()))
+        self.max_angle = max(self.max_angle, float(hi.max()))
+
+
+class _Stream:
+    """One axis's commands played on a ripple-free plant, its finished segments handed to
+    :class:`Extremes` and forgotten as the timeline goes on (bounded memory)."""
+
+    def __init__(self, plant: PlatePlant, end_s: float) -> None:
+        self.plant = plant
+        self.ext = Extremes(end_s)
+        self.commands = 0
+        self._since_flush = 0
+
+    def _flush(self, t_s: float, *, through: bool = False) -> None:
+        """Hand over the segments that end by ``t_s`` (``through``: also the one running
+        at ``t_s``, cut there) and forget them."""
+        T, TH, W, A = self.plant.segments()
+        k = max(0, int(np.searchsorted(T, t_s, side="right")) - 1)
+        ends = np.r_[T[1:], math.inf]
+        if through:
+            ends = ends.copy()
+            ends[k] = t_s
+            k += 1
+        if k:
+            self.ext.add(T[:k], TH[:k], W[:k], A[:k], ends[:k])
+            self.plant.forget_before(t_s)
+
+    def play(self, c: Command | SineBlock) -> None:
+        if isinstance(c, SineBlock):
+            self.commands += c.n
+            play_sine(self.plant, c, self)
+            return
+        self.commands += 1
+        _command(self.plant, c)
+        self._since_flush += 1
+        if self._since_flush >= 256:
+            self._flush(c.t_s)
+            self._since_flush = 0
+
+    def finish(self) -> Extremes:
+        self._flush(math.inf)
+        T, TH, W, A = self.plant.segments()
+        self.ext.add(T, TH, W, A, np.r_[T[1:], math.inf])
+        return self.ext
+
+
+def _command(plant: PlatePlant, c: Command) -> None:
+    if c.kind == "velocity":
+        plant.command_velocity(c.t_s, c.rate, c.accel)
+    else:
+        plant.command_position(c.t_s, c.angle, c.rate, c.accel)
+
+
+def play_sine(plant: PlatePlant, b: SineBlock, stream: _Stream | None = None) -> None:
+    """Play a sine block on ``plant`` as its commands one by one would, in chunks of
+    arrays: once a ramp has reached its rate within its step (the rest of the block's
+    steps too: the sine asks for no more than the acceleration limit gives), each step
+    is a ramp from the last rate to the new one and a hold, worked out in closed form.
+    A sine faster than that (the plate lags its commands) is played command by command.
+    ``stream``: the dry run's, which takes the motion's segments."""
+    dt = 1.0 / SINE_UPDATE_HZ
+    j = 0
+    while j < b.n:  # the first commands, from whatever the plate was doing
+        t = float(b.times(j, j + 1)[0])
+        r = float(b.rates(j, j + 1)[0])
+        _command(plant, Command(t, "velocity", r, accel=b.accel, segment=b.segment))
+        j += 1
+        if j == b.n or plant.nominal(t + dt)[1] == r:
+            break
+    if j >= b.n:
+        return
+    # steps j-1 .. n-2 go from each command to the next; command n-1 is played last
+    prev = float(b.rates(j - 1, j)[0])
+    t_j = float(b.times(j, j + 1)[0])
+    theta = plant.nominal(t_j)[0]
+    if stream is not None:  # what the plant holds up to here is final
+        stream._flush(t_j, through=True)
+    plant.reset_to(t_j, theta, prev)
+    t_last = t_j
+    for i0 in range(j, b.n, _CHUNK):
+        i1 = min(i0 + _CHUNK, b.n)
+        tc, rc = b.times(i0, i1), b.rates(i0, i1)
+        last = i1 == b.n
+        steps = rc.size - (1 if last else 0)  # command i (< n-1) steps to command i+1
+        pr = np.r_[prev, rc[:-1]]  # the rate each step starts from
+        h = np.r_[np.diff(tc), float(b.times(i1, i1 + 1)[0]) - tc[-1] if not last else dt]
+        dr = rc - pr
+        if np.any(np.abs(dr[:steps]) > b.accel * h[:steps] * (1 - 1e-12)):
+            # the plate cannot follow: command by command from here (exact, slower)
+            plant.reset_to(float(tc[0]), theta, prev)
+            for t, r in zip(b.times(i0), b.rates(i0), strict=True):
+                c = Command(float(t), "velocity", float(r), accel=b.accel, segment=b.segment)
+                if stream is not None:
+                    stream.commands -= 1  # (counted with the block)
+                    stream.play(c)
+                else:
+                    _command(plant, c)
+            return
+        tau = np.abs(dr) / b.accel
+        mid = theta + np.r_[0.0, np.cumsum((0.5 * (pr + rc) * tau + rc * (h - tau))[:-1])]
+        if last:  # (the last command is played on the plant below)
+            prev, theta, t_last = float(pr[-1]), float(mid[-1]), float(tc[-1])
+            ends = mid
+        else:
+            prev = float(rc[-1])
+            theta = float(mid[-1] + 0.5 * (pr[-1] + rc[-1]) * tau[-1] + rc[-1] * (h[-1] - tau[-1]))
+            ends = np.r_[mid, theta]
+        if stream is not None and steps:
+            # each step is a ramp from pr to rc, then a hold at rc: the angle's extremes
+            # are at the steps' ends, or in a ramp where the rate passes 0
+            cross = pr[:steps] * rc[:steps] < 0
+            turn = mid[:steps][cross] + pr[:steps][cross] * np.abs(pr[:steps][cross]) / (
+                2 * b.accel
+            )
+            stream.ext.add_points(
+                np.r_[ends, turn],
+                max(float(np.abs(pr[:steps]).max()), float(np.abs(rc[:steps]).max())),
+                b.accel if np.any(dr[:steps] != 0) else 0.0,
+            )
+    plant.reset_to(t_last, theta, prev)
+    r_last = float(b.rates(b.n - 1)[0])
+    _command(plant, Command(t_last, "velocity", r_last, accel=b.accel, segment=b.segment))
+
+
 # -- dry run and limits -----------------------------------------------------------------
 @dataclass(frozen=True)
 class DryRun:
@@ -523,9 +743,11 @@ class DryRun:
     max_accel: float  # rad/s^2
     min_turns: float
     max_turns: float
-    t_s: np.ndarray = field(repr=False)
-    angle: np.ndarray = field(repr=False)
-    rate: np.ndarray = field(repr=False)
+    # the motion sampled every dt (dry_run); None from check_limits, which works the
+    # extremes out segment by segment, exactly, at a cost that does not grow with time
+    t_s: np.ndarray | None = field(default=None, repr=False)
+    angle: np.ndarray | None = field(default=None, repr=False)
+    rate: np.ndarray | None = field(default=None, repr=False)
     # the tilt servo (None when the bench has no [tilt])
     tilt_moves: int = 0
     tilt_max_rate: float | None = None  # rad/s
@@ -592,6 +814,51 @@ def _dry_run(
     return d, cmds
 
 
+def analyse(
+    profile: Profile, duration_s: float, max_accel: float, tilt: TiltConfig | None = None
+) -> tuple[DryRun, list[Command]]:
+    """The dry run's figures, exact and segment by segment (no samples): the timeline
+    is played on ripple-free plants whose finished segments are reduced to their
+    extremes as it goes; a sine segment is worked out in closed form step by step
+    (:func:`play_sine`). Cost: the profile's commands (a 7-day carousel, ~20,000), the
+    sine's 50 Hz steps as arrays. Also returns the Command objects (not a sine's)."""
+    spin = _Stream(PlatePlant(ripple_fraction=0.0), duration_s)
+    tstream = (
+        _Stream(PlatePlant(angle0=tilt.level, ripple_fraction=0.0), duration_s)
+        if tilt is not None
+        else None
+    )
+    cmds: list[Command] = []
+    for c in profile.timeline(duration_s, max_accel, tilt):
+        stream = tstream if c.axis == "tilt" else spin
+        assert stream is not None  # timeline() refuses a tilting profile without a tilt
+        stream.play(c)
+        if isinstance(c, Command):
+            cmds.append(c)
+    e = spin.finish()
+    extra: dict[str, Any] = {}
+    if tstream is not None:
+        te = tstream.finish()
+        extra = dict(
+            tilt_moves=tstream.commands,
+            tilt_max_rate=te.max_rate,
+            tilt_max_accel=te.max_accel,
+            tilt_min_angle=te.min_angle,
+            tilt_max_angle=te.max_angle,
+        )
+    turn = 2 * math.pi
+    d = DryRun(
+        duration_s=duration_s,
+        commands=spin.commands + (tstream.commands if tstream else 0),
+        max_rate=e.max_rate,
+        max_accel=e.max_accel,
+        min_turns=e.min_angle / turn,
+        max_turns=e.max_angle / turn,
+        **extra,
+    )
+    return d, cmds
+
+
 def check_limits(
     profile: Profile,
     duration_s: float,
@@ -618,7 +885,7 @@ def check_limits(
                 f"{where}: {seg.kind}: accel_rpm_s = {seg.accel_rpm_s:g} exceeds the turntable "
                 f"limit max_accel_rpm_s = {tt.max_accel_rpm_s:g}"
             )
-    d, cmds = _dry_run(profile, duration_s, tt.max_accel, 0.01, tilt)
+    d, cmds = analyse(profile, duration_s, tt.max_accel, tilt)
     for c in cmds:
         if c.rate != 0 and abs(c.rate) < SERVO_VELOCITY_STEP_RPM * RPM / 2:
             seg = profile.segments[c.segment]

@@ -9,8 +9,8 @@ written to a file. For each one:
   limits, chips, estimator, output) and connecting the simulated bench (the servo's
   watchdog, modes, the chips' registers) succeed, and every servo ends stopped.
 
-Session lengths between one hour and the 7-day limit are left out of the edits:
-their dry run alone takes minutes (it is refused or passed correctly, only slowly).
+Session lengths up to the 7-day limit are in the edits (the limit check works
+segment by segment: a week costs what its commands cost, not its samples).
 ``make test`` runs a few hundred examples; the ``slow`` marker runs 1,000 more.
 """
 
@@ -56,6 +56,9 @@ MEANINGFUL: list[Any] = [
     60.0,
     600.0,
     3600.0,
+    86400.0,
+    604800.0,  # the 7-day limit
+    604800.1,
     "sim",
     "up",
     "down",
@@ -96,6 +99,7 @@ scalars = st.one_of(
     st.just(10**400),
     st.floats(allow_nan=True, allow_infinity=True),
     st.floats(min_value=-3600, max_value=3600),
+    st.floats(min_value=3600, max_value=7 * 86400),  # long sessions
     st.text(max_size=12),
     st.booleans(),
 )
@@ -124,13 +128,6 @@ def _paths(doc: Any, prefix: tuple = ()) -> list[tuple]:
     return out
 
 
-def _too_long(path: tuple, v: Any) -> bool:
-    """A session length in the slow band (see the module docstring)."""
-    if path[-1:] != ("duration_s",) or isinstance(v, bool) or not isinstance(v, int | float):
-        return False
-    return 3600 < v <= 7 * 86400
-
-
 @st.composite
 def documents(draw) -> dict[str, Any]:
     import copy
@@ -148,8 +145,6 @@ def documents(draw) -> dict[str, Any]:
             del parent[last]
             continue
         v = copy.deepcopy(draw(values))  # (the sampled values must stay as they are)
-        if _too_long(path, v):
-            v = 600.0
         if action == "add" and isinstance(parent, dict):
             parent[draw(st.sampled_from(["speed", "x", "imu", "tilt", last]))] = v
         else:

@@ -17,6 +17,7 @@ TT = load_config().turntable  # 20 rpm, 30 rpm/s, 3 turns of cable
 def test_carousel_alternates_and_stays_inside_its_amplitude():
     p = resolve_profile("carousel")
     d = check_limits(p, 600, TT, "test")
+    sampled = dry_run(p, 600, TT.max_accel)
     assert d.max_rate == pytest.approx(6 * RPM)
     assert d.max_turns == pytest.approx(1.5, abs=0.01) and d.min_turns == pytest.approx(
         -1.5, abs=0.02
@@ -25,7 +26,7 @@ def test_carousel_alternates_and_stays_inside_its_amplitude():
     rates = [c.rate for c in cmds]
     assert all(a == -b for a, b in zip(rates[1:], rates[2:], strict=False))  # alternating
     # as much time spent turning each way: the rate averages to ~0 over whole swings
-    assert abs(d.rate.mean()) < 0.02 * 6 * RPM
+    assert abs(sampled.rate.mean()) < 0.02 * 6 * RPM
 
 
 def test_sine_and_flips_follow_their_parameters():
@@ -73,7 +74,8 @@ def test_profile_file_sequence_and_errors(tmp_path):
         "stationary",
         "carousel",
     ]
-    d = check_limits(p, 100, TT, str(f))
+    check_limits(p, 100, TT, str(f))
+    d = dry_run(p, 100, TT.max_accel)
     assert abs(d.angle[d.t_s < 10]).max() == 0.0 and d.max_rate == pytest.approx(3 * RPM)
     f.write_text('[[segment]]\nkind = "carousel"\nrpm = 3\n')
     with pytest.raises(ConfigError, match=r"p.toml: segment\[0\].rpm: unknown parameter"):
@@ -98,7 +100,8 @@ TILT = BENCH2.tilt  # 5 rpm, 20 rpm/s, range -185..185 deg, level 0
 def test_two_axis_profile_passes_the_two_axis_bench_limits():
     p = resolve_profile(BENCH2.session.profile)
     assert p.name == "two-axis" and p.tilts
-    d = check_limits(p, 600, BENCH2.turntable, BENCH2.source, tilt=TILT)
+    check_limits(p, 600, BENCH2.turntable, BENCH2.source, tilt=TILT)
+    d = dry_run(p, 600, BENCH2.turntable.max_accel, tilt=TILT)
     assert math.degrees(d.tilt_min_angle) == pytest.approx(-90)
     assert math.degrees(d.tilt_max_angle) == pytest.approx(180)
     assert d.tilt_max_rate == pytest.approx(TILT.max_rate)
@@ -122,7 +125,8 @@ def test_two_axis_profile_passes_the_two_axis_bench_limits():
     assert min(spin_during_move) > 1.5  # rad: the axis sweeps well over a quadrant
     # with the spin stopped first (spin_through_moves = 0) it rests through the move
     p0 = resolve_profile("two-axis:spin_through_moves=0")
-    d0 = check_limits(p0, 600, BENCH2.turntable, BENCH2.source, tilt=TILT)
+    check_limits(p0, 600, BENCH2.turntable, BENCH2.source, tilt=TILT)
+    d0 = dry_run(p0, 600, BENCH2.turntable.max_accel, tilt=TILT)
     cmds0 = p0.commands(600, BENCH2.turntable.max_accel, TILT)
     spin_at_move = []
     for c in (c for c in cmds0 if c.axis == "tilt"):
@@ -177,7 +181,8 @@ def test_tilt_segments_from_a_file(tmp_path):
     p = resolve_profile(str(f))
     assert p.segments[1].tilt_deg == 90 and p.segments[2].tilt_deg is None
     assert "at tilt 90 deg" in p.describe()
-    d = check_limits(p, 50, BENCH2.turntable, str(f), tilt=TILT)
+    check_limits(p, 50, BENCH2.turntable, str(f), tilt=TILT)
+    d = dry_run(p, 50, BENCH2.turntable.max_accel, tilt=TILT)
     phi = np.degrees(d.tilt_angle)
     assert phi[d.t_s < 10].max() == 0.0
     assert np.all(phi[(d.t_s > 14) & (d.t_s <= 50)] == pytest.approx(90))  # stays at 90
