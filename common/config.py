@@ -37,6 +37,8 @@ height_m = 50.0              # height above the WGS-84 ellipsoid, m
 [base]
 axis = "up"                  # turntable axis in the local level: up, down, north, south, east, west
 heading_deg = 0.0            # vertical axis: azimuth of the encoder zero (x_B) from north
+# encoder_zero_deg = 0.0     # horizontal axis: the encoder zero's angle from up about the axis
+# encoder_zero_sigma_deg = 180.0  # its 1-sigma; 180 (the default): unknown, gravity finds it
 tilt_deg = [0.0, 0.0]        # static tilt of the base about x_B and y_B, degrees
 motion = "still"             # still | vibrating | tilting | cart (simulation: a moving base)
 vibration_rms_mps2 = 0.0     # with motion = "vibrating"
@@ -121,6 +123,7 @@ def default_bench_toml(two_axis: bool = False) -> str:
 
 ROLES = ("stator", "rotor")
 AXES = ("up", "down", "north", "south", "east", "west")
+HORIZONTAL_AXES = ("north", "south", "east", "west")
 BASE_MOTIONS = ("still", "vibrating", "tilting", "cart")
 ERROR_MODELS = ("realistic", "noise-only", "ideal")
 #: what turns a simulated plate: the servo, or (torque off) a torsion spring or a hand
@@ -185,6 +188,10 @@ class BaseConfig:
     vibration_rms_mps2: float
     tilt_amplitude_deg: float
     tilt_period_s: float
+    #: a horizontal axis (one-axis bench): the encoder zero's angle from up (x_B), about
+    #: z_B, and its 1-sigma (180: unknown); the estimator finds it from gravity
+    encoder_zero_deg: float = 0.0
+    encoder_zero_sigma_deg: float = 180.0
     #: with motion = "cart": the cart's path (``common.trajectory``): the built-in one,
     #: or the rows of ``trajectory_file`` / ``trajectory_rows``
     trajectory: CartTrajectory | None = None
@@ -298,6 +305,9 @@ class SimulationConfig:
     bias_drift: str = "gauss-markov"
     #: multiplies every drift figure (Gauss-Markov, flicker, random walk)
     drift_scale: float = 1.0
+    #: a horizontal axis: the simulated bench's true encoder zero (deg from up); None:
+    #: as ``[base] encoder_zero_deg`` says
+    encoder_zero_deg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -545,6 +555,34 @@ def _cart(c: _Checker, base: BaseConfig, source: str, raw_doc: dict[str, Any]) -
     return replace(base, trajectory=traj)
 
 
+def _encoder_zero_allowed(c: _Checker, key: str, base: BaseConfig, two_axis: bool) -> None:
+    """The encoder zero's direction is a key of one-axis benches with a horizontal axis."""
+    if two_axis:
+        raise c.fail(
+            key,
+            "is for one-axis benches (not built yet on a two-axis bench: there the spin "
+            "encoder's zero is the rotor's mount misalignment about the spin axis, and the "
+            "tilt encoder's zero is [tilt] level_deg, both estimated as they are)",
+        )
+    if base.axis not in HORIZONTAL_AXES:
+        raise c.fail(
+            key,
+            f"is for a horizontal axis ([base] axis = {', '.join(HORIZONTAL_AXES)}); on a "
+            f"vertical axis ({base.axis!r}) the encoder zero's direction is heading_deg, "
+            "which gravity does not show",
+        )
+
+
+def _encoder_zero(c: _Checker, base: BaseConfig, two_axis: bool) -> BaseConfig:
+    """``[base] encoder_zero_deg`` and ``encoder_zero_sigma_deg`` (horizontal axis)."""
+    given = [k for k in ("encoder_zero_deg", "encoder_zero_sigma_deg") if k in c.table]
+    zero = c.number("encoder_zero_deg", 0.0, lo=-360, hi=360)
+    sigma = c.number("encoder_zero_sigma_deg", 180.0, lo=0.01, hi=180)
+    if given:
+        _encoder_zero_allowed(c, given[0], base, two_axis)
+    return replace(base, encoder_zero_deg=float(zero), encoder_zero_sigma_deg=float(sigma))
+
+
 def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
     """Validate a parsed TOML document; raise ConfigError naming source and key."""
     top = _Checker(source, doc, "")
@@ -573,6 +611,7 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
     )
     raw_doc = dict(doc)
     base = _cart(c, base, source, raw_doc)
+    base = _encoder_zero(c, base, "tilt" in doc)
     c.done()
 
     c = _Checker(source, _table(source, doc, "turntable"), "turntable")
@@ -695,6 +734,9 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         )
     bias_drift = c.string("bias_drift", "gauss-markov", allowed=BIAS_DRIFTS)
     drift_scale = c.number("drift_scale", 1.0, lo=0.0, hi=1000.0)
+    true_zero = c.number("encoder_zero_deg", None, lo=-360, hi=360, optional=True)
+    if true_zero is not None:
+        _encoder_zero_allowed(c, "encoder_zero_deg", base, tilt is not None)
     c.used.add("imu")
     c.done()
     overrides_t = sim_t.get("imu", {})
@@ -722,6 +764,7 @@ def parse_config(doc: Mapping[str, Any], source: str) -> BenchConfig:
         bias_drift=bias_drift,
         drift_scale=drift_scale,
         plate=plate,
+        encoder_zero_deg=None if true_zero is None else float(true_zero),
     )
 
     return BenchConfig(

@@ -8,12 +8,13 @@ so both give the same numbers.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.config import BenchConfig
+from common.config import HORIZONTAL_AXES, BenchConfig
 from estimator.kalman import ExtendedKalmanFilter, numerical_jacobian
 from estimator.models import AccelModel, GyroModel
 from estimator.moving_base import BaseMotionTrack
@@ -35,7 +36,15 @@ DEFAULT_GAP_S = 300.0
 #: per filter, the state blocks that belong to one session's bench set-up (its base
 #: attitude and motion, the encoder boundary): a new session starts them afresh;
 #: everything else (biases, sensor geometry, lever arm) belongs to the sensors
-SESSION_BLOCKS = {"accel": ("tilt", "g", "f"), "gyro": ("w", "e")}
+SESSION_BLOCKS = {"accel": ("tilt", "g", "f", "zero"), "gyro": ("w", "e")}
+#: the final passes (a horizontal axis, whose encoder zero is a state): pass 2 and on
+#: go again, each linearised at the last one's estimate, until the zero moves less than
+#: this between passes, or there have been MAX_PASSES
+ZERO_TOLERANCE = math.radians(0.05)
+MAX_PASSES = 4
+#: a pass-1 zero this far from the windows' own coarse estimate was linearised too far
+#: from the truth to be a point: pass 2 starts from the coarse zero and the prior instead
+ZERO_RESTART = math.radians(1.0)
 
 
 @dataclass
@@ -149,6 +158,8 @@ class BiasEstimator:
             self._lin.update(
                 {k: np.asarray(v, dtype=float).copy() for k, v in linearize_at.items()}
             )
+        if linearize_at is not None and "zero" in self.accel.L:
+            self.gyro.zero_rad = float(self._lin["accel"][self.accel.L["zero"]][0])
         self._history: list[Window | tuple[BenchConfig, float]] = []
         self.sessions = 1
         #: nominal gravity direction in B of each session (pass 1 and 2 alike)
@@ -191,30 +202,96 @@ class BiasEstimator:
         self._session_lin.append({k: self.kf[k].x.copy() for k in self.kf})
         if relinearize and self._history and not self._fixed_lin:
             final = {k: self.kf[k].x.copy() for k in self.kf}
-            first_cfg = self._first_cfg
             history, self._history = self._history, []
-            session_lin = self._session_lin
-            self._use_session(first_cfg)
-            self.kf = {
-                k: ExtendedKalmanFilter(*(a.copy() for a in self.prior[k])) for k in self.prior
-            }
-            self.nis = {"accel": [], "gyro": []}
-            self.windows = 0
-            self.rates_seen = []
-            self.base_motion = BaseMotionTrack()
-            session = 0
-            self._lin = self._relinearization_point(final, session_lin[0])
-            self._bases = {}
-            for item in history:
-                if isinstance(item, Window):
-                    self._step(item, live=False)
-                else:
-                    session += 1
-                    self._switch_session(*item)
-                    self._lin = self._relinearization_point(final, session_lin[session])
-                    self._bases = {}
-            self.passes = 2
+            points = [self._relinearization_point(final, e) for e in self._session_lin]
+            points = self._with_coarse_zero(history, points)
+            while True:
+                final, ends = self._run_pass(history, points)
+                self.passes += 1
+                if "zero" not in self.accel.L or self.passes >= MAX_PASSES:
+                    break
+                new = [self._relinearization_point(final, e) for e in ends]
+                sl = self.accel.L["zero"]
+                moved = max(
+                    abs(float(n["accel"][sl][0] - p["accel"][sl][0]))
+                    for n, p in zip(new, points, strict=True)
+                )
+                if moved < ZERO_TOLERANCE:
+                    break
+                points = new
         self.finished = True
+
+    def _run_pass(
+        self, history: list, points: list[dict[str, np.ndarray]]
+    ) -> tuple[dict[str, np.ndarray], list[dict[str, np.ndarray]]]:
+        """One more pass over the windows from the prior, each session linearised at its
+        point; (the states at the end, at each session's end)."""
+        self._use_session(self._first_cfg)
+        self._history = []  # this pass's windows (what the last pass saw, at the end)
+        self.kf = {k: ExtendedKalmanFilter(*(a.copy() for a in self.prior[k])) for k in self.prior}
+        self.nis = {"accel": [], "gyro": []}
+        self.windows = 0
+        self.rates_seen = []
+        self.base_motion = BaseMotionTrack()
+        session = 0
+        self._use_point(points[0])
+        ends = []
+        for item in history:
+            if isinstance(item, Window):
+                self._step(item, live=False)
+            else:
+                ends.append({k: self.kf[k].x.copy() for k in self.kf})
+                session += 1
+                self._switch_session(*item)
+                self._use_point(points[session])
+        ends.append({k: self.kf[k].x.copy() for k in self.kf})
+        return {k: self.kf[k].x.copy() for k in self.kf}, ends
+
+    def _use_point(self, point: dict[str, np.ndarray]) -> None:
+        """Linearise at ``point``; the gyros take its encoder zero (the accelerometers'
+        state: gravity shows the zero, Earth rate hardly does)."""
+        self._lin = point
+        self._bases = {}
+        if "zero" in self.accel.L:
+            self.gyro.zero_rad = float(point["accel"][self.accel.L["zero"]][0])
+
+    def _with_coarse_zero(
+        self, history: list, points: list[dict[str, np.ndarray]]
+    ) -> list[dict[str, np.ndarray]]:
+        """Where pass 1's zero is far from the windows' own coarse estimate (a bench
+        file's zero that is wrong or missing: pass 1 was linearised far from the truth),
+        start the accelerometers' point afresh: each session's prior, its zero the
+        coarse one."""
+        if "zero" not in self.accel.L:
+            return points
+        sl = self.accel.L["zero"]
+        cfgs = [self._first_cfg] + [i[0] for i in history if not isinstance(i, Window)]
+        runs: list[list[Window]] = [[]]
+        for item in history:
+            if isinstance(item, Window):
+                runs[-1].append(item)
+            else:
+                runs.append([])
+        coarse = [coarse_zero(self.accel, run) for run in runs]
+        far = False
+        for p, c in zip(points, coarse, strict=True):
+            if c is not None:
+                lin = float(p["accel"][sl][0])
+                d = math.remainder(c - lin, 2 * math.pi)
+                far = far or abs(d) > ZERO_RESTART
+        if not far:
+            return points
+        single = self.model_name == "single-sensor"
+        out = []
+        for p, c, cfg in zip(points, coarse, cfgs, strict=True):
+            x0 = models_for(cfg, self.base, single, self.passive, self.noise)[0].prior()[0]
+            lin = float(p["accel"][sl][0])
+            if c is not None:
+                x0[sl] = lin + math.remainder(c - lin, 2 * math.pi)
+            else:
+                x0[sl] = lin
+            out.append({"accel": x0, "gyro": p["gyro"]})
+        return out
 
     # -- several sessions of the same sensors ------------------------------------------------
     def next_session(self, cfg: BenchConfig, gap_s: float = DEFAULT_GAP_S) -> None:
@@ -262,6 +339,14 @@ class BiasEstimator:
                 f"{cfg.source}: {'a two-axis' if cfg.tilt else 'a one-axis'} bench after "
                 f"{'a two-axis' if self.cfg.tilt else 'a one-axis'} one: a multi-session "
                 "estimate needs the same bench kind in every session"
+            )
+        new_zero = self.accel.ENCODER_ZERO and cfg.base.axis in HORIZONTAL_AXES
+        if cfg.tilt is None and new_zero != self.accel.has_zero:
+            kinds = ("vertical", "horizontal")
+            raise ValueError(
+                f"{cfg.source}: a {kinds[new_zero]} axis after a {kinds[self.accel.has_zero]} "
+                "one: a multi-session estimate mixing the two (a horizontal axis's encoder "
+                "zero is a state) is not built yet"
             )
         if sensors(self.cfg) != sensors(cfg):
             raise ValueError(
@@ -523,3 +608,35 @@ class BiasEstimator:
     def reversed_direction(self) -> bool:
         r = np.asarray(self.rates_seen)
         return bool((r > 0.01).any() and (r < -0.01).any())
+
+
+def coarse_zero(model: AccelModel, windows: list[Window]) -> float | None:
+    """The encoder zero (rad) from the rotor's accelerometer alone, to about a degree:
+    in the plate's plane it reads gravity turned back by the plate's angle, the
+    encoder's plus the zero's, plus a constant (its bias), so a complex least-squares
+    fit of ``u = a m + b`` over the windows (``u``: its reading across the axis,
+    ``m = mean exp(-i theta)``) gives ``a = exp(-i zero) F`` (``F``: gravity across
+    the axis in B). None when the plate did not turn enough to tell."""
+    if not model.has_zero:
+        return None
+    name = model.rotor.name
+    us, ms = [], []
+    for win in windows:
+        w = win.sensors.get(name)
+        if w is None or w.n == 0:
+            continue
+        u = model.M_r @ w.accel_mean
+        us.append(complex(u[0], u[1]))
+        ms.append(complex(w.cos_mean, -w.sin_mean))
+    if len(us) < 10:
+        return None
+    m, u = np.array(ms), np.array(us)
+    if float(np.mean(np.abs(m - m.mean()) ** 2)) < 0.2:
+        return None  # not turned through enough angle
+    A = np.column_stack([m, np.ones_like(m)])
+    (a, _b), *_ = np.linalg.lstsq(A, u, rcond=None)
+    f = model.gravity * model.f0_dir
+    F = complex(f[0], f[1])
+    if abs(F) < 0.3 * model.gravity or not 0.5 < abs(a) / abs(F) < 1.5:
+        return None
+    return float(np.angle(F / a))

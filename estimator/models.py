@@ -42,8 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common.config import BenchConfig, ImuConfig
-from common.site import base_attitude, earth_rate_enu, normal_gravity
+from common.config import HORIZONTAL_AXES, BenchConfig, ImuConfig
+from common.site import base_attitude, earth_rate_enu, normal_gravity, rot_z
 from common.specs import CHIP_SPECS, DPH, GM_ADEV_PEAK
 from estimator.noise_profile import NoiseProfile, datasheet_noise
 from estimator.windows import EDGE_ACCEL_NOISE, SensorWindow, Window
@@ -168,22 +168,32 @@ def _window(
     )
 
 
-def _rbar_t(w: SensorWindow) -> np.ndarray:
-    """mean Rz(theta)^T over the window's samples."""
+def _rbar_t(w: SensorWindow, zero: float = 0.0) -> np.ndarray:
+    """mean Rz(theta)^T over the window's samples; ``zero``: the plate's angle is the
+    encoder's plus the encoder zero's, ``Rz(zero)^T mean Rz(theta)^T``."""
     c, s = w.cos_mean, w.sin_mean
-    return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    rt = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    return rt if zero == 0.0 else rot_z(zero).T @ rt
 
 
 class _Model:
     """Shared plumbing of the accelerometer and gyro models."""
 
     kind = ""
+    #: whether this model (one axis, with the encoder) may carry the encoder zero
+    ENCODER_ZERO = True
 
     def __init__(
         self, cfg: BenchConfig, base: str, single_sensor: bool, noise: NoiseProfile | None = None
     ) -> None:
         self.cfg = cfg
         self.base = base
+        #: a horizontal axis: the encoder zero's direction (the plate's angle from x_B,
+        #: up, at the encoder's 0) matters, since gravity turns in the plate plane
+        self.has_zero = self.ENCODER_ZERO and cfg.tilt is None and cfg.base.axis in HORIZONTAL_AXES
+        #: the encoder zero a model without its state uses (rad): the gyros take the
+        #: accelerometers' estimate (``BiasEstimator``), the bench file's until there is one
+        self.zero_rad = math.radians(cfg.base.encoder_zero_deg) if self.has_zero else 0.0
         #: a chip's noise profile (``estimator.noise_profile``), or None: datasheet figures
         self.noise = noise
         self.rotor: ImuConfig = cfg.rotor  # type: ignore[assignment]
@@ -329,6 +339,10 @@ class _Model:
             return None
         return block
 
+    def zero_at(self, x: np.ndarray) -> float:
+        """The encoder zero (rad) at state x: its state, or the fixed ``zero_rad``."""
+        return float(x[self.L["zero"]][0]) if "zero" in self.L else self.zero_rad
+
     def window_motion(self, win: Window, x_lin: np.ndarray) -> np.ndarray | None:
         """The base's motion over this window (``moving_block``, in B) as the stator saw
         it, less its bias and geometry at the linearisation point (the rotor's, turned
@@ -353,7 +367,7 @@ class _Model:
             u = self.M_r @ v  # in T, mean over the window: Rbar^T (motion) + plate terms
             if self.kind == "gyro":
                 u = u - np.array([0.0, 0.0, w.dtheta / w.span_s])
-            rt = _rbar_t(w)
+            rt = _rbar_t(w, self.zero_at(x_lin))
             if abs(np.linalg.det(rt)) < 0.25:  # turned too far within the window
                 return None
             return np.linalg.solve(rt, u)
@@ -381,6 +395,8 @@ class AccelModel(_Model):
         for r, _imu in self.sensors():
             L.add(f"E_{r}", 9)
         L.add("lever", 2)
+        if self.has_zero:
+            L.add("zero", 1)  # the encoder zero's angle from x_B (up) about z_B
         self.f0_dir = self.C_NB.T @ np.array([0.0, 0.0, 1.0])
         # two directions across nominal gravity: the tilt moves f along them (and only
         # them: a rotation about gravity itself changes nothing and is no state)
@@ -413,6 +429,9 @@ class AccelModel(_Model):
             P[L[f"E_{r}"], L[f"E_{r}"]] = geometry_prior(spec.scale_error_pct, spec.cross_axis_pct)
         x[L["lever"]] = self.rotor.lever_arm_m[:2]
         P[L["lever"], L["lever"]] = np.eye(2) * LEVER_SIGMA**2
+        if "zero" in L:
+            x[L["zero"]] = math.radians(self.cfg.base.encoder_zero_deg)
+            P[L["zero"], L["zero"]] = math.radians(self.cfg.base.encoder_zero_sigma_deg) ** 2
         return x, P
 
     def process_noise(self, dt: float) -> np.ndarray:
@@ -436,7 +455,7 @@ class AccelModel(_Model):
             lever = w.accel_mean_plate * np.array([-ry, rx, 0.0]) - w.rate2_mean * np.array(
                 [rx, ry, 0.0]
             )
-            v = self.M_r.T @ (_rbar_t(w) @ f + lever)
+            v = self.M_r.T @ (_rbar_t(w, self.zero_at(x)) @ f + lever)
         return v + E @ v + self.bias_value(x, r)
 
     # the model is linear in these per-window regressors (for fixed states), so its
@@ -544,7 +563,8 @@ class GyroModel(_Model):
             # whose rate changes by (w_hi - w_lo) the true turn is that much more
             rate_change = w.accel_mean_plate * w.span_s
             dth = w.dtheta + x[L["dt_enc"]][0] * rate_change - e_new + x[L["e"]][0]
-            v = self.M_r.T @ (_rbar_t(w) @ om * dt + np.array([0.0, 0.0, dth]))
+            rt = _rbar_t(w, self.zero_rad)
+            v = self.M_r.T @ (rt @ om * dt + np.array([0.0, 0.0, dth]))
         return v + E @ v + self.bias_value(x, r) * dt
 
     def regressors(self, r: str, w: SensorWindow) -> np.ndarray:

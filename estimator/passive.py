@@ -207,6 +207,8 @@ class PassiveAccelModel(AccelModel):
     specific force along the axis (and the lever arm's terms, which need only the
     rate); across the axis it sees a vector of unknown phase, taken as noise."""
 
+    ENCODER_ZERO = False  # no encoder: the plate's phase is not used at all
+
     lin_point: np.ndarray | None = None  # set by the filter: its linearisation point
 
     def predict_sensor(self, x: np.ndarray, r: str, w: SensorWindow) -> np.ndarray:
@@ -253,6 +255,8 @@ class PassiveGyroModel(GyroModel):
     """The gyro model with the turn from the gyros: ``e`` is the track's angle error
     at the window edge (chained), no encoder delay, and the base rate across the axis
     seen by the rotor with unknown phase, as noise."""
+
+    ENCODER_ZERO = False  # no encoder: the plate's phase is not used at all
 
     lin_point: np.ndarray | None = None
 

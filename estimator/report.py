@@ -157,6 +157,8 @@ class Quantity:
     sigma: np.ndarray
     unit: str  # SI
     truth: np.ndarray | None = None
+    #: what the bench file said (value, 1-sigma), where it says something
+    configured: tuple[float, float] | None = None
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -166,6 +168,8 @@ class Quantity:
         }
         if self.truth is not None:
             out["truth"] = np.asarray(self.truth).tolist()
+        if self.configured is not None:
+            out["configured"], out["configured_sigma"] = self.configured
         return out
 
 
@@ -320,6 +324,10 @@ class EstimateResult:
                         strict=True,
                     )
                 )
+                if q.configured is not None:
+                    vals += f" (bench file {q.configured[0] / scale:.4g} +- " + (
+                        f"{q.configured[1] / scale:.2g})"
+                    )
                 lines.append(f"  {name:28s} {vals} {unit}")
         if self.notes:
             lines.append("")
@@ -757,6 +765,10 @@ def result_from(
                 None if t is None else np.atleast_1d(np.asarray(t, dtype=float)),
             )
     notes = _stator_level_note(est) if est.cfg.tilt is not None else []
+    if "zero" in est.accel.L:  # a horizontal axis: where gravity put the encoder's zero
+        q = encoder_zero_of(est, truth.get("bench", {}).get("encoder_zero"))
+        bench_geometry["encoder_zero"] = q
+        notes += _encoder_zero_note(est, q)
     if est.passive:
         notes += passive_notes(est)
     if len(est.base_motion) and est.model_name == "two-sensor":
@@ -781,6 +793,55 @@ def result_from(
         base_motion=est.base_motion.to_json() if len(est.base_motion) else None,
         noise_profile=est.noise.source if getattr(est, "noise", None) is not None else "",
     )
+
+
+#: the encoder zero's estimate is reported as a discrepancy when it is this many of its
+#: sigmas from the bench file's value
+ZERO_DISCREPANCY_SIGMAS = 3.0
+
+
+def encoder_zero_of(est: BiasEstimator, truth: float | None = None) -> Quantity:
+    """The encoder zero's estimate (a horizontal axis): its angle from up (x_B) about the
+    turntable axis, rad, wrapped to +-pi, with the bench file's value beside it."""
+    sl = est.accel.L["zero"]
+    kf = est.kf["accel"]
+    value = math.remainder(float(kf.x[sl][0]), 2 * math.pi)
+    b = est.cfg.base
+    return Quantity(
+        np.array([value]),
+        np.sqrt(np.diag(kf.P)[sl]),
+        "rad",
+        None if truth is None else np.atleast_1d(np.asarray(truth, dtype=float)),
+        configured=(math.radians(b.encoder_zero_deg), math.radians(b.encoder_zero_sigma_deg)),
+    )
+
+
+def _encoder_zero_note(est: BiasEstimator, q: Quantity) -> list[str]:
+    """Say where the zero is when the bench file did not say, or said otherwise."""
+    value, sigma = float(q.value[0]), float(q.sigma[0])
+    assert q.configured is not None
+    cfg_value, cfg_sigma = q.configured
+    off = math.remainder(value - cfg_value, 2 * math.pi)
+    d = math.degrees
+    where = f"{d(value):.2f} +- {d(sigma):.2f} deg from up about the turntable axis"
+    # (twice its sigma: the zero and the rotor's own mount about the axis are one
+    # rotation to the data, so the sigma is the mount prior's, counted once here)
+    fix = (
+        f"set [base] encoder_zero_deg = {d(value):.1f} and encoder_zero_sigma_deg = "
+        f"{max(2 * d(sigma), 1.0):.1f} in the bench file"
+    )
+    if cfg_sigma >= math.radians(179.9):
+        return [
+            f"the encoder's zero is {where}, found from gravity (the bench file does not "
+            f"give it, [base] encoder_zero_deg); the estimate accounts for it; {fix}"
+        ]
+    if abs(off) <= ZERO_DISCREPANCY_SIGMAS * sigma:
+        return []
+    return [
+        f"the encoder's zero is {where}, {d(off):+.2f} deg from the bench file's "
+        f"{d(cfg_value):g} +- {d(cfg_sigma):g} deg ([base] encoder_zero_deg): found from "
+        f"gravity and corrected for in this estimate; {fix}"
+    ]
 
 
 def bias_covariance_of(est: BiasEstimator) -> dict[str, dict[str, Any]]:

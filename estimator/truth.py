@@ -68,6 +68,8 @@ def truth_of(
         if "tilt" in est.accel.L:
             b["gravity_direction_in_base"] = gravity_tilt(est, consts)
         out["bench"] = b
+    elif "zero" in est.accel.L and "encoder_zero_rad" in consts:
+        out["bench"] = {"encoder_zero": consts["encoder_zero_rad"]}
     return out
 
 
@@ -89,6 +91,8 @@ def truth_linearization(est: BiasEstimator, consts: dict[str, Any]) -> dict[str,
             if "tilt_backlash" in L:
                 x[L["tilt_backlash"]] = bench["tilt_lag_rad"]
         if kind == "accel":
+            if "zero" in L and "encoder_zero_rad" in consts:
+                x[L["zero"]] = consts["encoder_zero_rad"]
             if "tilt" in L:
                 x[L["tilt"]] = gravity_tilt(est, consts)
                 if "gravity_mps2" in consts:

@@ -19,6 +19,7 @@ SECTIONS = [
     ("passive modulation", "perf.passive", "main"),
     ("moving base: dead reckoning on a cart", "perf.navigation", "main"),
     ("noise (Allan terms, 3-hour stationary records)", "perf.noise", "main"),
+    ("encoder zero on a horizontal axis, 20 deg off", "perf.encoder_zero", "main"),
 ]
 
 

@@ -11,7 +11,9 @@ Measurement models (DESIGN.md; ``M`` maps sensor axes into B or T):
 
 * stator:  ``a = M_s^T f``,  ``w = M_s^T omega``
 * rotor:   ``a = M_r^T Rz(th)^T (f + a_lever)``,  ``w = M_r^T (Rz(th)^T omega + th' z)``
-  with ``a_lever = Rz(th) (th'' z x r + th'^2 z x (z x r))``
+  with ``a_lever = Rz(th) (th'' z x r + th'^2 z x (z x r))``; ``th`` is the encoder's
+  angle plus the encoder zero's (``[simulation] encoder_zero_deg``, else ``[base]``'s:
+  on a horizontal axis the zero's angle from ``x_B``, up, about the axis)
 
 then errors: ``(I + S) (true) + bias(t) + noise``, with ``M`` the *true* mount
 (nominal turned by the drawn misalignment).
@@ -45,7 +47,7 @@ import numpy as np
 
 from common.clock import Clock, VirtualClock
 from common.config import BenchConfig, ImuConfig
-from common.frames import plate_accel, plate_rate, rot_x, rot_y
+from common.frames import plate_accel, plate_rate, rot_x, rot_y, rot_z
 from common.plate import PlatePlant
 from common.specs import CHIP_SPECS, DEG, G0
 from drivers.mock.backlash import Backlash
@@ -181,6 +183,9 @@ class SimulatedImu:
         if not self.rotor:
             zeros = np.zeros(t.shape[0])
             return f_b @ m, w_b @ m, zeros, zeros, zeros
+        zr = self.world.zero_rotation
+        if zr is not None:  # the plate is at the encoder's angle plus the zero's from x_B
+            f_b, w_b = f_b @ zr, w_b @ zr
         plate = self.world.plate.state(t)
         c, s = np.cos(plate.angle), np.sin(plate.angle)
         rate, acc = plate.rate, plate.accel
@@ -363,6 +368,19 @@ class World:
             if config.tilt is not None
             else None
         )
+        #: a horizontal axis: the encoder zero's true angle from x_B (up) about z_B, rad
+        #: (``[simulation] encoder_zero_deg``, else the bench file's ``[base]`` value)
+        self.encoder_zero = math.radians(
+            config.simulation.encoder_zero_deg
+            if config.simulation.encoder_zero_deg is not None
+            else config.base.encoder_zero_deg
+        )
+        #: ``Rz(encoder_zero)``: rows ``v`` in B, ``v @ zr`` is ``Rz^T v``; None if 0
+        self.zero_rotation = (
+            None
+            if self.encoder_zero == 0.0 or config.tilt is not None
+            else rot_z(self.encoder_zero)
+        )
         self._base_rot: np.ndarray | None = None
         self._frames: dict[tuple[float, bool], np.ndarray] = {}
         self._rest: tuple[object, int, float] = (None, -1, 0.0)  # tilt_at_rest's last answer
@@ -506,6 +524,8 @@ def describe_truth_constants(world: World) -> dict[str, object]:
     """
     w0 = world.base.w0 if world.bench is None else world.bench.base_rotation.T @ world.base.w0
     out: dict[str, object] = {"gravity_mps2": world.gravity, "earth_rate_b": w0.tolist()}
+    if world.bench is None:  # one axis: the encoder zero's angle from x_B about z_B
+        out["encoder_zero_rad"] = world.encoder_zero
     if world.bench is not None:
         b = world.bench
         rot = b.base_rotation
