@@ -21,7 +21,13 @@ from bench.user_errors import (  # noqa: F401 - the CLI's vocabulary, also from 
     UserError,
     check_writable_file,
 )
-from common.config import DEFAULT_BENCH_TOML, ConfigError, default_bench_toml, load_config
+from common.config import (
+    DEFAULT_BENCH_TOML,
+    HORIZONTAL_AXES,
+    ConfigError,
+    default_bench_toml,
+    load_config,
+)
 
 
 class BenchGroup(click.Group):
@@ -91,9 +97,18 @@ def config_check(config: Path | None, no_estimate: bool) -> None:
     check_output_folder(Path(cfg.session.output_dir), cfg.source, create=False)
     t = cfg.turntable
     click.echo(f"{cfg.source}: ok")
+    zero = ""
+    if cfg.tilt is None and cfg.base.axis in HORIZONTAL_AXES:
+        b = cfg.base
+        zero = (
+            " (encoder zero unknown: found from gravity)"
+            if b.encoder_zero_sigma_deg >= 180
+            else f" (encoder zero {b.encoder_zero_deg:g} +- {b.encoder_zero_sigma_deg:g} deg "
+            "from up)"
+        )
     click.echo(
         f"  site: {cfg.site.name}, latitude {cfg.site.latitude_deg} deg, "
-        f"height {cfg.site.height_m} m; axis {cfg.base.axis}, base {cfg.base.motion}"
+        f"height {cfg.site.height_m} m; axis {cfg.base.axis}{zero}, base {cfg.base.motion}"
     )
     wrap = "slip ring" if t.slip_ring else f"cable wrap +/-{t.cable_wrap_turns} turns"
     click.echo(
