@@ -18,6 +18,7 @@ simulated chips (``tests/test_estimator_flicker.py`` asserts the same).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import replace
 
@@ -79,6 +80,22 @@ def run_chip(chip: str, duration_s: float = DURATION_S, seed: int = 1) -> dict:
     return out
 
 
+def binomial_range(n: int, p: float, level: float = 0.95) -> tuple[int, int]:
+    """The central ``level`` range of a binomial(n, p) count (each tail at most half
+    of 1 - level)."""
+    pmf = [math.comb(n, k) * p**k * (1 - p) ** (n - k) for k in range(n + 1)]
+    tail = (1 - level) / 2
+    lo, acc = 0, pmf[0]
+    while acc < tail:
+        lo += 1
+        acc += pmf[lo]
+    hi, acc = n, pmf[n]
+    while acc < tail:
+        hi -= 1
+        acc += pmf[hi]
+    return lo, hi
+
+
 def nees_figures() -> None:
     import sys
     from pathlib import Path
@@ -130,7 +147,10 @@ def main() -> None:
                 f"truth {row['truth'] * f:9.4g}  {'in' if ok95 else 'OUT'}{mark}"
             )
         n = len(r["rows"])
+        lo, hi = binomial_range(n, 0.05)
         print(
-            f"    {chip}: truth inside the 95 % interval {in95} of {n} "
-            f"(expected about {0.95 * n:.1f}), inside the 99 % interval {in99} of {n}"
+            f"    {chip}: truth inside the 95 % interval {in95} of {n}: outside {n - in95}, "
+            f"expected {0.05 * n:.1f} ({lo} to {hi} in 95 % of records, were the intervals "
+            f"exact); inside the 99 % interval {in99} of {n}: outside {n - in99}, expected "
+            f"{0.01 * n:.1f}"
         )
