@@ -167,6 +167,8 @@ class BiasEstimator:
         self._session_lin: list[dict[str, np.ndarray]] = []  # pass 1, end of each session
         self._bases: dict[tuple[str, str, int], tuple[np.ndarray, np.ndarray]] = {}
         self.passes = 1
+        #: a horizontal axis: the last session's coarse zero (``coarse_zero``), rad
+        self.coarse_zero: float | None = None
         self.finished = False
 
     # -- the subscriber ------------------------------------------------------------------
@@ -273,6 +275,7 @@ class BiasEstimator:
             else:
                 runs.append([])
         coarse = [coarse_zero(self.accel, run) for run in runs]
+        self.coarse_zero = coarse[-1]
         far = False
         for p, c in zip(points, coarse, strict=True):
             if c is not None:
@@ -608,6 +611,11 @@ class BiasEstimator:
     def reversed_direction(self) -> bool:
         r = np.asarray(self.rates_seen)
         return bool((r > 0.01).any() and (r < -0.01).any())
+
+
+#: how well ``coarse_zero`` finds the zero (1-sigma, rad): the rotor's own mount about
+#: the axis (0.7 deg of prior) and what the fit leaves out (lever arm, geometry)
+COARSE_ZERO_SIGMA = math.radians(1.0)
 
 
 def coarse_zero(model: AccelModel, windows: list[Window]) -> float | None:

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from common.specs import DPH, G0
-from estimator.filter import BiasEstimator
+from estimator.filter import COARSE_ZERO_SIGMA, BiasEstimator
 from estimator.moving_base import base_motion_notes
 from estimator.passive import passive_notes, passive_unobservable
 
@@ -835,6 +835,22 @@ def _encoder_zero_note(est: BiasEstimator, q: Quantity) -> list[str]:
             f"the encoder's zero is {where}, found from gravity (the bench file does not "
             f"give it, [base] encoder_zero_deg); the estimate accounts for it; {fix}"
         ]
+    coarse = getattr(est, "coarse_zero", None)
+    if coarse is not None:
+        c_off = math.remainder(coarse - cfg_value, 2 * math.pi)
+        held = abs(math.remainder(coarse - value, 2 * math.pi))
+        if held > ZERO_DISCREPANCY_SIGMAS * math.hypot(sigma, COARSE_ZERO_SIGMA):
+            # the file's sigma was too tight for the filter to move it: the biases (the
+            # stator's above all) took the difference up; say so rather than trust them
+            return [
+                f"the bench file's encoder zero, {d(cfg_value):g} +- {d(cfg_sigma):g} deg "
+                f"([base] encoder_zero_deg), disagrees with gravity: the rotor's readings "
+                f"put it at {d(coarse):.1f} deg ({d(c_off):+.1f} deg off, to about "
+                f"{d(COARSE_ZERO_SIGMA):g} deg); the estimate held to the file's value, so "
+                "the biases (the stator's above all) carry the difference and their sigmas "
+                "are not to be trusted; set encoder_zero_deg to it, or widen "
+                "encoder_zero_sigma_deg (180: unknown), and replay"
+            ]
     if abs(off) <= ZERO_DISCREPANCY_SIGMAS * sigma:
         return []
     return [

@@ -217,6 +217,19 @@ def test_a_right_zero_is_not_reported_as_a_discrepancy_and_takes_one_pass():
     assert abs(float(q.value[0] - q.truth[0])) < 3 * q.sigma[0]
 
 
+def test_a_wrong_zero_the_file_trusts_too_much_is_named_not_hidden():
+    """The file says 0 +- 0.01 deg, the zero is 20: the filter holds to the file, the
+    stator's biases take the difference up (far outside their sigmas: what the zero
+    state saves them from when the file is honest about it), and the report says so."""
+    est, res = _session(SEEDS[0], OFF_DEG, zero=0.0, sigma=0.01)
+    s = res.sensors["stator"]
+    e = s.accel_bias - res.truth["stator"]["accel_bias"]
+    assert np.max(np.abs(e) / s.sigma("accel")) > 5
+    note = next(n for n in res.notes if "disagrees with gravity" in n)
+    assert "0 +- 0.01 deg" in note and "not to be trusted" in note
+    assert abs(est.coarse_zero - math.radians(OFF_DEG)) < math.radians(1.0)
+
+
 def test_a_vertical_axis_has_no_zero_state():
     cfg = load_config()
     est = BiasEstimator(cfg)
