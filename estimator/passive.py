@@ -336,7 +336,33 @@ def passive_notes(est) -> list[str]:
         "rotor sees across the axis (the horizontal Earth rate, a tilt's share of "
         "gravity) was demodulated, only taken as noise"
     )
+    across, tilt, leak = across_spin_axis(est)
+    out.append(
+        "passive (no encoder): across the spin axis as the estimate found it in the "
+        f"rotor's axes ({tilt:.2f} deg from the nominal axis: the mount's and the "
+        f"sensor's own misalignment) the rotor's gyro bias is known to {across / DPH:.3g} "
+        "deg/h; the bench-frame rows x_T, y_T are the nominal axes, which carry "
+        f"sin({tilt:.2f} deg) of the along-axis prior (up to {leak / DPH:.3g} deg/h): their "
+        "sigmas are larger by that, not by a weaker estimate"
+    )
     return out
+
+
+def across_spin_axis(est) -> tuple[float, float, float]:
+    """(the rotor's gyro-bias sigma across its weakest direction, rad/s; that direction's
+    angle from the nominal axis, degrees; what the along-axis sigma leaks into a nominal
+    axis across it, rad/s). Passively the weakest direction is the spin axis as the
+    estimate found it (the bias along it only drifts the track)."""
+    P = est.kf["gyro"].P
+    G = est.gyro.bias_selector("rotor")
+    w, V = np.linalg.eigh(G @ P @ G.T)
+    u = est.cfg.rotor.mount_matrix.T @ _Z
+    tilt = math.acos(min(1.0, abs(float(V[:, 2] @ u))))
+    return (
+        math.sqrt(max(w[1], 0.0)),
+        math.degrees(tilt),
+        math.sin(tilt) * math.sqrt(max(w[2], 0.0)),
+    )
 
 
 def passive_unobservable(est) -> list[str]:

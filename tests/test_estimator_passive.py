@@ -169,6 +169,10 @@ def test_passive_against_active_state_by_state(seeds):
         assert abs(V[:, 2] @ u_r) > 0.99
         ra, rp = sigma_in(a["rotor"].gyro_cov, V[:, :2].T), math.sqrt(w[1])
         assert rp < 2 * ra, (ra / DPH, rp / DPH)
+        # the report gives that sigma too, and says why its nominal-axis rows are wider
+        tilt = math.degrees(math.acos(abs(V[:, 2] @ u_r)))
+        note = next(n for n in passive.notes if "across the spin axis as the estimate" in n)
+        assert f"known to {rp / DPH:.3g} deg/h" in note and f"{tilt:.2f} deg from" in note
         # the stator's along the axis: Earth rate's vertical part, with or without encoder
         sa, sp = sigma_in(a["stator"].gyro_cov, u_s), sigma_in(p["stator"].gyro_cov, u_s)
         assert sp < 2 * sa, (sa / DPH, sp / DPH)
