@@ -61,6 +61,12 @@ class BenchDevices:
         return self.world is not None
 
     @property
+    def undriven(self) -> bool:
+        """The plate is turned by a hand or a spring, not by its servo
+        (``simulation.plate``): the session leaves torque off and only reads it."""
+        return self.cfg.simulation.plate != "driven"
+
+    @property
     def max_accel(self) -> float:
         return self.cfg.turntable.max_accel
 
@@ -70,8 +76,9 @@ class BenchDevices:
         return [self.turntable] if self.tilt is None else [self.turntable, self.tilt]
 
     def connect(self) -> None:
-        """Connect every device; the plate ends up in velocity mode, at rest, torque on;
-        the tilt servo (if any) in extended position mode, holding where it is.
+        """Connect every device; the plate ends up in velocity mode, at rest, torque on
+        (an undriven plate: torque off, the servo only read); the tilt servo (if any)
+        in extended position mode, holding where it is.
         ``fix_servo_settings``: set the servos' persistent settings that would change
         what the commands mean (else they are refused: PersistentSettingsError)."""
         tt = self.cfg.turntable
@@ -84,6 +91,12 @@ class BenchDevices:
             self.group = TurntableGroup([self.turntable, self.tilt])
         for imu in self.imus.values():
             imu.connect()
+        if self.undriven:
+            # the servo only reads (Present Position is reported with torque off, as the
+            # e-manual says): torque off, whatever another program left
+            if self.turntable.torque_enabled():
+                self.turntable.stop()
+            return
         self._enter("velocity")
         self.turntable.set_goal_velocity(0.0)
         if self.tilt is not None:
@@ -125,8 +138,16 @@ class BenchDevices:
             return self.tilt
         raise ValueError(f"command axis {c.axis!r} is not one of {', '.join(AXES)}")
 
+    def _refuse_if_undriven(self) -> None:
+        if self.undriven:
+            raise RuntimeError(
+                f"{self.cfg.source}: simulation.plate = {self.cfg.simulation.plate!r}: the "
+                "plate is not driven (torque stays off); no motion may be commanded"
+            )
+
     def command(self, c: Command) -> None:
         """Send one command to the servo its ``axis`` names."""
+        self._refuse_if_undriven()
         t = self._servo_for(c)
         if c.axis == "tilt":
             t.set_profile(c.accel, c.rate)
@@ -143,6 +164,7 @@ class BenchDevices:
     def command_all(self, cs: list[Command]) -> None:
         """Commands that fall due together: one spin and one tilt command go out in one
         SYNC WRITE (both axes start together); anything else one by one, in order."""
+        self._refuse_if_undriven()
         axes = sorted(c.axis for c in cs)
         if self.group is None or axes != ["spin", "tilt"]:
             for c in cs:
@@ -209,7 +231,7 @@ class BenchDevices:
         problems: list[str] = []
         stopped, said = False, "turntable never connected"
         try:
-            reports = stop_servos(self.servos)
+            reports = stop_servos(self.servos, wait_for_rest=not self.undriven)
             port = self.turntable.port
             if port.is_open:
                 try:

@@ -5,7 +5,8 @@ both call :func:`check_request`, so a bench file the check passes is one the run
 will not refuse: the profile (built-in or a file) against the turntable's and the
 tilt servo's limits, each chip's settings against what its driver allows, the
 estimator's preconditions (a rotor IMU; models that can be built from the file),
-and the session folder.
+an undriven plate's (``simulation.plate``: the profile must be ``stationary``, one
+axis only), and the session folder.
 """
 
 from __future__ import annotations
@@ -36,13 +37,9 @@ def check_request(
     estimate: bool = True,
 ) -> CheckedRequest:
     """Resolve and check a session's profile, chips and estimator; raises ConfigError."""
-    if cfg.simulation.plate != "driven":
-        raise ConfigError(
-            f"{cfg.source}: simulation.plate: {cfg.simulation.plate!r} (an undriven plate) is "
-            "simulated for estimator studies (drivers.mock.streams) only; a session on it "
-            "through the servo emulator is not built yet; allowed here: driven"
-        )
     prof = resolve_profile(profile or cfg.session.profile)
+    if cfg.simulation.plate != "driven":
+        check_undriven(cfg, prof)
     dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
     where = prof.source if prof.source != "<built-in>" else cfg.source
     dry = check_limits(prof, dur, cfg.turntable, where, tilt=cfg.tilt)
@@ -50,6 +47,23 @@ def check_request(
     if estimate:
         check_estimator(cfg)
     return CheckedRequest(prof, dur, dry)
+
+
+def check_undriven(cfg: BenchConfig, prof: Profile) -> None:
+    """A plate a hand or a spring turns (``simulation.plate``): the session leaves the
+    servo's torque off and commands nothing, so only the ``stationary`` profile
+    describes it; a two-axis bench on it is not built."""
+    what = f"{cfg.source}: simulation.plate = {cfg.simulation.plate!r} (the servo holds torque off"
+    if cfg.tilt is not None:
+        raise ConfigError(
+            f"{what}): an undriven plate on a two-axis bench ([tilt]) is not built yet; "
+            "allowed with [tilt]: driven"
+        )
+    if any(seg.kind != "stationary" for seg in prof.segments):
+        raise ConfigError(
+            f"{what} and commands no motion): the profile {prof.name!r} would turn the "
+            "plate; allowed: stationary (--profile stationary, or session.profile)"
+        )
 
 
 def check_estimator(cfg: BenchConfig) -> None:

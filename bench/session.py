@@ -422,6 +422,14 @@ class Session:
         cmds: list[Command] = first + sorted(  # (stable: one instant's commands keep order)
             (replace(c, t_s=c.t_s + settle) for c in timeline), key=lambda c: c.t_s
         )
+        if self.dev.undriven:  # a hand or a spring turns the plate: command nothing
+            cmds = []
+            self._event(
+                "undriven",
+                f"the plate is not driven (simulation.plate = {self.dev.cfg.simulation.plate!r})"
+                ": torque off, the servo only read",
+                {"plate": self.dev.cfg.simulation.plate},
+            )
         ci = 0
         tt_period = int(1e9 / s.turntable_hz)
         drain_period = int(s.drain_s * 1e9)

@@ -86,14 +86,34 @@ def whole_turns(turns: list[float]) -> int:
     return count + int(abs(run) // (2 * math.pi))
 
 
+def longest_run(turns: list[float]) -> float:
+    """The largest angle (rad) the plate turned one way before turning back."""
+    best, run = 0.0, 0.0
+    for d in turns:
+        if abs(d) < 1e-3:
+            continue
+        if run and (d > 0) != (run > 0):
+            best, run = max(best, abs(run)), 0.0
+        run += d
+    return max(best, abs(run))
+
+
 def check_whole_turns(turns: list[float]) -> None:
+    """Refuse a passive estimate the plate's motion cannot carry, saying per state why."""
     n = whole_turns(turns)
     if n < PASSIVE_MIN_WHOLE_TURNS:
+        swing = math.degrees(longest_run(turns))
         raise PassiveNotApplicableError(
             f"passive mode: the plate made {n} whole turns one way before turning back (it "
-            f"needs {PASSIVE_MIN_WHOLE_TURNS}): a plate that only swings, as on a spring, never "
-            "averages out what the rotor sees across the axis; a passive model of a "
-            "spring's plate (its angle centred on the rest position) is not built yet"
+            f"needs {PASSIVE_MIN_WHOLE_TURNS}; its longest one-way run was {swing:.0f} deg): "
+            "a plate that only swings, as on a spring, never averages out what the rotor "
+            "sees across the axis (the horizontal Earth rate turned by the unknown angle), so "
+            "the rotor's gyro bias across the axis cannot be told from it; along the axis it "
+            "is spent on the turn, and the stator's across the axis stays at the heading "
+            "prior; only the stator's along the axis (Earth rate's vertical part) would be "
+            "resolved, as the active estimate resolves it too. The active estimate on the "
+            "same file (the encoder reads with torque off) resolves them all; a passive "
+            "model of a spring's plate (its angle centred on the rest position) is not built"
         )
 
 
@@ -109,8 +129,11 @@ def refuse_passive(cfg: BenchConfig, single: bool) -> None:
     """Passive mode needs a one-axis bench with both sensors: say why not otherwise."""
     if cfg.tilt is not None:
         raise ValueError(
-            "passive mode (no encoder) is built for one-axis benches; this one has [tilt], "
-            "whose two angles the gyros alone do not give here (not built yet)"
+            "passive mode (no encoder) is built for one-axis benches; this one has [tilt]: "
+            "its calibration demodulates gravity and Earth rate across the spin axis with "
+            "the tilt's and the spin's angles, which the gyros give only up to a drift "
+            "(passively that signal is noise, so the accelerometers and the tilt's geometry "
+            "would stay at their priors); a passive two-axis model is not built yet"
         )
     if single or cfg.stator is None:
         raise ValueError(

@@ -293,16 +293,20 @@ def test_undriven_plates_move_consistently_and_sessions_on_them_are_refused(tmp_
             assert np.mean(st.rate == 0.0) > 0.3 and np.ptp(st.angle) > 4 * np.pi
         else:
             assert 0.6 < np.degrees(np.std(st.angle)) / 45.0 < 1.4 and np.ptp(st.angle) < 2 * np.pi
-    # a bench file with a pushed plate: valid, but no session runs on it
+    # a bench file with a pushed plate and a profile that turns it: check and run refuse
+    # it alike (tests/test_session_undriven.py runs sessions on undriven plates)
     f = tmp_path / "b.toml"
     f.write_text(DEFAULT_BENCH_TOML.replace('plate = "driven"', 'plate = "pushed"'))
+    said = []
     for args in (
         ("config", "check", str(f)),
         ("run", str(f), "--duration", "5", "--out", "p.mcap"),
     ):
         r = bench(*args, cwd=tmp_path)
         err = [ln for ln in r.stderr.splitlines() if ln.strip()]
-        assert r.returncode == 2 and len(err) == 1 and "not built yet" in err[0], r.stderr
+        assert r.returncode == 2 and len(err) == 1 and "allowed: stationary" in err[0], r.stderr
+        said.append(err[0])
+    assert said[0] == said[1]
     assert not (tmp_path / "p.mcap").exists()
     f.write_text(DEFAULT_BENCH_TOML.replace('plate = "driven"', 'plate = "wobbly"'))
     r = bench("config", "check", str(f), cwd=tmp_path)

@@ -19,8 +19,11 @@ Both keep the plate still for the first ``STILL_S`` seconds (the sessions' clock
 fit). Their motion is stored as piecewise-constant-acceleration segments (the spring's
 at a 2 ms step, integrated semi-implicitly), so angle, rate and acceleration agree
 exactly: the gyro integrates to the angle the encoder reads. ``state`` has the
-interface of :class:`common.plate.PlatePlant`'s evaluation; the segments are made as
-far ahead as anyone asks, in chunks.
+interface of :class:`common.plate.PlatePlant`'s evaluation, and the servo emulator
+reads it as it reads a driven plate (``at``: Present Position and Velocity with torque
+off, as the e-manual has them); a goal with torque on raises
+:class:`UndrivenPlateError` (the emulator cannot hold such a plate, and a session on it
+must never try). The segments are made as far ahead as anyone asks, in chunks.
 """
 
 from __future__ import annotations
@@ -52,6 +55,10 @@ CHUNK_S = 120.0
 PASSIVE_PLATES = ("spring", "pushed")
 
 
+class UndrivenPlateError(RuntimeError):
+    """A servo tried to drive a simulated plate that a hand or a spring turns."""
+
+
 class SegmentPlate:
     """Piecewise-constant-acceleration motion, generated on demand (subclasses)."""
 
@@ -64,7 +71,10 @@ class SegmentPlate:
         self._a = [0.0]
         self._until = self.t0_s  # segments are known up to here
         self._arrays: tuple[np.ndarray, ...] | None = None
-        self.watchers: list = []  # interface of PlatePlant (nobody drives this plate)
+        #: called before each evaluation, as PlatePlant's are (the servo emulator's
+        #: update: its watchdog acts only with torque on, which nothing here turns on)
+        self.watchers: list = []
+        self._watching = False
 
     def _extend(self, t_end: float) -> None:
         raise NotImplementedError
@@ -81,7 +91,45 @@ class SegmentPlate:
             )
         return self._arrays
 
+    # -- what the servo emulator asks of its plant (common.plate.PlatePlant's interface) --
+    def _run_watchers(self) -> None:
+        if self.watchers and not self._watching:
+            self._watching = True
+            try:
+                for w in self.watchers:
+                    w()
+            finally:
+                self._watching = False
+
+    def at(self, t_s: float) -> tuple[float, float, float, float, float]:
+        """One time in plain floats: angle, rate, acceleration, and the same angle and
+        rate as the "nominal" ones (nothing is commanded: the motion is what it is)."""
+        st = self.state(float(t_s))
+        th, w, a = float(st.angle[0]), float(st.rate[0]), float(st.accel[0])
+        return th, w, a, th, w
+
+    def torque_off(self, t_s: float) -> None:
+        """Torque off: nothing changes, the servo never drove this plate."""
+
+    def command_velocity(self, t_s: float, rate: float, accel_limit: float) -> None:
+        raise UndrivenPlateError(
+            f"a velocity goal reached the servo with torque on at t = {t_s:.3f} s, but this "
+            "simulated plate is turned by a hand or a spring (simulation.plate): a session "
+            "on it must leave torque off"
+        )
+
+    def command_position(self, t_s: float, angle: float, rate: float, accel: float) -> None:
+        raise UndrivenPlateError(
+            f"a position goal reached the servo with torque on at t = {t_s:.3f} s, but this "
+            "simulated plate is turned by a hand or a spring (simulation.plate): a session "
+            "on it must leave torque off"
+        )
+
+    def at_rest_from(self) -> float:
+        return math.inf
+
     def state(self, t_s) -> PlateState:
+        self._run_watchers()
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         if t.size:
             self._ensure(float(t.max()))

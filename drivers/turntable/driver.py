@@ -1024,7 +1024,11 @@ def _at_rest(state: TurntableState) -> bool:
 
 
 def stop_servos(
-    servos: Sequence[Turntable], timeout_s: float = 5.0, poll_s: float = 0.02
+    servos: Sequence[Turntable],
+    timeout_s: float = 5.0,
+    poll_s: float = 0.02,
+    *,
+    wait_for_rest: bool = True,
 ) -> list[StopReport]:
     """Stop several servos together (one port or several); one report each. Never raises.
 
@@ -1034,6 +1038,10 @@ def stop_servos(
     the polls keep every servo's Bus Watchdog fed), then torque goes off on each. A
     servo that fails (no answer, an error) is reported and keeps no other from being
     stopped. With the port gone nothing can be sent: the Bus Watchdog stops the servo.
+
+    ``wait_for_rest=False``: plates the servos never drove (a free plate turned by hand,
+    a torsion spring's; torque was off all along): nothing here can bring them to rest,
+    so torque off is written and confirmed at once, without waiting for stillness.
     """
     reports = [StopReport() for _ in servos]
     reachable: list[tuple[Turntable, StopReport]] = []
@@ -1053,7 +1061,7 @@ def stop_servos(
                 report.failures.append("torque off not sent: the port is gone")
                 continue
         reachable.append((tt, report))
-    pending = [(tt, r) for tt, r in reachable if not r.failures]
+    pending = [(tt, r) for tt, r in reachable if not r.failures] if wait_for_rest else []
     lost: set[int] = set()
     if pending:
         clock = pending[0][0].clock
