@@ -21,7 +21,6 @@ against time, with the truth, and the 60 s horizontal ratio raw stator / correct
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import replace
 
@@ -29,62 +28,26 @@ import numpy as np
 
 from common.config import load_config
 from common.profiles import resolve_profile
-from common.site import earth_rate_enu
 from common.specs import DPH, G0
 from common.trajectory import CartTrajectory
 from drivers.mock.streams import simulate_blocks
 from drivers.mock.world import World
 from estimator.filter import BiasEstimator
+from estimator.navigation import (
+    CORRECTED,
+    RAW_ROTOR,
+    RAW_STATOR,
+    REPORT_AT_S,
+    START_S,
+    base_inputs,
+    dead_reckon,
+    increments,
+    nav_grid,
+    turned_to_base,
+)
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples, concat_imu
 
 DURATION_S = 300.0
-START_S = 2.0  # the navigator starts here (the session's still start is behind it)
-STEP = 10  # samples per navigation step (10 ms at 1 kHz)
-REPORT_AT_S = (10.0, 30.0, 60.0, 120.0, 240.0)
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-
-
-def _rotvec(phi: np.ndarray) -> np.ndarray:
-    a = float(np.linalg.norm(phi))
-    if a < 1e-12:
-        return np.eye(3) + _skew(phi)
-    k = _skew(phi / a)
-    return np.eye(3) + math.sin(a) * k + (1 - math.cos(a)) * (k @ k)
-
-
-def navigate(
-    t: np.ndarray, dtheta: np.ndarray, dv: np.ndarray, c0: np.ndarray, g: float, w_ie: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Strapdown in the level frame (ENU) from increments in B over steps ending at t:
-    (positions (n, 3), headings of x_B's horizontal projection (n,), attitudes)."""
-    c = c0.copy()
-    v = np.zeros(3)
-    p = np.zeros(3)
-    gvec = np.array([0.0, 0.0, -g])
-    pos, head = [p.copy()], [math.atan2(c[0, 0], c[1, 0])]
-    for k in range(1, t.size):
-        dt = t[k] - t[k - 1]
-        c_mid = c @ _rotvec(0.5 * dtheta[k])
-        c = _rotvec(-w_ie * dt) @ c @ _rotvec(dtheta[k])
-        dv_n = c_mid @ dv[k] + gvec * dt
-        p = p + (v + 0.5 * dv_n) * dt
-        v = v + dv_n
-        pos.append(p.copy())
-        head.append(math.atan2(c[0, 0], c[1, 0]))
-    return np.array(pos), np.unwrap(np.array(head)), c
-
-
-def increments(t_ns: np.ndarray, f: np.ndarray, w: np.ndarray, period: float, grid_ns: np.ndarray):
-    """Sums of f dt and w dt (in B) between consecutive grid times."""
-    cf = np.concatenate([[np.zeros(3)], np.cumsum(f * period, axis=0)])
-    cw = np.concatenate([[np.zeros(3)], np.cumsum(w * period, axis=0)])
-    edges = np.concatenate([[t_ns[0] - 0.5 * period * 1e9], t_ns + 0.5 * period * 1e9])
-    F = np.stack([np.interp(grid_ns, edges, cf[:, i]) for i in range(3)], axis=1)
-    W = np.stack([np.interp(grid_ns, edges, cw[:, i]) for i in range(3)], axis=1)
-    return np.diff(F, axis=0, prepend=F[:1]), np.diff(W, axis=0, prepend=W[:1])
 
 
 def single_sensor_estimate(cfg, imu, enc_t, enc_a) -> BiasEstimator:
@@ -147,30 +110,19 @@ def main(seed: int = 1) -> None:
     est.finish()
     enc_t, enc_a = np.concatenate(enc_t), np.concatenate(enc_a)
     s, r = concat_imu(imu[cfg.stator.name]), concat_imu(imu[cfg.rotor.name])
-    grid = np.arange(START_S * 1e9, DURATION_S * 1e9 - 0.2e9, STEP * 1e6)
-    t = grid * 1e-9
-    Ms, Mr = cfg.stator.mount_matrix, cfg.rotor.mount_matrix
-    inputs = {}
-    ps, pr = (np.median(np.diff(x.t_ns)) * 1e-9 for x in (s, r))
-    inputs["raw stator"] = increments(s.t_ns, s.accel @ Ms.T, s.gyro @ Ms.T, ps, grid)
-    # the rotor turned back into B by the encoder (angle interpolated at its samples)
-    th = np.interp(r.t_ns, enc_t, enc_a)
-    c, sn = np.cos(th), np.sin(th)
-
-    def to_b(v: np.ndarray) -> np.ndarray:
-        u = v @ Mr.T
-        return np.column_stack([c * u[:, 0] - sn * u[:, 1], sn * u[:, 0] + c * u[:, 1], u[:, 2]])
-
-    dvr, dwr = increments(r.t_ns, to_b(r.accel), to_b(r.gyro), pr, grid)
-    dwr[:, 2] -= np.diff(np.interp(grid, enc_t, enc_a), prepend=np.interp(grid[:1], enc_t, enc_a))
-    inputs["raw rotor (encoder-turned)"] = (dvr, dwr)
+    grid = nav_grid(0, int(DURATION_S * 1e9))
     La, Lg = est.accel.L, est.gyro.L
     xa, xg = est.kf["accel"].x, est.kf["gyro"].x
-    Ea, Eg = xa[La["E_s"]].reshape(3, 3), xg[Lg["E_s"]].reshape(3, 3)
-    da, bg = est.accel.bias_value(xa, "s"), est.gyro.bias_value(xg, "s")
-    fa = np.linalg.solve(np.eye(3) + Ea, (s.accel - da).T).T @ Ms.T
-    fg = np.linalg.solve(np.eye(3) + Eg, (s.gyro - bg).T).T @ Ms.T
-    inputs["modulation-corrected"] = increments(s.t_ns, fa, fg, ps, grid)
+    fix = (
+        est.accel.bias_value(xa, "s"),
+        xa[La["E_s"]].reshape(3, 3),
+        est.gyro.bias_value(xg, "s"),
+        xg[Lg["E_s"]].reshape(3, 3),
+    )
+    inputs = base_inputs(cfg, s, r, enc_t, enc_a, fix, grid)
+    Mr = cfg.rotor.mount_matrix
+    pr = float(np.median(np.diff(r.t_ns))) * 1e-9
+    th = np.interp(r.t_ns, enc_t, enc_a)
     # single-sensor modulation (the seed's section 4): the rotor alone, corrected by its
     # own single-sensor moving-base estimate, turned back by the encoder, its lever arm's
     # terms taken out with the encoder's rate
@@ -187,23 +139,11 @@ def main(seed: int = 1) -> None:
     rx, ry = xa1[La1["lever"]]
     fr[:, 0] -= -acc * ry - rate * rate * rx
     fr[:, 1] -= acc * rx - rate * rate * ry
-
-    def turned(u: np.ndarray) -> np.ndarray:
-        return np.column_stack([c * u[:, 0] - sn * u[:, 1], sn * u[:, 0] + c * u[:, 1], u[:, 2]])
-
-    dv1, dw1 = increments(r.t_ns, turned(fr), turned(gr), pr, grid)
-    dw1[:, 2] -= np.diff(np.interp(grid, enc_t, enc_a), prepend=np.interp(grid[:1], enc_t, enc_a))
+    dv1, dw1 = increments(r.t_ns, turned_to_base(fr, th), turned_to_base(gr, th), pr, grid)
+    enc = np.interp(grid, enc_t, enc_a)
+    dw1[:, 2] -= np.diff(enc, prepend=enc[:1])
     inputs["single-sensor corrected rotor"] = (dv1, dw1)
-    # truth
-    traj = cfg.base.trajectory
-    truth_h = traj.position(t) - traj.position(t[:1])
-    psi = traj.kinematics(t)[1]
-    c0 = world.base.C_NB.copy()
-    h0 = math.atan2(c0[0, 0], c0[1, 0])
-    true_head = h0 - (psi - psi[0])  # x_B's heading (east of north) turns with the yaw
-    w_ie = earth_rate_enu(cfg.site.latitude_deg)
-    g = world.gravity
-    sel = [int(np.argmin(np.abs(t - START_S - a))) for a in REPORT_AT_S]
+    dr = dead_reckon(cfg, inputs, grid, world.gravity, world.base.t0_s)
     print(
         f"  built-in cart, {DURATION_S / 60:.0f} min, one-axis carousel (axis up), seed {seed}; "
         f"the navigator starts at {START_S:.0f} s at the true state"
@@ -213,20 +153,16 @@ def main(seed: int = 1) -> None:
         + "  ".join(f"{a:>5.0f}s horiz/vert m, head deg" for a in REPORT_AT_S[:3])
     )
     at60 = {}
-    for name, (dv, dth) in inputs.items():
-        pos, head, _ = navigate(t, dth, dv, c0, g, w_ie)
-        eh = np.hypot(*(pos[:, :2] - truth_h).T)
-        ev = np.abs(pos[:, 2])
-        ehd = np.degrees(np.abs((head - true_head + np.pi) % (2 * np.pi) - np.pi))
-        at60[name] = eh[sel[2]]
-        cells = "  ".join(f"{eh[i]:9.2f} {ev[i]:8.2f} {ehd[i]:6.2f}   " for i in sel)
+    for name in inputs:
+        at60[name] = dr.at(name, 60.0)[0]
+        cells = "  ".join("{:9.2f} {:8.2f} {:6.2f}   ".format(*dr.at(name, a)) for a in REPORT_AT_S)
         print(f"    {name:30s} {cells}")
     print(f"    (columns: {', '.join(f'{a:.0f}' for a in REPORT_AT_S)} s after the start)")
-    ratio = at60["raw stator"] / at60["modulation-corrected"]
+    ratio = at60[RAW_STATOR] / at60[CORRECTED]
     print(
-        f"  horizontal error after 60 s: raw stator {at60['raw stator']:.1f} m, raw rotor "
-        f"{at60['raw rotor (encoder-turned)']:.1f} m, modulation-corrected "
-        f"{at60['modulation-corrected']:.2f} m: {ratio:.0f}x smaller than the raw stator"
+        f"  horizontal error after 60 s: raw stator {at60[RAW_STATOR]:.1f} m, raw rotor "
+        f"{at60[RAW_ROTOR]:.1f} m, modulation-corrected "
+        f"{at60[CORRECTED]:.2f} m: {ratio:.0f}x smaller than the raw stator"
     )
     bm = est.base_motion.arrays()
     sf = np.median(bm["specific_force_sigma"], axis=0)
