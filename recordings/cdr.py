@@ -108,29 +108,69 @@ class MessageDef:
             raise ValueError(f"{self.name}: not little-endian CDR (header {bytes(buf[:4])!r})")
         pos = 4
         out: dict[str, Any] = {}
-        for f in self.fields:
-            if f.type == "string":
-                pos = _align(pos, 4)
-                (n,) = struct.unpack_from("<I", buf, pos)
-                pos += 4
-                out[f.name] = bytes(buf[pos : pos + n - 1]).decode("utf-8")
-                pos += n
-            elif f.sequence:
-                dt = PRIMITIVES[f.type]
-                pos = _align(pos, 4)
-                (n,) = struct.unpack_from("<I", buf, pos)
+        unpack = struct.unpack_from
+        frombuffer = np.frombuffer
+        for name, kind, dt, size, fmt in _plan(self):
+            if kind == 0:  # a sequence: its count aligned to 4, the elements to their size
+                pos += -pos % 4  # (4 from the start is 0 from the header's end: the same)
+                (n,) = unpack("<I", buf, pos)
                 pos += 4
                 if n:
-                    pos = _align(pos, dt.itemsize)
-                out[f.name] = np.frombuffer(buf, dtype=dt, count=n, offset=pos)
-                pos += n * dt.itemsize
+                    pos += -(pos - 4) % size
+                out[name] = frombuffer(buf, dtype=dt, count=n, offset=pos)
+                pos += n * size
+            elif kind == 1:  # a primitive
+                pos += -(pos - 4) % size
+                (out[name],) = unpack(fmt, buf, pos)
+                pos += size
+            elif kind == 3:  # a bool: a byte, any nonzero value true
+                (v,) = unpack("<B", buf, pos)
+                out[name] = bool(v)
+                pos += 1
+            else:  # a string
+                pos += -pos % 4
+                (n,) = unpack("<I", buf, pos)
+                pos += 4
+                out[name] = bytes(buf[pos : pos + n - 1]).decode("utf-8")
+                pos += n
+        return out
+
+
+#: struct formats of the primitives
+_STRUCT = {
+    "bool": "<B",
+    "byte": "<B",
+    "char": "<B",
+    "uint8": "<B",
+    "int8": "<b",
+    "uint16": "<H",
+    "int16": "<h",
+    "uint32": "<I",
+    "int32": "<i",
+    "uint64": "<Q",
+    "int64": "<q",
+    "float32": "<f",
+    "float64": "<d",
+}
+_PLANS: dict[int, tuple] = {}
+
+
+def _plan(mdef: MessageDef) -> tuple:
+    """Per field: (name, kind: 0 sequence, 1 number, 2 string, 3 bool; dtype, size,
+    struct format), worked out once per definition, not per field and message."""
+    plan = _PLANS.get(id(mdef))
+    if plan is None or plan[0] is not mdef:
+        rows = []
+        for f in mdef.fields:
+            if f.type == "string":
+                rows.append((f.name, 2, None, 1, ""))
             else:
                 dt = PRIMITIVES[f.type]
-                pos = _align(pos, dt.itemsize)
-                v = np.frombuffer(buf, dtype=dt, count=1, offset=pos)[0]
-                out[f.name] = bool(v) if f.type == "bool" else v.item()
-                pos += dt.itemsize
-        return out
+                kind = 0 if f.sequence else 3 if f.type == "bool" else 1
+                rows.append((f.name, kind, dt, dt.itemsize, _STRUCT[f.type]))
+        plan = (mdef, tuple(rows))
+        _PLANS[id(mdef)] = plan
+    return plan[1]
 
 
 def _align(pos: int, size: int) -> int:

@@ -11,16 +11,21 @@ from __future__ import annotations
 import json
 import os
 import stat
+import struct
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from io import BytesIO as _BytesIO
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile
+from mcap.opcode import Opcode
 from mcap.records import (
     Channel,
+    Chunk,
     DataEnd,
     Footer,
     Header,
@@ -29,7 +34,7 @@ from mcap.records import (
     Schema,
     Statistics,
 )
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples, concat_imu
 from recordings.schemas import (
@@ -255,6 +260,68 @@ class _Tell:
         return getattr(self.f, name)
 
 
+class _Reader(StreamReader):
+    """The stream reader, chunks left whole (``_chunk_records`` takes them apart) and
+    message indexes skipped unparsed (the walk does not use them; they are a record
+    per channel and chunk, an entry per message: a tenth of a replay's time)."""
+
+    def _read_record(self, opcode: int, length: int) -> Any:
+        if opcode == Opcode.MESSAGE_INDEX:
+            self._stream.read(length)
+            return None
+        return super()._read_record(opcode, length)
+
+
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+
+
+def _chunk_records(chunk: Chunk) -> list[Any]:
+    """The records of one chunk, as ``mcap.stream_reader.breakup_chunk`` gives them (its
+    CRC checked first), messages framed with one ``struct`` call each instead of a
+    stream read per field: the same records, several times faster."""
+    stream, size = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(size)  # (the decompressed bytes it wraps)
+    records: list[Any] = []
+    pos = 0
+    head = _MESSAGE_HEAD.unpack_from
+    while pos < size:
+        if pos + 9 > size:
+            raise EndOfFile()
+        opcode = data[pos]
+        (length,) = struct.unpack_from("<Q", data, pos + 1)
+        body = pos + 9
+        end = body + length
+        if end > size:
+            raise EndOfFile()
+        if opcode == Opcode.MESSAGE:
+            if length < 22:
+                raise ValueError(f"a message record of {length} bytes (at least 22)")
+            ch, seq, log_t, pub_t = head(data, body)
+            records.append(
+                Message(
+                    channel_id=ch,
+                    log_time=log_t,
+                    data=data[body + 22 : end],
+                    publish_time=pub_t,
+                    sequence=seq,
+                )
+            )
+        elif opcode in (Opcode.CHANNEL, Opcode.SCHEMA):
+            sub = ReadDataStream(_BytesIO(data[body:end]))
+            records.append((Channel if opcode == Opcode.CHANNEL else Schema).read(sub))
+        pos = end  # (other record types in a chunk are skipped, as mcap skips them)
+    return records
+
+
+def _records(reader: _Reader) -> Iterator[Any]:
+    """Every record in file order, each chunk's taken apart (``_chunk_records``)."""
+    for rec in reader.records:
+        if isinstance(rec, Chunk):
+            yield from _chunk_records(rec)
+        else:
+            yield rec
+
+
 def iter_records(
     path: str | Path, state: Recording, skip_prefixes: tuple[str, ...] = ()
 ) -> Iterator[tuple[str, Any]]:
@@ -306,8 +373,8 @@ def _walk(
     ours = False  # written by modbench: its sequence numbers count 0, 1, 2, ... per channel
     n_messages = 0
     # chunk and data-section CRCs are checked: a damaged file stops at the damage
-    reader = StreamReader(f, record_size_limit=1 << 30, validate_crcs=True)
-    it = reader.records
+    reader = _Reader(f, record_size_limit=1 << 30, validate_crcs=True, emit_chunks=True)
+    it = _records(reader)
 
     def damaged(what: str) -> None:
         state.damage = f"damaged at byte {f.pos} (message {n_messages}): {what}"
@@ -327,30 +394,7 @@ def _walk(
             else:
                 damaged(f"{type(e).__name__}: {e}" if str(e) else type(e).__name__)
             break
-        if isinstance(rec, Header):
-            ours = rec.library.startswith("modbench")
-            state.library = rec.library
-        elif isinstance(rec, Schema):
-            schemas[rec.id] = rec
-        elif isinstance(rec, Channel):
-            channels[rec.id] = rec
-            why = _foreign(rec, schemas.get(rec.schema_id))
-            if why is not None:
-                foreign_ids.add(rec.id)
-                state.foreign[rec.topic] = why
-        elif isinstance(rec, Metadata):
-            state.metadata[rec.name] = dict(rec.metadata)
-        elif isinstance(rec, Statistics):
-            state.summary_message_count = rec.message_count
-        elif isinstance(rec, DataEnd):
-            data_end = True
-        elif isinstance(rec, Footer):
-            if ours and not data_end:  # modbench ends its data section before the footer
-                damaged("a footer inside the data section (a record's opcode changed?)")
-                break
-            state.complete = True
-            state.footer = rec
-        elif isinstance(rec, Message):
+        if isinstance(rec, Message):  # (nearly every record: tested first)
             ch = channels.get(rec.channel_id)
             if ch is None:
                 if ours:
@@ -391,6 +435,29 @@ def _walk(
                 state.message_counts[ch.topic] -= 1
                 break
             yield ch.topic, block
+        elif isinstance(rec, Header):
+            ours = rec.library.startswith("modbench")
+            state.library = rec.library
+        elif isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+            why = _foreign(rec, schemas.get(rec.schema_id))
+            if why is not None:
+                foreign_ids.add(rec.id)
+                state.foreign[rec.topic] = why
+        elif isinstance(rec, Metadata):
+            state.metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Statistics):
+            state.summary_message_count = rec.message_count
+        elif isinstance(rec, DataEnd):
+            data_end = True
+        elif isinstance(rec, Footer):
+            if ours and not data_end:  # modbench ends its data section before the footer
+                damaged("a footer inside the data section (a record's opcode changed?)")
+                break
+            state.complete = True
+            state.footer = rec
     state.messages_read = n_messages
 
 
