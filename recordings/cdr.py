@@ -76,29 +76,28 @@ class MessageDef:
         """Encode a dict of field values (numpy arrays for sequences) as CDR."""
         parts = [CDR_LE_HEADER]
         pos = 0  # bytes after the encapsulation header (alignment counts from there)
-        for f in self.fields:
-            v = values[f.name]
-            if f.type == "string":
-                b = str(v).encode("utf-8") + b"\x00"
-                pad = -pos % 4
-                parts += (b"\x00" * pad, struct.pack("<I", len(b)), b)
-                pos += pad + 4 + len(b)
-            elif f.sequence:
-                dt = PRIMITIVES[f.type]
+        pack = struct.pack
+        for name, kind, dt, size, _fmt in _plan(self):
+            v = values[name]
+            if kind == 0:
                 arr = np.ascontiguousarray(v, dtype=dt).reshape(-1)
                 pad = -pos % 4
-                parts += (b"\x00" * pad, struct.pack("<I", arr.size))
+                parts += (_ZEROS[pad], pack("<I", arr.size))
                 pos += pad + 4
                 if arr.size:
-                    pad = -pos % dt.itemsize
+                    pad = -pos % size
                     data = arr.tobytes()
-                    parts += (b"\x00" * pad, data)
+                    parts += (_ZEROS[pad], data)
                     pos += pad + len(data)
-            else:
-                dt = PRIMITIVES[f.type]
-                pad = -pos % dt.itemsize
-                parts += (b"\x00" * pad, np.asarray(v, dtype=dt).tobytes())
-                pos += pad + dt.itemsize
+            elif kind == 2:
+                b = str(v).encode("utf-8") + b"\x00"
+                pad = -pos % 4
+                parts += (_ZEROS[pad], pack("<I", len(b)), b)
+                pos += pad + 4 + len(b)
+            else:  # a number or a bool: what numpy's cast of it to the field's type gives
+                pad = -pos % size
+                parts += (_ZEROS[pad], np.asarray(v, dtype=dt).tobytes())
+                pos += pad + size
         return b"".join(parts)
 
     def decode(self, data: bytes | memoryview) -> dict[str, Any]:
@@ -135,6 +134,8 @@ class MessageDef:
                 pos += n
         return out
 
+
+_ZEROS = tuple(b"\x00" * n for n in range(8))  # alignment padding, by length
 
 #: struct formats of the primitives
 _STRUCT = {
