@@ -19,24 +19,15 @@ from dataclasses import replace
 import numpy as np
 
 from common.config import load_config
-from common.profiles import resolve_profile
-from drivers.mock.streams import simulate_blocks
 from drivers.mock.world import World, describe_truth_constants
 from estimator.filter import BiasEstimator
 from estimator.report import result_from
 from estimator.truth import truth_of
-from recordings.blocks import TruthSamples
+from simbench.estimate import chi2_band, feed, final_biases
 
 SEEDS = range(500, 508)
 DURATION_S = 600.0
 OFF_DEG = 20.0
-
-
-def nees_band(k: int) -> tuple[float, float]:
-    """Two-sided 99 % band of chi-square(k) (Wilson-Hilferty)."""
-    z = 2.576
-    a = 2 / (9 * k)
-    return k * (1 - a - z * math.sqrt(a)) ** 3, k * (1 - a + z * math.sqrt(a)) ** 3
 
 
 def session(seed: int, zero_sigma_deg: float, duration_s: float = DURATION_S):
@@ -50,17 +41,8 @@ def session(seed: int, zero_sigma_deg: float, duration_s: float = DURATION_S):
     )
     world = World(cfg)
     est = BiasEstimator(cfg)
-    last: dict[str, TruthSamples] = {}
-    for b in simulate_blocks(cfg, resolve_profile("carousel"), duration_s, 0.5, world=world):
-        if isinstance(b, TruthSamples):
-            last[b.name] = b
-        else:
-            est(b)
+    biases = final_biases(cfg, feed(cfg, [est], "carousel", duration_s, world=world))
     est.finish()
-    biases = {
-        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
-        for n, t in last.items()
-    }
     return est, result_from(est, truth_of(est, describe_truth_constants(world), biases))
 
 
@@ -90,8 +72,8 @@ def figures(zero_sigma_deg: float, loop: float) -> None:
             f"  {seed:4d}  {math.degrees(q.value[0]):10.3f}  {math.degrees(q.sigma[0]):5.2f}"
             f"  {err:+9.2f}  {est.passes:6d}  {w:22.2f}  {'reported' if noted else 'MISSING'}"
         )
-    lo, hi = nees_band(dof)
-    zlo, zhi = nees_band(len(SEEDS))
+    lo, hi = chi2_band(dof)
+    zlo, zhi = chi2_band(len(SEEDS))
     print(
         f"  NEES of the biases {nees_b:.1f} for {dof} dof (99 % band {lo:.1f}-{hi:.1f}): "
         f"{'inside' if lo < nees_b < hi else 'OUTSIDE'}; worst |err|/sigma {worst:.2f}"
