@@ -28,8 +28,10 @@ demo: $(STAMP)
 	@echo "next: open the report   xdg-open $(DEMO_OUT:.mcap=.html)"
 	@echo "      a Kalibr imu.yaml $(BIN)/bench export $(DEMO_OUT:.mcap=.toml) --format kalibr --out imu.yaml"
 
+# loadgroup: a module whose tests share a seeded simulation runs on one worker, the
+# modules with slow tests first (tests/conftest.py orders and groups them)
 test: $(STAMP) $(NODE_TOOLS)
-	$(BIN)/pytest -q -n 2 --dist worksteal -m "not long"
+	$(BIN)/pytest -q -n 2 --dist loadgroup --no-loadscope-reorder -m "not long"
 
 # the long fuzz runs (1,000 configs, 500 damaged recordings): minutes, not in make test
 test-long: $(STAMP) $(NODE_TOOLS)

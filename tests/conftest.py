@@ -103,3 +103,29 @@ def sim_session(tmp_path: Path) -> Callable[..., SimSession]:
         return SimSession(plan, plan.out, result, est)
 
     return run
+
+
+def _module_scoped(item: pytest.Item) -> bool:
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return False
+    return any(
+        defs and defs[-1].scope in ("module", "package", "session")
+        for defs in info.name2fixturedefs.values()
+    )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under xdist (`make test`: ``--dist loadgroup``): a module whose tests share a
+    module-scoped fixture (a seeded simulation several tests assert on) is one group,
+    so one worker computes it once; and the modules with a ``slow`` test go first, so
+    the longest work starts early and the other worker fills in beside it."""
+    by_module: dict[str, list[pytest.Item]] = {}
+    for item in items:
+        by_module.setdefault(item.module.__name__ if item.module else "", []).append(item)
+    slow = {m for m, its in by_module.items() if any(i.get_closest_marker("slow") for i in its)}
+    shared = {m for m, its in by_module.items() if any(_module_scoped(i) for i in its)}
+    for m in shared:
+        for item in by_module[m]:
+            item.add_marker(pytest.mark.xdist_group(m))
+    items.sort(key=lambda i: (i.module.__name__ if i.module else "") not in slow)

@@ -156,6 +156,7 @@ def off_sessions():
     return [_session(seed, OFF_DEG) for seed in SEEDS]
 
 
+@pytest.mark.slow
 def test_a_zero_20_degrees_off_is_found_and_the_biases_stay_honest(off_sessions):
     """Per seed every bias within 4 sigma (12 components x 6 seeds: a 4-sigma excursion
     has a 0.5 % chance in the lot, 3 sigma about 20 %), the NEES of all the biases and

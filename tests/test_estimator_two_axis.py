@@ -78,6 +78,7 @@ def runs():
     return [session(s, crb=s == CRB_SEED) for s in SEEDS]
 
 
+@pytest.mark.slow
 def test_nees_of_every_bias_and_geometry_state_over_seeds(runs):
     total, dof = 0.0, 0
     per: dict[str, list[tuple[float, int]]] = {}
