@@ -23,9 +23,9 @@ from estimator.filter import BiasEstimator
 from estimator.report import result_from
 from estimator.truth import truth_of
 from recordings.blocks import TruthSamples
+from simbench.estimate import chi2_band
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_estimator_flicker import nees_band  # noqa: E402
 from test_session import bench  # noqa: E402
 
 HORIZONTAL = DEFAULT_BENCH_TOML.replace('axis = "up"', 'axis = "north"', 1)
@@ -191,9 +191,9 @@ def test_a_zero_20_degrees_off_is_found_and_the_biases_stay_honest(off_sessions)
         said = re.search(r"([+-][0-9.]+) deg from the bench file's 0 \+- 5 deg", note)
         assert said and float(said.group(1)) == pytest.approx(math.degrees(q.value[0]), abs=0.01)
         assert "set [base] encoder_zero_deg = " in note
-    lo, hi = nees_band(dof)
+    lo, hi = chi2_band(dof)
     assert lo < nees_bias < hi, (nees_bias, dof)
-    lo, hi = nees_band(len(SEEDS))
+    lo, hi = chi2_band(len(SEEDS))
     assert lo < nees_zero < hi, nees_zero
 
 

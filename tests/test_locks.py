@@ -87,8 +87,9 @@ def test_a_held_lock_names_its_holder_and_goes_with_it(tmp_path):
 
 @pytest.fixture
 def pty_servo():
+    # at the built-in bench's baud: the turntable commands take it from the bench file
     clock = WallClock()
-    servo = ServoEmulator(PlatePlant(t0_s=clock.now_s()), clock, "XM430-W350", 1, 57600)
+    servo = ServoEmulator(PlatePlant(t0_s=clock.now_s()), clock, "XM430-W350", 1, 1_000_000)
     with PtyServoServer(servo, clock) as srv:
         yield srv, servo
     assert srv.error is None

@@ -18,6 +18,7 @@ from drivers.mock.world import World
 from estimator.filter import BiasEstimator
 from estimator.report import result_from
 from recordings.blocks import ImuSamples, TruthSamples
+from simbench.estimate import chi2_band
 
 
 def cart_cfg(seed: int):
@@ -27,11 +28,6 @@ def cart_cfg(seed: int):
         base=replace(cfg.base, motion="cart", trajectory=CartTrajectory.builtin(0.0)),
         simulation=replace(cfg.simulation, seed=seed),
     )
-
-
-def chi2_band(k: int, z: float = 2.576) -> tuple[float, float]:
-    a = 2 / (9 * k)
-    return k * (1 - a - z * math.sqrt(a)) ** 3, k * (1 - a + z * math.sqrt(a)) ** 3
 
 
 def cart_session(seed: int, duration: float = 300.0):
