@@ -282,7 +282,8 @@ def _record_history(result, calibration: Path | None, configured: str = "") -> N
 @click.option(
     "--fix-servo-settings",
     is_flag=True,
-    help="set the servos' persistent settings (Drive Mode, Secondary ID) if they are wrong",
+    help="set the servos' persistent settings (Drive Mode, Secondary ID, Velocity Limit, "
+    "Return Delay Time) if they are wrong for this session",
 )
 @click.option(
     "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
@@ -330,6 +331,7 @@ def run_cmd(
         estimate=not no_estimate,
         create_folder=not dry_run,
         rt=rt,
+        fix_servo_settings=fix_servo_settings,
     )
     plan.fix_servo_settings = fix_servo_settings
     if noise is not None:

@@ -37,6 +37,10 @@ from recordings.blocks import TurntableSamples
 AXES = ("spin", "tilt")
 
 
+#: the share of the session's read period a state read may take on the wire
+READ_BUDGET = 0.5
+
+
 @dataclass
 class BenchDevices:
     cfg: BenchConfig
@@ -55,6 +59,14 @@ class BenchDevices:
     locks: list[Lock] = field(default_factory=list)
     #: the technician's consent to set the servos' persistent settings at connect
     fix_servo_settings: bool = False
+    #: the session's turntable read period: a state read (both servos' SYNC READ on a
+    #: two-axis bench) must fit in READ_BUDGET of it on the wire, Return Delay Times
+    #: included, or the servos' Return Delay Time is refused at connect
+    read_period_s: float = 0.01
+    #: the fastest rate the session's profile asks of the turntable and of the tilt
+    #: servo (the dry run's ``max_command_rate``s; None: not checked): each servo's
+    #: Velocity Limit must allow it, or it is refused at connect, before anything moves
+    peak_rates: tuple[float | None, float | None] = (None, None)
 
     @property
     def simulated(self) -> bool:
@@ -77,10 +89,26 @@ class BenchDevices:
         tt = self.cfg.turntable
         watchdog_s = tt.watchdog_ms / 1000.0
         fix = self.fix_servo_settings
-        self.turntable.connect(tt.baud, watchdog_s=watchdog_s, fix_settings=fix)
+        n = 1 if self.tilt is None else 2
+        budget = READ_BUDGET * self.read_period_s
+        self.turntable.connect(
+            tt.baud,
+            watchdog_s=watchdog_s,
+            fix_settings=fix,
+            max_rate_rad_s=self.peak_rates[0],
+            read_budget_s=budget,
+            servos_read=n,
+        )
         self.connected = True
         if self.tilt is not None:
-            self.tilt.connect(tt.baud, watchdog_s=watchdog_s, fix_settings=fix)  # one bus
+            self.tilt.connect(  # (one bus: the turntable's baud)
+                tt.baud,
+                watchdog_s=watchdog_s,
+                fix_settings=fix,
+                max_rate_rad_s=self.peak_rates[1],
+                read_budget_s=budget,
+                servos_read=n,
+            )
             self.group = TurntableGroup([self.turntable, self.tilt])
         for imu in self.imus.values():
             imu.connect()

@@ -34,8 +34,14 @@ def check_request(
     profile: str | None = None,
     duration_s: float | None = None,
     estimate: bool = True,
+    simulated: bool | None = None,
+    fix_servo_settings: bool = False,
 ) -> CheckedRequest:
-    """Resolve and check a session's profile, chips and estimator; raises ConfigError."""
+    """Resolve and check a session's profile, chips and estimator; raises ConfigError.
+
+    ``simulated`` (default: the bench file's port is ``sim``): the servos are emulated,
+    at their factory settings, so what connect would refuse of them is refused here
+    too, unless ``fix_servo_settings`` (the session will set them)."""
     if cfg.simulation.plate != "driven":
         raise ConfigError(
             f"{cfg.source}: simulation.plate: {cfg.simulation.plate!r} (an undriven plate) is "
@@ -46,10 +52,42 @@ def check_request(
     dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
     where = prof.source if prof.source != "<built-in>" else cfg.source
     dry = check_limits(prof, dur, cfg.turntable, where, tilt=cfg.tilt)
+    if (cfg.turntable.simulated if simulated is None else simulated) and not fix_servo_settings:
+        check_simulated_servos(cfg, dry)
     imu_settings(cfg)  # the chips' settings, checked against what their drivers allow
     if estimate:
         check_estimator(cfg)
     return CheckedRequest(prof, dur, dry)
+
+
+def check_simulated_servos(cfg: BenchConfig, dry: DryRun) -> None:
+    """What connect checks of a servo's settings (its Velocity Limit against the
+    profile, its Return Delay Time against the session's reads), for the simulated
+    servos, which start at their factory settings: the check knows them before the run.
+    (A real servo's are read at connect.)"""
+    from bench.devices import READ_BUDGET
+    from bench.session import SessionSettings
+    from drivers.turntable.control_table import control_table
+    from drivers.turntable.driver import needs_problems
+
+    tt = cfg.turntable
+    servos = [("turntable", tt.model, dry.max_command_rate)]
+    if cfg.tilt is not None:
+        servos.append(("tilt", cfg.tilt.model, dry.tilt_max_command_rate))
+    for table, model, rate in servos:
+        items = control_table(model).by_name
+        factory = {k: items[k].default for k in ("Velocity Limit", "Return Delay Time")}
+        budget = READ_BUDGET / SessionSettings.turntable_hz
+        for name, found, want, why in needs_problems(factory, rate, budget, len(servos), tt.baud):
+            fix = (
+                "ask less of the profile"
+                if name == "Velocity Limit"
+                else "raise turntable.baud (1000000 recommended)"
+            )
+            raise ConfigError(
+                f"{cfg.source}: [{table}] the simulated {model}'s factory {name} = {found} "
+                f"(wanted {want}): {why}; {fix}, or let bench run --fix-servo-settings set it"
+            )
 
 
 def check_estimator(cfg: BenchConfig) -> None:

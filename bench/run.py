@@ -105,6 +105,7 @@ def plan_session(
     elapsed_s: float = 0.0,
     pause_s: float | None = None,
     rt: bool = False,
+    fix_servo_settings: bool = False,
 ) -> RunPlan:
     """Resolve and check everything; raises ConfigError/RecordingError, moves nothing.
 
@@ -121,7 +122,14 @@ def plan_session(
             "--rt: a simulated session runs on a virtual clock, where priority means "
             "nothing; add --realtime to pace it on the wall clock"
         )
-    req = check_request(cfg, profile=profile, duration_s=duration_s, estimate=estimate)
+    req = check_request(
+        cfg,
+        profile=profile,
+        duration_s=duration_s,
+        estimate=estimate,
+        simulated=sim or cfg.turntable.simulated,
+        fix_servo_settings=fix_servo_settings,
+    )
     prof, dur, dry = req.profile, req.duration_s, req.dry_run
     if out is None:
         stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
@@ -242,6 +250,8 @@ def run_session(
                 plan.cfg, sim=plan.sim, realtime=plan.realtime, elapsed_s=plan.elapsed_s
             )
         devices.fix_servo_settings = plan.fix_servo_settings
+        # the servos' Velocity Limits must allow what this profile asks (checked at connect)
+        devices.peak_rates = (plan.dry_run.max_command_rate, plan.dry_run.tilt_max_command_rate)
         # a virtual clock stands still while the loop waits: there a full queue waits
         virtual = _is_virtual(devices)
         if recorder is None:

@@ -385,6 +385,7 @@ class Session:
 
     def _start(self) -> int:
         try:
+            self.dev.read_period_s = 1.0 / self.s.turntable_hz
             self.dev.connect()
         except PersistentSettingsError as e:  # found before anything moved
             raise SessionRefusedError(str(e)) from None

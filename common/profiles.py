@@ -755,6 +755,10 @@ class DryRun:
     tilt_min_angle: float | None = None  # rad, the tilt servo's own angle (level + phi)
     tilt_max_angle: float | None = None  # rad
     tilt_angle: np.ndarray | None = field(default=None, repr=False)  # servo angle at t_s
+    #: the largest rate a command asks of each servo (a goal velocity, or a position
+    #: move's velocity limit), rad/s: what its Velocity Limit must allow (analyse only)
+    max_command_rate: float | None = None
+    tilt_max_command_rate: float | None = None
 
 
 def dry_run(
@@ -829,12 +833,16 @@ def analyse(
         else None
     )
     cmds: list[Command] = []
+    asked = {"spin": 0.0, "tilt": 0.0}
     for c in profile.timeline(duration_s, max_accel, tilt):
         stream = tstream if c.axis == "tilt" else spin
         assert stream is not None  # timeline() refuses a tilting profile without a tilt
         stream.play(c)
         if isinstance(c, Command):
             cmds.append(c)
+            asked[c.axis] = max(asked[c.axis], abs(c.rate))
+        else:
+            asked[c.axis] = max(asked[c.axis], c.amplitude * c.omega)
     e = spin.finish()
     extra: dict[str, Any] = {}
     if tstream is not None:
@@ -845,6 +853,7 @@ def analyse(
             tilt_max_accel=te.max_accel,
             tilt_min_angle=te.min_angle,
             tilt_max_angle=te.max_angle,
+            tilt_max_command_rate=asked["tilt"],
         )
     turn = 2 * math.pi
     d = DryRun(
@@ -854,6 +863,7 @@ def analyse(
         max_accel=e.max_accel,
         min_turns=e.min_angle / turn,
         max_turns=e.max_angle / turn,
+        max_command_rate=asked["spin"],
         **extra,
     )
     return d, cmds

@@ -2,9 +2,11 @@
 
 Another program (Dynamixel Wizard, a previous project) may leave EEPROM settings
 behind: Drive Mode's direction bit (Reverse mode: a positive goal turns the plate
-clockwise), its time-based profile bit, a Secondary ID. The emulator honours them
-as the e-manual says; the driver reads them at connect and refuses them, or sets
-them with the technician's consent; a session is refused before anything moves.
+clockwise), its time-based profile bit, a Secondary ID, a Velocity Limit below what
+the profile asks, a Return Delay Time that makes the session's reads too slow. The
+emulator honours them as the e-manual says; the driver reads them at connect and
+refuses them, or sets them with the technician's consent; a session is refused before
+anything moves.
 """
 
 from __future__ import annotations
@@ -24,14 +26,16 @@ from drivers.turntable import Turntable
 from drivers.turntable.errors import PersistentSettingsError
 
 RPM = 2 * math.pi / 60
-DRIVE_MODE, SECONDARY_ID = 10, 12
+DRIVE_MODE, SECONDARY_ID, RETURN_DELAY = 10, 12, 9
+VELOCITY_LIMIT = 44
 
 
-def _left_by_another_program(port, address: int, value: int) -> None:
+def _left_by_another_program(port, address: int, value: int, size: int = 1) -> None:
     """What Dynamixel Wizard would do: a WRITE over the wire (torque off)."""
     ph = PacketHandler(2.0)
     port.setBaudRate(1_000_000)
-    result, error = ph.write1ByteTxRx(port, 1, address, value)
+    write = ph.write1ByteTxRx if size == 1 else ph.write4ByteTxRx
+    result, error = write(port, 1, address, value)
     assert result == 0 and error == 0
 
 
@@ -91,13 +95,13 @@ def test_other_persistent_settings_are_refused(address, value, words):
     tt.close()
 
 
-def _session(tmp_path, fix: bool):
+def _session(tmp_path, fix: bool, left=(DRIVE_MODE, 0x01, 1), profile="constant:rate_rpm=6"):
     cfg = load_config()
     plan = plan_session(
         cfg,
-        profile="constant:rate_rpm=6",
+        profile=profile,
         duration_s=5.0,
-        out=tmp_path / f"s{int(fix)}.mcap",
+        out=tmp_path / f"s{int(fix)}-{len(list(tmp_path.iterdir()))}.mcap",
         seed=None,
         sim=True,
         realtime=False,
@@ -105,7 +109,7 @@ def _session(tmp_path, fix: bool):
     )
     plan.fix_servo_settings = fix
     dev = open_bench(cfg, sim=True)
-    _left_by_another_program(dev.turntable.port, DRIVE_MODE, 0x01)
+    _left_by_another_program(dev.turntable.port, *left)
     result, _ = run_session(plan, devices=dev, estimate=False)
     return result, dev
 
@@ -128,3 +132,106 @@ def test_with_consent_the_session_sets_it_and_turns_the_right_way(tmp_path):
     assert dev.world.plate.state(dev.clock.now_ns() * 1e-9).angle[0] > 1.0
     assert result.final_angle_deg > 57.0
     assert not dev.turntable.port.emulator.torque
+
+
+# -- Return Delay Time and Velocity Limit ------------------------------------------------
+def _read_window_ns(tt: Turntable) -> int:
+    st = tt.read_state()
+    return st.t_after_ns - st.t_before_ns
+
+
+def test_the_emulator_delays_each_reply_by_its_return_delay_time():
+    clock, plant, port = _bench()
+    tt = Turntable(port, 1, "XM430-W350", clock=clock)
+    _left_by_another_program(port, RETURN_DELAY, 0)
+    tt.connect(1_000_000)
+    fast = _read_window_ns(tt)
+    tt.close()
+    _left_by_another_program(port, RETURN_DELAY, 200)
+    tt.connect(1_000_000)
+    slow = _read_window_ns(tt)
+    tt.close()
+    # 2 us a unit (e-manual, address 9): 200 units is 400 us more per reply
+    assert slow - fast == pytest.approx(400_000, abs=2_000)
+
+
+def test_a_return_delay_time_too_long_for_the_reads_is_refused_and_set_with_consent():
+    from drivers.turntable.driver import state_read_wire_s
+
+    clock, plant, port = _bench()
+    tt = Turntable(port, 1, "XM430-W350", clock=clock)
+    assert port.emulator.register("Return Delay Time") == 250  # the factory 500 us
+    # at 115200 baud a state read is 4.51 ms on the wire; with 500 us more it no longer
+    # fits a 5 ms budget (half of a 100 Hz session's tick)
+    wire = state_read_wire_s(115200)
+    assert 4.5e-3 < wire < 5e-3 < wire + 500e-6
+    _left_by_another_program(port, 8, 2)  # Baud Rate: 2 = 115200
+    port.setBaudRate(115200)
+    with pytest.raises(PersistentSettingsError) as e:
+        tt.connect(115200, read_budget_s=5e-3)
+    for words in (
+        "Return Delay Time = 250 (wanted 243)",
+        "500 us per reply",
+        "5.01 ms",
+        "5.00 ms the session's reads allow",
+        "--fix-servo-settings",
+    ):
+        assert words in str(e.value)
+    assert not port.emulator.torque
+    tt.connect(115200, read_budget_s=5e-3, fix_settings=True)
+    assert port.emulator.register("Return Delay Time") == 243
+    assert _read_window_ns(tt) <= 5_000_000
+    tt.close()
+    # a budget the wire alone cannot meet is the baud's doing, not the delay's: no refusal
+    tt.connect(115200, read_budget_s=4e-3)
+    tt.close()
+
+
+def test_a_session_asking_more_than_the_velocity_limit_is_refused_before_anything_moves(
+    tmp_path,
+):
+    lowered = (VELOCITY_LIMIT, 20, 4)  # 20 x 0.229 = 4.58 rpm, below the profile's 6
+    result, dev = _session(tmp_path, fix=False, left=lowered)
+    assert result.refused, result.stop_reason
+    for words in (
+        "Velocity Limit = 20 (wanted 27)",
+        "4.58 rpm is below the 6.00 rpm",
+        "--fix-servo-settings",
+    ):
+        assert words in result.refused
+    assert dev.world.plate.state(dev.clock.now_ns() * 1e-9).angle[0] == 0.0
+    assert not dev.turntable.port.emulator.torque
+    # a profile within the servo's limit runs on it as it is
+    result, dev = _session(tmp_path, fix=False, left=lowered, profile="constant:rate_rpm=4")
+    assert result.ok, result.stop_reason
+    assert dev.turntable.port.emulator.register("Velocity Limit") == 20
+    # with consent the limit is raised to what the profile asks, and the session runs
+    result, dev = _session(tmp_path, fix=True, left=lowered)
+    assert result.ok, result.stop_reason
+    assert dev.turntable.port.emulator.register("Velocity Limit") == 27
+    assert result.final_angle_deg > 57.0 and not dev.turntable.port.emulator.torque
+
+
+def test_the_check_and_the_run_refuse_the_simulated_servo_s_return_delay_alike(tmp_path):
+    from click.testing import CliRunner
+
+    from bench.cli import main
+    from common.config import DEFAULT_BENCH_TOML
+
+    f = tmp_path / "bench.toml"
+    f.write_text(DEFAULT_BENCH_TOML.replace("baud = 1000000", "baud = 115200", 1))
+    out = tmp_path / "s.mcap"
+    for args in (
+        ["config", "check", str(f)],
+        ["run", str(f), "--duration", "2", "--out", str(out)],
+    ):
+        r = CliRunner().invoke(main, args)
+        assert r.exit_code == 2, r.output
+        assert "factory Return Delay Time = 250 (wanted 243)" in r.output
+        assert "--fix-servo-settings" in r.output and not out.exists()
+    r = CliRunner().invoke(
+        main,
+        ["run", str(f), "--duration", "2", "--out", str(out), "--fix-servo-settings", "-q"],
+    )
+    assert r.exit_code == 0, r.output
+    assert "stop: " in r.output and "torque off" in r.output

@@ -52,6 +52,7 @@ from drivers.turntable.control_table import (
     EXTENDED_POSITION_LIMIT,
     POSITION_MODES,
     POSITION_RAD,
+    RETURN_DELAY_S,
     VELOCITY_RAD_S,
     WATCHDOG_S,
     OperatingMode,
@@ -174,6 +175,8 @@ class Turntable:
         self._mode: OperatingMode | None = None
         self._velocity_limit_raw = 0
         self._position_limits = (0, 4095)
+        #: what the caller of connect needs of the servo (see connect)
+        self._needs: tuple[float | None, float | None, int, int] = (None, None, 1, 57600)
         self._freshness = ReplyFreshness()
         #: reboots the driver did not do, seen as the Realtime Tick starting again (a
         #: supply dip, another program): torque went off, RAM went back to its defaults
@@ -219,17 +222,28 @@ class Turntable:
 
     # -- connect / close ---------------------------------------------------------------
     def connect(
-        self, baud: int = 57600, *, watchdog_s: float = 0.5, fix_settings: bool = False
+        self,
+        baud: int = 57600,
+        *,
+        watchdog_s: float = 0.5,
+        fix_settings: bool = False,
+        max_rate_rad_s: float | None = None,
+        read_budget_s: float | None = None,
+        servos_read: int = 1,
     ) -> ServoInfo:
         """Open the port at ``baud``, ping, check the model, read the configuration.
 
         ``watchdog_s`` arms the Bus Watchdog (0.02..2.54 s; 0 leaves it off): the servo
         stops the plate if no packet comes for that long while torque is on.
         EEPROM settings that would change what commands and readings mean (Drive
-        Mode's direction bit, Secondary ID: :meth:`persistent_problems`) are refused
-        with PersistentSettingsError, or set with ``fix_settings`` (the technician's
-        consent).
+        Mode's direction bit, Secondary ID), or break what the caller needs of the
+        servo (``max_rate_rad_s``: the fastest rate it will ask for, against Velocity
+        Limit; ``read_budget_s``: how long a state read, one READ or a SYNC READ of
+        ``servos_read`` servos, may take on the wire, against Return Delay Time) are
+        refused with PersistentSettingsError (:meth:`persistent_problems`), or set
+        with ``fix_settings`` (the technician's consent).
         """
+        self._needs = (max_rate_rad_s, read_budget_s, max(1, servos_read), baud)
         try:
             opened = self.port.setBaudRate(baud)
         except _PORT_FAILURES as exc:
@@ -300,7 +314,8 @@ class Turntable:
         """EEPROM settings (kept across power-off, so another program may have left them)
         that would change what the driver's commands and readings mean: (item, found,
         wanted, why) for each one that is not as the driver needs it."""
-        out = []
+        max_rate, budget, n_read, baud = self._needs
+        out = needs_problems(config, max_rate, budget, n_read, baud)
         if config["Drive Mode"] & 0x01:
             out.append(
                 (
@@ -1021,6 +1036,56 @@ class Turntable:
 
 def _at_rest(state: TurntableState) -> bool:
     return not state.moving and abs(state.velocity_rad_s) <= 1.5 * VELOCITY_RAD_S
+
+
+def needs_problems(
+    config: dict[str, int],
+    max_rate_rad_s: float | None,
+    read_budget_s: float | None,
+    servos_read: int,
+    baud: int,
+) -> list[tuple[str, int, int, str]]:
+    """The servo's Velocity Limit and Return Delay Time (``config``: their raw values)
+    against what a session needs (see :meth:`Turntable.connect`): (item, found, wanted,
+    why) for each that does not do. A read budget the wire alone cannot meet is the
+    baud's doing, not the delay's: it is not one of these."""
+    out = []
+    limit = config["Velocity Limit"]
+    if max_rate_rad_s is not None and limit * VELOCITY_RAD_S < max_rate_rad_s * (1 - 1e-9):
+        out.append(
+            (
+                "Velocity Limit",
+                limit,
+                min(math.ceil(max_rate_rad_s / VELOCITY_RAD_S - 1e-9), 1023),
+                f"{_rpm(limit * VELOCITY_RAD_S):.2f} rpm is below the "
+                f"{_rpm(max_rate_rad_s):.2f} rpm the session's profile asks for: the servo "
+                "would refuse that goal in mid-session",
+            )
+        )
+    delay = config["Return Delay Time"]
+    if read_budget_s is not None and delay:
+        wire = state_read_wire_s(baud, servos_read)
+        window = wire + servos_read * delay * RETURN_DELAY_S
+        if window > read_budget_s and wire < read_budget_s:
+            out.append(
+                (
+                    "Return Delay Time",
+                    delay,
+                    int((read_budget_s - wire) / (servos_read * RETURN_DELAY_S)),
+                    f"{delay * RETURN_DELAY_S * 1e6:.0f} us per reply makes a state read take "
+                    f"{window * 1e3:.2f} ms at {baud} baud, more than the "
+                    f"{read_budget_s * 1e3:.2f} ms the session's reads allow",
+                )
+            )
+    return out
+
+
+def state_read_wire_s(baud: int, servos: int = 1) -> float:
+    """Wire time of a state read (addresses 120..146) at ``baud``: a READ (14 bytes) or a
+    SYNC READ of ``servos`` (14 + ``servos`` bytes), and a 38-byte status packet from
+    each; 10 bits a byte (start, 8 data, stop). Return Delay Times come on top."""
+    instruction = 14 if servos == 1 else 14 + servos
+    return (instruction + 38 * servos) * 10 / baud
 
 
 def stop_servos(
