@@ -5,7 +5,8 @@ both call :func:`check_request`, so a bench file the check passes is one the run
 will not refuse: the profile (built-in or a file) against the turntable's and the
 tilt servo's limits, each chip's settings against what its driver allows, the
 estimator's preconditions (a rotor IMU; models that can be built from the file),
-and the session folder.
+an undriven plate's (``simulation.plate``: the profile must be ``stationary``, one
+axis only), and the session folder.
 """
 
 from __future__ import annotations
@@ -42,13 +43,9 @@ def check_request(
     ``simulated`` (default: the bench file's port is ``sim``): the servos are emulated,
     at their factory settings, so what connect would refuse of them is refused here
     too, unless ``fix_servo_settings`` (the session will set them)."""
-    if cfg.simulation.plate != "driven":
-        raise ConfigError(
-            f"{cfg.source}: simulation.plate: {cfg.simulation.plate!r} (an undriven plate) is "
-            "simulated for estimator studies (drivers.mock.streams) only; a session on it "
-            "through the servo emulator is not built yet; allowed here: driven"
-        )
     prof = resolve_profile(profile or cfg.session.profile)
+    if cfg.simulation.plate != "driven":
+        check_undriven(cfg, prof)
     dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
     where = prof.source if prof.source != "<built-in>" else cfg.source
     dry = check_limits(prof, dur, cfg.turntable, where, tilt=cfg.tilt)
@@ -88,6 +85,23 @@ def check_simulated_servos(cfg: BenchConfig, dry: DryRun) -> None:
                 f"{cfg.source}: [{table}] the simulated {model}'s factory {name} = {found} "
                 f"(wanted {want}): {why}; {fix}, or let bench run --fix-servo-settings set it"
             )
+
+
+def check_undriven(cfg: BenchConfig, prof: Profile) -> None:
+    """A plate a hand or a spring turns (``simulation.plate``): the session leaves the
+    servo's torque off and commands nothing, so only the ``stationary`` profile
+    describes it; a two-axis bench on it is not built."""
+    what = f"{cfg.source}: simulation.plate = {cfg.simulation.plate!r} (the servo holds torque off"
+    if cfg.tilt is not None:
+        raise ConfigError(
+            f"{what}): an undriven plate on a two-axis bench ([tilt]) is not built yet; "
+            "allowed with [tilt]: driven"
+        )
+    if any(seg.kind != "stationary" for seg in prof.segments):
+        raise ConfigError(
+            f"{what} and commands no motion): the profile {prof.name!r} would turn the "
+            "plate; allowed: stationary (--profile stationary, or session.profile)"
+        )
 
 
 def check_estimator(cfg: BenchConfig) -> None:

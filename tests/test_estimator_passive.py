@@ -25,8 +25,8 @@ from drivers.mock.streams import simulate_blocks
 from drivers.mock.world import World
 from estimator.filter import BiasEstimator
 from estimator.passive import GyroAngleTrack, PassiveNotApplicableError, whole_turns
-from estimator.report import result_from
 from recordings.blocks import ImuSamples, TruthSamples
+from simbench.estimate import chi2_band, estimate_against_truth, feed
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,29 +50,9 @@ def bench_cfg(seed=1, error_model="realistic"):
 
 def both(cfg, duration=90.0, profile="carousel"):
     """(active result, passive result) of one simulated session, same blocks."""
-    ests = [BiasEstimator(cfg), BiasEstimator(cfg, passive=True)]
-    last: dict[str, TruthSamples] = {}
-    for b in simulate_blocks(cfg, resolve_profile(profile), duration):
-        if isinstance(b, TruthSamples):
-            last[b.name] = b
-        else:
-            for e in ests:
-                e(b)
-    truth = {
-        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
-        for n, t in last.items()
-    }
-    out = []
-    for e in ests:
-        e.finish()
-        out.append(result_from(e, truth))
-    return out
-
-
-def chi2_band(k: int, z: float = 2.576) -> tuple[float, float]:
-    """Two-sided 99 % bounds of chi-square(k) (Wilson-Hilferty)."""
-    a = 2 / (9 * k)
-    return k * (1 - a - z * math.sqrt(a)) ** 3, k * (1 - a + z * math.sqrt(a)) ** 3
+    return estimate_against_truth(
+        cfg, [BiasEstimator(cfg), BiasEstimator(cfg, passive=True)], profile, duration
+    )
 
 
 def sigma_in(cov: np.ndarray, basis: np.ndarray) -> float:
@@ -169,6 +149,10 @@ def test_passive_against_active_state_by_state(seeds):
         assert abs(V[:, 2] @ u_r) > 0.99
         ra, rp = sigma_in(a["rotor"].gyro_cov, V[:, :2].T), math.sqrt(w[1])
         assert rp < 2 * ra, (ra / DPH, rp / DPH)
+        # the report gives that sigma too, and says why its nominal-axis rows are wider
+        tilt = math.degrees(math.acos(abs(V[:, 2] @ u_r)))
+        note = next(n for n in passive.notes if "across the spin axis as the estimate" in n)
+        assert f"known to {rp / DPH:.3g} deg/h" in note and f"{tilt:.2f} deg from" in note
         # the stator's along the axis: Earth rate's vertical part, with or without encoder
         sa, sp = sigma_in(a["stator"].gyro_cov, u_s), sigma_in(p["stator"].gyro_cov, u_s)
         assert sp < 2 * sa, (sa / DPH, sp / DPH)
@@ -250,13 +234,7 @@ def test_the_undriven_benches_pushed_plate_and_spring():
     )
     est = BiasEstimator(cfg, passive=True)
     active = BiasEstimator(cfg)
-    last = {}
-    for b in simulate_blocks(cfg, resolve_profile("carousel"), 60.0):
-        if isinstance(b, TruthSamples):
-            last[b.name] = b
-        else:
-            est(b)
-            active(b)
+    last = feed(cfg, [est, active], "carousel", 60.0)
     with pytest.raises(PassiveNotApplicableError, match="swings"):
         est.finish()
     active.finish()
@@ -289,16 +267,20 @@ def test_undriven_plates_move_consistently_and_sessions_on_them_are_refused(tmp_
             assert np.mean(st.rate == 0.0) > 0.3 and np.ptp(st.angle) > 4 * np.pi
         else:
             assert 0.6 < np.degrees(np.std(st.angle)) / 45.0 < 1.4 and np.ptp(st.angle) < 2 * np.pi
-    # a bench file with a pushed plate: valid, but no session runs on it
+    # a bench file with a pushed plate and a profile that turns it: check and run refuse
+    # it alike (tests/test_session_undriven.py runs sessions on undriven plates)
     f = tmp_path / "b.toml"
     f.write_text(DEFAULT_BENCH_TOML.replace('plate = "driven"', 'plate = "pushed"'))
+    said = []
     for args in (
         ("config", "check", str(f)),
         ("run", str(f), "--duration", "5", "--out", "p.mcap"),
     ):
         r = bench(*args, cwd=tmp_path)
         err = [ln for ln in r.stderr.splitlines() if ln.strip()]
-        assert r.returncode == 2 and len(err) == 1 and "not built yet" in err[0], r.stderr
+        assert r.returncode == 2 and len(err) == 1 and "allowed: stationary" in err[0], r.stderr
+        said.append(err[0])
+    assert said[0] == said[1]
     assert not (tmp_path / "p.mcap").exists()
     f.write_text(DEFAULT_BENCH_TOML.replace('plate = "driven"', 'plate = "wobbly"'))
     r = bench("config", "check", str(f), cwd=tmp_path)
