@@ -63,6 +63,20 @@ class ChipSpec:
     cross_axis_pct: float  # +/- %, cross-axis sensitivity
     odr_error_pct: float  # +/- %, output data rate (oscillator) error bound
     sources: str  # where the numbers come from
+    #: the Z axis's zero-g offset bound and its temperature coefficient, where the
+    #: datasheet gives Z its own (None: as X and Y)
+    accel_turn_on_z_mg: float | None = None
+    accel_tempco_z_mg_per_c: float | None = None
+
+    def per_axis(self, name: str) -> tuple[float, float, float]:
+        """A bound per axis (x, y, z): ``accel_turn_on_mg`` and ``accel_tempco_mg_per_c``
+        with their Z figures; any other figure is the same on the three axes."""
+        xy = float(getattr(self, name))
+        z = {
+            "accel_turn_on_mg": self.accel_turn_on_z_mg,
+            "accel_tempco_mg_per_c": self.accel_tempco_z_mg_per_c,
+        }.get(name)
+        return (xy, xy, xy if z is None else float(z))
 
     def si(self) -> dict[str, float]:
         """The figures in SI units (m/s^2, rad/s, per sqrt(Hz), per sqrt(s))."""
@@ -112,6 +126,7 @@ MPU_6050 = ChipSpec(
     accel_noise_density_ug=400.0,  # DS: power spectral density 400 ug/rtHz
     gyro_noise_density_mdps=5.0,  # DS: rate noise spectral density 0.005 dps/rtHz
     accel_turn_on_mg=50.0,  # DS: zero-g initial calibration tolerance +/-50 mg (X,Y)
+    accel_turn_on_z_mg=80.0,  # DS: ... +/-80 mg (Z)
     gyro_turn_on_dps=20.0,  # DS: initial ZRO tolerance +/-20 dps
     accel_bias_instability_ug=100.0,  # assumed
     gyro_bias_instability_dph=20.0,  # assumed
@@ -120,7 +135,9 @@ MPU_6050 = ChipSpec(
     bias_correlation_s=600.0,  # assumed
     accel_flicker_ug=100.0,  # assumed: the bias-instability figure, read as flicker B
     gyro_flicker_dph=20.0,  # assumed: likewise
-    accel_tempco_mg_per_c=0.28,  # DS: +/-35 mg over -40..85 C
+    # DS: zero-g level change vs temperature, 0..70 C: +/-35 mg (X,Y), +/-60 mg (Z)
+    accel_tempco_mg_per_c=0.5,  # 35 mg / 70 C
+    accel_tempco_z_mg_per_c=0.857,  # 60 mg / 70 C
     gyro_tempco_dps_per_c=0.16,  # DS: +/-20 dps over -40..85 C
     scale_error_pct=3.0,  # DS: sensitivity initial tolerance +/-3 %
     cross_axis_pct=2.0,  # DS: cross-axis sensitivity +/-2 %

@@ -44,7 +44,7 @@ import numpy as np
 
 from common.config import HORIZONTAL_AXES, BenchConfig, ImuConfig
 from common.site import base_attitude, earth_rate_enu, normal_gravity, rot_z
-from common.specs import CHIP_SPECS, DPH, GM_ADEV_PEAK
+from common.specs import CHIP_SPECS, DPH, G0, GM_ADEV_PEAK
 from estimator.noise_profile import NoiseProfile, datasheet_noise
 from estimator.windows import EDGE_ACCEL_NOISE, SensorWindow, Window
 
@@ -294,11 +294,20 @@ class _Model:
             si[f"{k}_random_walk"],
         )
 
+    def turn_on_sigmas(self, imu: ImuConfig) -> np.ndarray:
+        """(3,) the turn-on offset's prior sigma per axis (the datasheet's bound per axis:
+        the MPU-6050's accelerometer Z has its own)."""
+        spec = CHIP_SPECS[imu.chip]
+        if self.kind == "accel":
+            bounds = np.array(spec.per_axis("accel_turn_on_mg")) * 1e-3 * G0
+            return np.array([_uniform_sigma(b) for b in bounds])
+        return np.full(3, self._bias_figures(imu)[0])
+
     def _bias_prior(self, P: np.ndarray) -> None:
         for r, imu in self.sensors():
-            on = self._bias_figures(imu)[0]
+            on = self.turn_on_sigmas(imu)
             _taus, sig = self._components(imu)
-            P[self.L[f"{self._p}_{r}"], self.L[f"{self._p}_{r}"]] = np.eye(3) * on**2
+            P[self.L[f"{self._p}_{r}"], self.L[f"{self._p}_{r}"]] = np.diag(on**2)
             P[self.L[f"{self._p}w_{r}"], self.L[f"{self._p}w_{r}"]] = np.diag(sig.ravel() ** 2)
 
     def _bias_noise(self, q: np.ndarray, dt: float) -> None:

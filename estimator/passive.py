@@ -255,8 +255,8 @@ class PassiveAccelModel(AccelModel):
             if s is None:
                 return float(np.sum(_perp(x[self.L["f"]]) ** 2)) + 2 * (self.gravity) ** 2
             v = self.M_s @ (s.accel_mean - self.bias_value(x, "s"))
-            on = self._bias_figures(self.stator)[0]
-            return float(np.sum(_perp(v) ** 2)) + 3 * on**2
+            on = self.turn_on_sigmas(self.stator)
+            return float(np.sum(_perp(v) ** 2)) + float(np.sum(on**2))
         return (
             float(np.sum(_perp(self.specific_force(x)) ** 2))
             + 2 * (self.gravity * LEVEL_SIGMA) ** 2

@@ -9,6 +9,7 @@ Read at register level over the fake bus (the driver itself stops at 1 kHz).
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from common.clock import VirtualClock
 from drivers.mock.fake_i2c import FakeSMBus
@@ -77,3 +78,46 @@ def test_at_8_khz_the_accelerometer_still_updates_at_1_khz():
 def test_at_1_khz_every_sample_is_new():
     accel, gyro = _read(smplrt_div=0, dlpf_cfg=1, ms=40.0)  # 1 kHz
     assert np.all(_runs(accel) == 1) and np.all(_runs(gyro) == 1)
+
+
+# -- the error model's bounds (PS-MPU-6000A rev 3.4, accelerometer table) ----------------
+def test_the_zero_g_offsets_and_their_temperature_drift_are_drawn_per_axis():
+    from common.specs import G0, MPU_6050
+    from drivers.mock.sensor_errors import draw_errors
+
+    rng = np.random.default_rng(7)
+    drawn = [draw_errors(MPU_6050, 1000.0, "realistic", {}, rng) for _ in range(400)]
+    mg = 1e-3 * G0
+    on = np.abs([p.accel_turn_on for p in drawn]) / mg
+    tc = np.abs([p.accel_tempco for p in drawn]) / mg
+    # initial calibration tolerance: X, Y +-50 mg, Z +-80 mg (uniform within: the largest
+    # of 400 draws comes within 1 % of the bound)
+    assert on[:, :2].max() <= 50 and on[:, :2].max() > 49
+    assert on[:, 2].max() <= 80 and on[:, 2].max() > 79
+    # zero-g level change over 0..70 degC: X, Y +-35 mg, Z +-60 mg
+    assert 70 * tc[:, :2].max() <= 35.0 + 1e-9 and 70 * tc[:, :2].max() > 34.5
+    assert 70 * tc[:, 2].max() <= 60.0 + 1e-3 and 70 * tc[:, 2].max() > 59
+    # an override of the figure sets all three axes; its Z key the Z axis alone
+    p = draw_errors(MPU_6050, 1000.0, "realistic", {"accel_turn_on_mg": 1.0}, rng)
+    assert np.abs(p.accel_turn_on).max() <= 1.0 * mg
+    p = draw_errors(
+        MPU_6050, 1000.0, "realistic", {"accel_turn_on_mg": 1.0, "accel_turn_on_z_mg": 0.0}, rng
+    )
+    assert p.accel_turn_on[2] == 0.0
+
+
+def test_the_estimator_s_prior_follows_the_per_axis_bounds():
+    from dataclasses import replace
+
+    from common.config import load_config
+    from common.specs import G0
+    from estimator.filter import BiasEstimator
+
+    cfg = load_config()
+    cfg = replace(cfg, imus=tuple(replace(i, chip="MPU-6050") for i in cfg.imus))
+    est = BiasEstimator(cfg)
+    G = est.bias_selector("rotor", "accel")
+    sig = np.sqrt(np.diag(G @ est.prior["accel"][1] @ G.T)) / (1e-3 * G0)
+    # uniform within +-b: sigma b / sqrt(3), plus the bias wander's own small prior
+    assert sig[0] == pytest.approx(50 / np.sqrt(3), rel=0.01)
+    assert sig[2] == pytest.approx(80 / np.sqrt(3), rel=0.01)

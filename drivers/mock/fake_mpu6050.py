@@ -30,8 +30,10 @@ Known differences from the datasheet, not modelled: the DLPF itself (DLPF_CFG on
 picks the 8 or 1 kHz gyro rate here; the ImuSource's white noise, drawn for the
 configured ODR, is what comes out, so a 5 Hz DLPF does not cut the noise the ~7x it
 would, nor delay the signal by its 19 ms); cycle mode, the auxiliary I2C master
-(SLVx FIFO data), self-test, FSYNC. The error model's bounds (zero-g offsets and
-their temperature drift) are those of ``common.specs``, not re-drawn here.
+(SLVx FIFO data), self-test, FSYNC. The sensing element's errors are the world's
+(``drivers.mock.sensor_errors`` with ``common.specs.MPU_6050``): zero-g offsets
+within +-50 mg (X, Y) and +-80 mg (Z), their change over 0..70 degC within +-35 mg
+(X, Y) and +-60 mg (Z), as the product specification's accelerometer table says.
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@ What a MEMS sensor gets wrong, with the chip's datasheet figures as defaults
 (``common.specs``), each overridable per IMU in the config's
 ``[simulation.imu.<name>]`` table:
 
-* turn-on bias, uniform within the datasheet's offset bound;
+* turn-on bias, uniform within the datasheet's offset bound (per axis: the
+  MPU-6050's Z bound is its own, 80 mg against 50);
 * bias instability: a first-order Gauss-Markov process whose Allan-deviation peak
   equals the configured instability (``sigma = B / GM_ADEV_PEAK``), correlation
   time ``bias_correlation_s``;
@@ -21,7 +22,8 @@ What a MEMS sensor gets wrong, with the chip's datasheet figures as defaults
 * ``[simulation] drift_scale`` multiplies the Gauss-Markov, flicker and random-walk
   figures (0.3 and 3 make a chip drift less or more than its datasheet says);
 * temperature: a warm-up curve ``T = ambient + dT (1 - exp(-(t + t_on)/tau))`` and a
-  bias temperature coefficient per axis, uniform within the datasheet bound;
+  bias temperature coefficient per axis, uniform within the datasheet bound (per
+  axis, as the turn-on bias);
 * white noise at the datasheet noise density, flat to Nyquist: the standard
   deviation of one sample is ``ND * sqrt(ODR / 2)``;
 * scale-factor and cross-axis errors: a matrix ``I + S`` applied to the truth;
@@ -125,9 +127,19 @@ def draw_errors(
 
     # draw everything unconditionally so the stream (and so other draws) do not
     # depend on the level: switching a level off changes only that term
-    a_on = uni(fig("accel_turn_on_mg") * 1e-3 * G0)
+    def axes(name: str, z_name: str) -> np.ndarray:
+        """Per-axis bounds: the datasheet's (Z its own where it has one); an override of
+        the figure sets all three axes, one of its Z figure the Z axis."""
+        b = np.array(spec.per_axis(name))
+        if name in o:
+            b[:] = float(o[name])
+        if z_name in o:
+            b[2] = float(o[z_name])
+        return b
+
+    a_on = uni(axes("accel_turn_on_mg", "accel_turn_on_z_mg") * 1e-3 * G0)
     g_on = uni(fig("gyro_turn_on_dps") * DEG)
-    a_tc = uni(fig("accel_tempco_mg_per_c") * 1e-3 * G0)
+    a_tc = uni(axes("accel_tempco_mg_per_c", "accel_tempco_z_mg_per_c") * 1e-3 * G0)
     g_tc = uni(fig("gyro_tempco_dps_per_c") * DEG)
     sf = fig("scale_error_pct") * 1e-2
     ca = fig("cross_axis_pct") * 1e-2
