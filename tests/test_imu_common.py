@@ -157,14 +157,32 @@ def test_noise_statistics_survive_the_whole_path(chip: str) -> None:
     accel = np.concatenate([b.accel for b in blocks])
     gyro = np.concatenate([b.gyro for b in blocks])
     n = accel.shape[0]
-    for x, mean, sigma, lsb in (
-        (accel, mean_a, sigma_a, imu.accel_lsb),
-        (gyro, mean_g, sigma_g, imu.gyro_lsb),
+    # the MPU-6050 low-pass filters its samples (the DLPF the driver sets, 184/188 Hz at
+    # 1 kHz): its white noise comes out by the filter's noise gain, correlated over a
+    # few samples (fewer independent ones for the spread's check)
+    gains, n_eff = (1.0, 1.0), n
+    if chip == "MPU-6050":
+        gains = tuple(_noise_gain(bw, d) for bw, d in ((184.0, 2.0e-3), (188.0, 1.9e-3)))
+        n_eff = n / 4
+    for x, mean, sigma, lsb, gain in (
+        (accel, mean_a, sigma_a, imu.accel_lsb, gains[0]),
+        (gyro, mean_g, sigma_g, imu.gyro_lsb, gains[1]),
     ):
-        sigma_q = np.sqrt(sigma**2 + lsb**2 / 12)  # white noise plus rounding
-        stderr = sigma_q / np.sqrt(n)
+        sigma_q = np.sqrt((gain * sigma) ** 2 + lsb**2 / 12)  # (filtered) noise plus rounding
+        stderr = np.sqrt(sigma**2 + lsb**2 / 12) / np.sqrt(n)  # (the DC gain is 1)
         assert np.all(np.abs(x.mean(axis=0) - mean) < 4 * stderr)
-        assert np.all(np.abs(x.std(axis=0, ddof=1) / sigma_q - 1) < 4 / np.sqrt(2 * n))
+        assert np.all(np.abs(x.std(axis=0, ddof=1) / sigma_q - 1) < 4 / np.sqrt(2 * n_eff))
+
+
+def _noise_gain(bandwidth_hz: float, delay_s: float) -> float:
+    """sqrt(sum h^2) of the fake's DLPF model at 1 kHz (drivers.mock.dlpf)."""
+    from drivers.mock.dlpf import LowPassDelay
+
+    f = LowPassDelay(bandwidth_hz, delay_s, 1000.0)
+    f.process(np.zeros((1, 1)))
+    impulse = np.zeros((5000, 1))
+    impulse[0] = 1.0
+    return float(np.sqrt(np.sum(f.process(impulse) ** 2)))
 
 
 def test_two_chips_share_one_bus() -> None:

@@ -28,9 +28,18 @@ independently of the driver's map, so a wrong address in either shows up in test
 - data registers TEMP_DATA (T - 25) * 132.48, ACCEL_DATA_*, GYRO_DATA_* with the
   latest sample, in the endianness of INTF_CONFIG0.SENSOR_DATA_ENDIAN.
 
-Not modelled: the filters (the ImuSource's noise is what comes out), the 20-bit
-packet 4, FSYNC, APEX, interrupts pins, FIFO_LOST_PKT counters, partial-packet
-read rules, and low-power accel mode timing (treated as low noise).
+The sensing element's errors are the world's (``drivers.mock.sensor_errors`` with
+``common.specs.ICM_42688_P``), checked against the datasheet's tables: zero-g offset
++-20 mg and its change +-0.15 mg/degC, zero-rate offset +-0.5 dps and its change
++-0.005 dps/degC, sensitivity +-0.5 %, cross-axis +-1 %, noise 70 ug/sqrt(Hz) and
+2.8 mdps/sqrt(Hz) (the same on every axis).
+
+Not modelled (known differences from the datasheet): the filters: the anti-alias
+filter and the UI path's low-pass (ACCEL/GYRO_UI_FILT_ORD, _BW), with their group
+delay (the ImuSource's white noise, drawn flat to the ODR's Nyquist, is what comes
+out, undelayed); the 20-bit packet 4, FSYNC, APEX, interrupts pins, FIFO_LOST_PKT
+counters, partial-packet read rules, and low-power accel mode timing (treated as
+low noise).
 """
 
 from __future__ import annotations

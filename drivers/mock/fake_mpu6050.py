@@ -24,12 +24,22 @@ independently of the driver):
   latest sample.
 
 - the accelerometer's 1 kHz output rate: at an 8 kHz sample rate each accelerometer
-  value repeats until the next millisecond's (the gyro's are new every sample).
+  value repeats until the next millisecond's (the gyro's are new every sample);
+- the DLPF (``drivers.mock.dlpf``): the sensing element is read at the internal rate
+  (1 kHz, the gyro 8 kHz with DLPF_CFG 0/7; the world draws its white noise for that
+  rate) and each sensor's signal goes through a first-order low-pass of the register
+  map's bandwidth and a delay that makes the table's group delay (e.g. DLPF_CFG 1,
+  the driver's default: 184/188 Hz, 2.0/1.9 ms); output samples are every
+  ``1 + SMPLRT_DIV`` internal ones, so a bandwidth above the output's Nyquist
+  aliases, as on the chip. A 5 Hz DLPF passes 1/8 of the white noise.
 
-Known differences from the datasheet, not modelled: the DLPF itself (DLPF_CFG only
-picks the 8 or 1 kHz gyro rate here; the ImuSource's white noise, drawn for the
-configured ODR, is what comes out, so a 5 Hz DLPF does not cut the noise the ~7x it
-would, nor delay the signal by its 19 ms); cycle mode, the auxiliary I2C master
+Known differences from the datasheet, not modelled: the DLPF's exact response (the
+register map gives only a bandwidth and a delay per setting; the model's -3 dB points
+come out 153/156 Hz at DLPF_CFG 1 and 91/93 Hz at 2 (the fractional delay's linear
+interpolation is a gentle low-pass too), the table's from DLPF_CFG 3 on; at DLPF_CFG 5 and 6 its group delay is its first-order
+section's own, 15.4 and 31.3 ms, longer than the table's 13.8/13.4 and 19.0/18.6 ms);
+the filter starts from its first input after a wake or a change of DLPF_CFG (the
+chip's start-up transient is not documented); cycle mode, the auxiliary I2C master
 (SLVx FIFO data), self-test, FSYNC. The sensing element's errors are the world's
 (``drivers.mock.sensor_errors`` with ``common.specs.MPU_6050``): zero-g offsets
 within +-50 mg (X, Y) and +-80 mg (Z), their change over 0..70 degC within +-35 mg
@@ -42,8 +52,9 @@ from typing import Any
 
 import numpy as np
 
+from drivers.mock.dlpf import ACCEL_INTERNAL_HZ, DLPF_TABLE, LowPassDelay, gyro_internal_hz
 from drivers.mock.fake_i2c_chip import RegisterChip, SampleTimer, quantise
-from drivers.mock.imu_source import ImuSource
+from drivers.mock.imu_source import ImuReading, ImuSource
 
 G0 = 9.80665
 
@@ -98,6 +109,9 @@ class FakeMpu6050(RegisterChip):
         self._timer.stop()
         self._rate: float | None = None
         self._accel_ms: tuple[int, np.ndarray] | None = None  # see _accel_at_1khz
+        self._div = 1  # internal samples per output sample (1 + SMPLRT_DIV)
+        self._filters: tuple[LowPassDelay, LowPassDelay] | None = None  # accel, gyro
+        self._next_j = 0  # the first internal sample not yet through the filters
 
     @property
     def fifo_level_bytes(self) -> int:
@@ -161,10 +175,23 @@ class FakeMpu6050(RegisterChip):
             self._rate = None
             return
         dlpf = self._regs[CONFIG] & 0x07
-        base = 8000.0 if dlpf in (0, 7) else 1000.0
+        base = gyro_internal_hz(dlpf)
         rate = base / (1 + self._regs[SMPLRT_DIV])
-        if not self._timer.running or rate != self._rate:
+        a_bw, a_delay, g_bw, g_delay = DLPF_TABLE[dlpf]
+        fs = base * (1.0 + self.source.odr_error)
+        filters = (
+            LowPassDelay(a_bw, a_delay * 1e-3, ACCEL_INTERNAL_HZ * (1.0 + self.source.odr_error)),
+            LowPassDelay(g_bw, g_delay * 1e-3, fs),
+        )
+        if base != ACCEL_INTERNAL_HZ:  # (8 kHz: the accelerometer passes; see _accel_at_1khz)
+            filters = (LowPassDelay(a_bw, 0.0, fs), filters[1])
+        same = self._filters is not None and all(
+            (f.a, f.extra) == (g.a, g.extra) for f, g in zip(filters, self._filters, strict=True)
+        )
+        if not self._timer.running or rate != self._rate or not same:
             self._timer.start(self.clock.now_ns(), rate * (1.0 + self.source.odr_error))
+            self._filters, self._next_j = filters, 0
+        self._div = 1 + self._regs[SMPLRT_DIV]
         self._rate = rate
 
     # -- sampling -------------------------------------------------------------------------------
@@ -180,7 +207,7 @@ class FakeMpu6050(RegisterChip):
         take = ks[-(FIFO_SIZE // record + 1) :] if collecting else ks[:0]
         needed = take if take.size else ks[-1:]
         times_ns = self._timer.times_ns(needed)
-        reading = self.source.read(times_ns * 1e-9)
+        reading = self._filtered(needed)
         accel = self._accel_at_1khz(times_ns, reading.accel)
         a_lsb = G0 / ACCEL_LSB_PER_G[(self._regs[ACCEL_CONFIG] >> 3) & 0x03]
         g_lsb = (np.pi / 180.0) / GYRO_LSB_PER_DPS[(self._regs[GYRO_CONFIG] >> 3) & 0x03]
@@ -194,6 +221,33 @@ class FakeMpu6050(RegisterChip):
         self._latch_data_registers(codes)
         if self._regs[INT_ENABLE] & 0x01:
             self._status |= 0x01  # DATA_RDY_INT
+
+    def _filtered(self, ks: np.ndarray) -> ImuReading:
+        """The output samples ``ks`` as the DLPF gives them: the sensing element read at
+        the internal rate (``1 + SMPLRT_DIV`` internal samples per output sample, the
+        same clock), through each sensor's filter (``drivers.mock.dlpf``). After a gap
+        (samples that came and went unread) the filters restart a warm-up before the
+        first needed sample: what they forgot is below 1e-6 of it."""
+        assert self._filters is not None
+        div = self._div
+        j_first, j_last = int(ks[0]) * div, int(ks[-1]) * div
+        warm = max(f.warmup for f in self._filters)
+        j0 = self._next_j
+        if j0 < j_first - warm:  # a gap: restart just early enough
+            j0 = j_first - warm
+            for f in self._filters:
+                f.reset()
+        j0 = max(j0, 1) if self._next_j == 0 else j0
+        js = np.arange(j0, j_last + 1, dtype=np.int64)
+        t_ns = self._timer.t0_ns + js * (self._timer.period_ns / div)
+        raw = self.source.read(t_ns * 1e-9)
+        self._next_j = j_last + 1
+        pick = ks * div - j0
+        accel = self._filters[0].process(raw.accel)[pick]
+        gyro = self._filters[1].process(raw.gyro)[pick]
+        return ImuReading(
+            t_s=raw.t_s[pick], accel=accel, gyro=gyro, temperature=raw.temperature[pick]
+        )
 
     def _accel_at_1khz(self, times_ns: np.ndarray, accel: np.ndarray) -> np.ndarray:
         """The register map (SMPLRT_DIV): the accelerometer's output rate is 1 kHz; at a

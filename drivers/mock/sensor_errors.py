@@ -108,10 +108,14 @@ def draw_errors(
     rng: np.random.Generator,
     bias_drift: str = "gauss-markov",
     drift_scale: float = 1.0,
+    noise_rates_hz: tuple[float, float] | None = None,
 ) -> ErrorParams:
     """Draw one sensor's errors from the chip spec, config overrides and an RNG.
 
-    ``bias_drift`` and ``drift_scale``: the ``[simulation]`` keys of those names."""
+    ``bias_drift`` and ``drift_scale``: the ``[simulation]`` keys of those names.
+    ``noise_rates_hz``: (accel, gyro) rates the chip samples its sensing element at,
+    when not ``odr_hz`` (a chip that filters and decimates: the fake MPU-6050): the
+    white noise of one sample is drawn for those."""
     o = dict(overrides)
 
     def fig(name: str) -> float:
@@ -147,7 +151,7 @@ def draw_errors(
     g_s = np.diag(uni(sf)) + (uni(ca, (3, 3)) * (1 - np.eye(3)))
     mis = rng.normal(0.0, math.radians(o.get("misalignment_deg", 0.3)), size=3)
     odr_err = float(rng.uniform(-1, 1) * fig("odr_error_pct") * 1e-2)
-    nyq = math.sqrt(odr_hz / 2.0)
+    a_nyq, g_nyq = (math.sqrt(r / 2.0) for r in (noise_rates_hz or (odr_hz, odr_hz)))
     drift = on * drift_scale
     gm_on = drift if bias_drift in ("gauss-markov", "both") else 0.0
     fl_on = drift if bias_drift in ("flicker", "both") else 0.0
@@ -161,8 +165,8 @@ def draw_errors(
         corr_s=fig("bias_correlation_s"),
         accel_tempco=on * a_tc,
         gyro_tempco=on * g_tc,
-        accel_noise_sigma=on * fig("accel_noise_density_ug") * 1e-6 * G0 * nyq,
-        gyro_noise_sigma=on * fig("gyro_noise_density_mdps") * 1e-3 * DEG * nyq,
+        accel_noise_sigma=on * fig("accel_noise_density_ug") * 1e-6 * G0 * a_nyq,
+        gyro_noise_sigma=on * fig("gyro_noise_density_mdps") * 1e-3 * DEG * g_nyq,
         accel_scale=np.eye(3) + geo * a_s,
         gyro_scale=np.eye(3) + geo * g_s,
         misalignment=small_rotation(geo * mis),

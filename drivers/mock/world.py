@@ -52,6 +52,7 @@ from common.plate import PlatePlant
 from common.specs import CHIP_SPECS, DEG, G0
 from drivers.mock.backlash import Backlash
 from drivers.mock.base_motion import BaseMotion
+from drivers.mock.dlpf import internal_rates_hz
 from drivers.mock.imu_source import ImuReading
 from drivers.mock.passive_plate import SegmentPlate, passive_plate
 from drivers.mock.sensor_errors import BiasProcess, ErrorParams, draw_errors, flicker_process
@@ -400,6 +401,9 @@ class World:
                 rng,
                 bias_drift=config.simulation.bias_drift,
                 drift_scale=config.simulation.drift_scale,
+                # the fake MPU-6050 reads its sensing element at its internal rates and
+                # low-pass filters it (its DLPF): the white noise is drawn for those
+                noise_rates_hz=internal_rates_hz(cfg.odr_hz) if cfg.chip == "MPU-6050" else None,
             )
             self.imus[cfg.name] = SimulatedImu(self, cfg, params, rng)
 
