@@ -25,8 +25,10 @@ def test_no_passwd_entry_for_the_user(tmp_path, monkeypatch):
     out = tmp_path / "s.mcap"
     r = CliRunner().invoke(main, [*RUN, "--out", str(out)])
     assert r.exit_code == 0, r.output
+    assert "turntable: plate stopped, torque off" in r.output
     rec = read_recording(out)
     assert rec.complete and rec.metadata["session"]["user"].startswith("uid ")
+    assert rec.stop_event["data"]["plate_stopped"] is True
 
 
 @pytest.mark.parametrize(

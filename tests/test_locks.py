@@ -88,7 +88,9 @@ def test_a_held_lock_names_its_holder_and_goes_with_it(tmp_path):
 @pytest.fixture
 def pty_servo():
     clock = WallClock()
-    servo = ServoEmulator(PlatePlant(t0_s=clock.now_s()), clock, "XM430-W350", 1, 57600)
+    servo = ServoEmulator(
+        PlatePlant(t0_s=clock.now_s()), clock, "XM430-W350", 1, 1_000_000
+    )  # the default bench baud
     with PtyServoServer(servo, clock) as srv:
         yield srv, servo
     assert srv.error is None
@@ -165,6 +167,7 @@ def test_force_onto_a_recording_in_progress_is_refused(tmp_path):
     assert first.returncode == 130, (stdout, stderr)
     rec = read_recording(out)  # the first session's file, finished by its own process
     assert rec.complete and rec.stop_event["message"].startswith("interrupted")
+    assert rec.stop_event["data"]["plate_stopped"] is True  # its servo stopped, torque off
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 

@@ -41,6 +41,15 @@ def test_a_signal_in_any_window_ends_cleanly(tmp_path, point, sig):
     assert rec.complete, rec.error
     stop = rec.stop_event
     assert stop is not None
+    # every servo ends stopped: the stop record says so once the session has reached it;
+    # before it connects, nothing was sent to the servo, and the record says that
+    data = stop["data"]
+    if point not in ("recorder-created", "session-starting"):
+        assert data["plate_stopped"] is True, stop
+        assert data["stop_report"] == "plate stopped, torque off", stop
+    else:
+        assert data["commands"] == 0 and data["turntable_reads"] == 0, stop
+        assert data["stop_report"].startswith("sim is not open: nothing sent to id 1"), stop
     if point in ("recorder-created", "session-starting"):
         # before anything moved: the session ends at once, saying why
         name = "Ctrl-C" if sig == "SIGINT" else sig
