@@ -4,7 +4,8 @@ What a MEMS sensor gets wrong, with the chip's datasheet figures as defaults
 (``common.specs``), each overridable per IMU in the config's
 ``[simulation.imu.<name>]`` table:
 
-* turn-on bias, uniform within the datasheet's offset bound;
+* turn-on bias, uniform within the datasheet's offset bound (per axis: the
+  MPU-6050's Z bound is its own, 80 mg against 50);
 * bias instability: a first-order Gauss-Markov process whose Allan-deviation peak
   equals the configured instability (``sigma = B / GM_ADEV_PEAK``), correlation
   time ``bias_correlation_s``;
@@ -21,7 +22,8 @@ What a MEMS sensor gets wrong, with the chip's datasheet figures as defaults
 * ``[simulation] drift_scale`` multiplies the Gauss-Markov, flicker and random-walk
   figures (0.3 and 3 make a chip drift less or more than its datasheet says);
 * temperature: a warm-up curve ``T = ambient + dT (1 - exp(-(t + t_on)/tau))`` and a
-  bias temperature coefficient per axis, uniform within the datasheet bound;
+  bias temperature coefficient per axis, uniform within the datasheet bound (per
+  axis, as the turn-on bias);
 * white noise at the datasheet noise density, flat to Nyquist: the standard
   deviation of one sample is ``ND * sqrt(ODR / 2)``;
 * scale-factor and cross-axis errors: a matrix ``I + S`` applied to the truth;
@@ -106,10 +108,14 @@ def draw_errors(
     rng: np.random.Generator,
     bias_drift: str = "gauss-markov",
     drift_scale: float = 1.0,
+    noise_rates_hz: tuple[float, float] | None = None,
 ) -> ErrorParams:
     """Draw one sensor's errors from the chip spec, config overrides and an RNG.
 
-    ``bias_drift`` and ``drift_scale``: the ``[simulation]`` keys of those names."""
+    ``bias_drift`` and ``drift_scale``: the ``[simulation]`` keys of those names.
+    ``noise_rates_hz``: (accel, gyro) rates the chip samples its sensing element at,
+    when not ``odr_hz`` (a chip that filters and decimates: the fake MPU-6050): the
+    white noise of one sample is drawn for those."""
     o = dict(overrides)
 
     def fig(name: str) -> float:
@@ -125,9 +131,19 @@ def draw_errors(
 
     # draw everything unconditionally so the stream (and so other draws) do not
     # depend on the level: switching a level off changes only that term
-    a_on = uni(fig("accel_turn_on_mg") * 1e-3 * G0)
+    def axes(name: str, z_name: str) -> np.ndarray:
+        """Per-axis bounds: the datasheet's (Z its own where it has one); an override of
+        the figure sets all three axes, one of its Z figure the Z axis."""
+        b = np.array(spec.per_axis(name))
+        if name in o:
+            b[:] = float(o[name])
+        if z_name in o:
+            b[2] = float(o[z_name])
+        return b
+
+    a_on = uni(axes("accel_turn_on_mg", "accel_turn_on_z_mg") * 1e-3 * G0)
     g_on = uni(fig("gyro_turn_on_dps") * DEG)
-    a_tc = uni(fig("accel_tempco_mg_per_c") * 1e-3 * G0)
+    a_tc = uni(axes("accel_tempco_mg_per_c", "accel_tempco_z_mg_per_c") * 1e-3 * G0)
     g_tc = uni(fig("gyro_tempco_dps_per_c") * DEG)
     sf = fig("scale_error_pct") * 1e-2
     ca = fig("cross_axis_pct") * 1e-2
@@ -135,7 +151,7 @@ def draw_errors(
     g_s = np.diag(uni(sf)) + (uni(ca, (3, 3)) * (1 - np.eye(3)))
     mis = rng.normal(0.0, math.radians(o.get("misalignment_deg", 0.3)), size=3)
     odr_err = float(rng.uniform(-1, 1) * fig("odr_error_pct") * 1e-2)
-    nyq = math.sqrt(odr_hz / 2.0)
+    a_nyq, g_nyq = (math.sqrt(r / 2.0) for r in (noise_rates_hz or (odr_hz, odr_hz)))
     drift = on * drift_scale
     gm_on = drift if bias_drift in ("gauss-markov", "both") else 0.0
     fl_on = drift if bias_drift in ("flicker", "both") else 0.0
@@ -149,8 +165,8 @@ def draw_errors(
         corr_s=fig("bias_correlation_s"),
         accel_tempco=on * a_tc,
         gyro_tempco=on * g_tc,
-        accel_noise_sigma=on * fig("accel_noise_density_ug") * 1e-6 * G0 * nyq,
-        gyro_noise_sigma=on * fig("gyro_noise_density_mdps") * 1e-3 * DEG * nyq,
+        accel_noise_sigma=on * fig("accel_noise_density_ug") * 1e-6 * G0 * a_nyq,
+        gyro_noise_sigma=on * fig("gyro_noise_density_mdps") * 1e-3 * DEG * g_nyq,
         accel_scale=np.eye(3) + geo * a_s,
         gyro_scale=np.eye(3) + geo * g_s,
         misalignment=small_rotation(geo * mis),
