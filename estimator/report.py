@@ -325,8 +325,11 @@ class EstimateResult:
                     )
                 )
                 if q.configured is not None:
-                    vals += f" (bench file {q.configured[0] / scale:.4g} +- " + (
-                        f"{q.configured[1] / scale:.2g})"
+                    c_val, c_sig = q.configured
+                    vals += (
+                        " (bench file: not given)"
+                        if c_sig >= math.radians(179.9)
+                        else f" (bench file {c_val / scale:.4g} +- {c_sig / scale:.3g})"
                     )
                 lines.append(f"  {name:28s} {vals} {unit}")
         if self.notes:
