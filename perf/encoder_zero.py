@@ -19,24 +19,15 @@ from dataclasses import replace
 import numpy as np
 
 from common.config import load_config
-from common.profiles import resolve_profile
-from drivers.mock.streams import simulate_blocks
 from drivers.mock.world import World, describe_truth_constants
 from estimator.filter import BiasEstimator
 from estimator.report import result_from
 from estimator.truth import truth_of
-from recordings.blocks import TruthSamples
+from simbench.estimate import bias_nees, chi2_band, feed, final_biases
 
 SEEDS = range(500, 508)
 DURATION_S = 600.0
 OFF_DEG = 20.0
-
-
-def nees_band(k: int) -> tuple[float, float]:
-    """Two-sided 99 % band of chi-square(k) (Wilson-Hilferty)."""
-    z = 2.576
-    a = 2 / (9 * k)
-    return k * (1 - a - z * math.sqrt(a)) ** 3, k * (1 - a + z * math.sqrt(a)) ** 3
 
 
 def session(seed: int, zero_sigma_deg: float, duration_s: float = DURATION_S):
@@ -50,17 +41,9 @@ def session(seed: int, zero_sigma_deg: float, duration_s: float = DURATION_S):
     )
     world = World(cfg)
     est = BiasEstimator(cfg)
-    last: dict[str, TruthSamples] = {}
-    for b in simulate_blocks(cfg, resolve_profile("carousel"), duration_s, 0.5, world=world):
-        if isinstance(b, TruthSamples):
-            last[b.name] = b
-        else:
-            est(b)
+    last = feed(cfg, [est], "carousel", duration_s, drain_s=0.5, world=world)
     est.finish()
-    biases = {
-        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
-        for n, t in last.items()
-    }
+    biases = final_biases(cfg, last)
     return est, result_from(est, truth_of(est, describe_truth_constants(world), biases))
 
 
@@ -81,17 +64,17 @@ def figures(zero_sigma_deg: float, loop: float) -> None:
         for role, s in res.sensors.items():
             for kind in ("accel", "gyro"):
                 e = s.bias(kind) - res.truth[role][f"{kind}_bias"]
-                nees_b += float(e @ np.linalg.solve(s.cov(kind), e))
                 dof += 3
                 w = max(w, float(np.max(np.abs(e) / s.sigma(kind))))
+        nees_b += bias_nees(res, "accel") + bias_nees(res, "gyro")
         worst = max(worst, w)
         noted = any(n.startswith("the encoder's zero") for n in res.notes)
         print(
             f"  {seed:4d}  {math.degrees(q.value[0]):10.3f}  {math.degrees(q.sigma[0]):5.2f}"
             f"  {err:+9.2f}  {est.passes:6d}  {w:22.2f}  {'reported' if noted else 'MISSING'}"
         )
-    lo, hi = nees_band(dof)
-    zlo, zhi = nees_band(len(SEEDS))
+    lo, hi = chi2_band(dof)
+    zlo, zhi = chi2_band(len(SEEDS))
     print(
         f"  NEES of the biases {nees_b:.1f} for {dof} dof (99 % band {lo:.1f}-{hi:.1f}): "
         f"{'inside' if lo < nees_b < hi else 'OUTSIDE'}; worst |err|/sigma {worst:.2f}"

@@ -15,17 +15,14 @@ import numpy as np
 import pytest
 
 from common.config import DEFAULT_BENCH_TOML, ConfigError, load_config
-from common.profiles import resolve_profile
 from common.site import rot_z
-from drivers.mock.streams import simulate_blocks
 from drivers.mock.world import World, describe_truth_constants
 from estimator.filter import BiasEstimator
 from estimator.report import result_from
 from estimator.truth import truth_of
-from recordings.blocks import TruthSamples
+from simbench.estimate import bias_nees, chi2_band, feed, final_biases
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_estimator_flicker import nees_band  # noqa: E402
 from test_session import bench  # noqa: E402
 
 HORIZONTAL = DEFAULT_BENCH_TOML.replace('axis = "up"', 'axis = "north"', 1)
@@ -148,17 +145,9 @@ def _session(seed: int, true_zero: float | None, **kw):
     cfg = horizontal_cfg(seed, true_zero, **kw)
     world = World(cfg)
     est = BiasEstimator(cfg)
-    last: dict[str, TruthSamples] = {}
-    for b in simulate_blocks(cfg, resolve_profile("carousel"), DURATION_S, 0.5, world=world):
-        if isinstance(b, TruthSamples):
-            last[b.name] = b
-        else:
-            est(b)
+    last = feed(cfg, [est], "carousel", DURATION_S, drain_s=0.5, world=world)
     est.finish()
-    biases = {
-        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
-        for n, t in last.items()
-    }
+    biases = final_biases(cfg, last)
     res = result_from(est, truth_of(est, describe_truth_constants(world), biases))
     return est, res
 
@@ -180,8 +169,8 @@ def test_a_zero_20_degrees_off_is_found_and_the_biases_stay_honest(off_sessions)
             for kind in ("accel", "gyro"):
                 e = s.bias(kind) - res.truth[role][f"{kind}_bias"]
                 assert np.all(np.abs(e) < 4 * s.sigma(kind)), (role, kind, e / s.sigma(kind))
-                nees_bias += float(e @ np.linalg.solve(s.cov(kind), e))
                 dof += 3
+        nees_bias += bias_nees(res, "accel") + bias_nees(res, "gyro")
         q = res.bench_geometry["encoder_zero"]
         err = float(q.value[0] - q.truth[0])
         assert abs(err) < 3 * q.sigma[0], math.degrees(err)
@@ -191,9 +180,9 @@ def test_a_zero_20_degrees_off_is_found_and_the_biases_stay_honest(off_sessions)
         said = re.search(r"([+-][0-9.]+) deg from the bench file's 0 \+- 5 deg", note)
         assert said and float(said.group(1)) == pytest.approx(math.degrees(q.value[0]), abs=0.01)
         assert "set [base] encoder_zero_deg = " in note
-    lo, hi = nees_band(dof)
+    lo, hi = chi2_band(dof)
     assert lo < nees_bias < hi, (nees_bias, dof)
-    lo, hi = nees_band(len(SEEDS))
+    lo, hi = chi2_band(len(SEEDS))
     assert lo < nees_zero < hi, nees_zero
 
 
