@@ -598,7 +598,7 @@ def check_orientation(cfg: BenchConfig, devices: BenchDevices) -> OrientationChe
         shown = planned if want != "horizontal" else f"horizontal ({planned})"
         message = f"the axis points {found}, not {shown}: {todo} and press Enter"
     else:
-        what = "the encoder zero (x_B) up" if want == "horizontal" else "the base level"
+        what = "the base's x_B up" if want == "horizontal" else "the base level"
         message = (
             f"the bench is {err:.1f} deg off the planned orientation (axis {planned}, {what}; "
             f"allowed {tol:.1f} deg): set it right and press Enter"
@@ -614,7 +614,7 @@ def instruction(prev: BenchConfig, nxt: BenchConfig) -> str:
     else:
         how = (
             f"Turn the bench around so the turntable axis points {b} "
-            "(still horizontal, the encoder zero up)"
+            "(still horizontal, the base's x_B up)"
         )
     return f"{how}, then press Enter (the turntable is stopped, torque off)"
 
