@@ -23,7 +23,7 @@ from drivers.mock.world import World, describe_truth_constants
 from estimator.filter import BiasEstimator
 from estimator.report import result_from
 from estimator.truth import truth_of
-from simbench.estimate import chi2_band, feed, final_biases
+from simbench.estimate import bias_nees, chi2_band, feed, final_biases
 
 SEEDS = range(500, 508)
 DURATION_S = 600.0
@@ -41,8 +41,9 @@ def session(seed: int, zero_sigma_deg: float, duration_s: float = DURATION_S):
     )
     world = World(cfg)
     est = BiasEstimator(cfg)
-    biases = final_biases(cfg, feed(cfg, [est], "carousel", duration_s, world=world))
+    last = feed(cfg, [est], "carousel", duration_s, drain_s=0.5, world=world)
     est.finish()
+    biases = final_biases(cfg, last)
     return est, result_from(est, truth_of(est, describe_truth_constants(world), biases))
 
 
@@ -63,9 +64,9 @@ def figures(zero_sigma_deg: float, loop: float) -> None:
         for role, s in res.sensors.items():
             for kind in ("accel", "gyro"):
                 e = s.bias(kind) - res.truth[role][f"{kind}_bias"]
-                nees_b += float(e @ np.linalg.solve(s.cov(kind), e))
                 dof += 3
                 w = max(w, float(np.max(np.abs(e) / s.sigma(kind))))
+        nees_b += bias_nees(res, "accel") + bias_nees(res, "gyro")
         worst = max(worst, w)
         noted = any(n.startswith("the encoder's zero") for n in res.notes)
         print(

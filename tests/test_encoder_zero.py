@@ -20,7 +20,7 @@ from drivers.mock.world import World, describe_truth_constants
 from estimator.filter import BiasEstimator
 from estimator.report import result_from
 from estimator.truth import truth_of
-from simbench.estimate import chi2_band, feed, final_biases
+from simbench.estimate import bias_nees, chi2_band, feed, final_biases
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_session import bench  # noqa: E402
@@ -145,8 +145,9 @@ def _session(seed: int, true_zero: float | None, **kw):
     cfg = horizontal_cfg(seed, true_zero, **kw)
     world = World(cfg)
     est = BiasEstimator(cfg)
-    biases = final_biases(cfg, feed(cfg, [est], "carousel", DURATION_S, world=world))
+    last = feed(cfg, [est], "carousel", DURATION_S, drain_s=0.5, world=world)
     est.finish()
+    biases = final_biases(cfg, last)
     res = result_from(est, truth_of(est, describe_truth_constants(world), biases))
     return est, res
 
@@ -156,7 +157,6 @@ def off_sessions():
     return [_session(seed, OFF_DEG) for seed in SEEDS]
 
 
-@pytest.mark.slow
 def test_a_zero_20_degrees_off_is_found_and_the_biases_stay_honest(off_sessions):
     """Per seed every bias within 4 sigma (12 components x 6 seeds: a 4-sigma excursion
     has a 0.5 % chance in the lot, 3 sigma about 20 %), the NEES of all the biases and
@@ -169,8 +169,8 @@ def test_a_zero_20_degrees_off_is_found_and_the_biases_stay_honest(off_sessions)
             for kind in ("accel", "gyro"):
                 e = s.bias(kind) - res.truth[role][f"{kind}_bias"]
                 assert np.all(np.abs(e) < 4 * s.sigma(kind)), (role, kind, e / s.sigma(kind))
-                nees_bias += float(e @ np.linalg.solve(s.cov(kind), e))
                 dof += 3
+        nees_bias += bias_nees(res, "accel") + bias_nees(res, "gyro")
         q = res.bench_geometry["encoder_zero"]
         err = float(q.value[0] - q.truth[0])
         assert abs(err) < 3 * q.sigma[0], math.degrees(err)
