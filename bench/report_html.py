@@ -7,7 +7,9 @@ resolved and what is prior-limited, and the observability in words; per sensor
 and triad the bias and its 1-sigma over time (the live filter's track, with the
 truth in simulation); residuals (the estimate's error in sigmas, in simulation;
 the calibrated stator's |f| - g and |w| - |Earth rate|, always); the plate's angle
-and rate (and the tilt's); temperatures; the Allan deviation of the still data with
+and rate (and the tilt's); temperatures; on a simulated cart, free-inertial dead
+reckoning from the raw stator, the raw rotor and the modulation-corrected base motion
+against the truth (``estimator.navigation``); the Allan deviation of the still data with
 the IEEE terms fitted by `bench noise`'s analysis (estimator.noise; without
 allantools, the stator's raw curve against its datasheet's white noise).
 
@@ -476,6 +478,118 @@ figure{margin:1em 0}figcaption{font-size:0.85em;color:#555}img{max-width:100%}
 """
 
 
+def _stator_fix(rec: Recording) -> tuple[np.ndarray, ...] | None:
+    """The stator's bias (constant + wander) and scale/misalignment E of each filter at
+    the estimate's last window of this session (its track), or None without them."""
+    out = []
+    for kind in KINDS:
+        track = rec.estimates.get(kind)
+        if track is None or not len(track.t_ns):
+            return None
+        last = dict(zip(track.names, np.asarray(track.x)[-1], strict=True))
+        p = BIAS_PREFIX[kind]
+        try:
+            bias = np.array([last[f"{p}_s[{i}]"] for i in range(3)])
+            E = np.array([last[f"E_s[{i}]"] for i in range(9)]).reshape(3, 3)
+        except KeyError:
+            return None
+        wander = [v for k, v in last.items() if k.startswith(f"{p}w_s[")]
+        if wander:
+            bias = bias + np.reshape(wander, (-1, 3)).sum(axis=0)
+        out += [bias, E]
+    return tuple(out)
+
+
+def navigation_figure(plt, sessions: list[_Session], result: EstimateResult) -> Figure | None:
+    """Free-inertial dead reckoning on a simulated cart (``estimator.navigation``): the
+    raw stator, the raw rotor turned by the encoder and the modulation-corrected base
+    motion, position and heading error against time, with the truth. None unless the
+    first session rode a cart with the simulator's truth and both sensors."""
+    from estimator.navigation import (
+        CORRECTED,
+        RAW_ROTOR,
+        RAW_STATOR,
+        base_inputs,
+        dead_reckon,
+        nav_grid,
+    )
+    from estimator.replay import config_of
+
+    s = sessions[0]
+    rec = s.rec
+    try:
+        cfg = config_of(rec.metadata, s.path)
+    except ValueError:
+        return None
+    consts = rec.metadata.get("truth", {})
+    if cfg.base.motion != "cart" or not rec.truth or cfg.tilt is not None:
+        return None
+    if cfg.stator is None or cfg.rotor is None or "stator" not in result.sensors:
+        return None
+    st, ro = rec.imu.get(cfg.stator.name), rec.imu.get(cfg.rotor.name)
+    tt = rec.turntable
+    if st is None or ro is None or st.n < 2 or ro.n < 2 or tt is None or tt.t_ns.size < 2:
+        return None
+    try:
+        t0 = float(json.loads(consts["base_t0_s"])) if "base_t0_s" in consts else None
+        gravity = float(json.loads(consts.get("gravity_mps2", "nan")))
+    except (TypeError, ValueError):
+        return None
+    clock = rec.metadata.get("session", {}).get("clock", "")
+    if t0 is None:  # recorded before the world's zero was: a virtual clock's is 0
+        t0 = 0.0 if clock.startswith("virtual") else None
+    if t0 is None or not math.isfinite(gravity):
+        return None
+    grid = nav_grid(int(s.t0_ns), int(min(st.t_ns[-1], ro.t_ns[-1], tt.t_ns[-1])))
+    if grid.size < 100:
+        return None
+    fix = _stator_fix(rec)
+    if fix is None:
+        return None
+    inputs = base_inputs(cfg, st, ro, tt.t_ns, tt.angle, fix, grid)
+    dr = dead_reckon(cfg, inputs, grid, gravity, t0)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8.5), sharex=True)
+    colours = {RAW_STATOR: "C3", RAW_ROTOR: "C1", CORRECTED: "C0"}
+    for name, col in colours.items():
+        axes[0].semilogy(dr.t_s, np.maximum(dr.horizontal_m[name], 1e-3), col, label=name)
+        axes[1].semilogy(dr.t_s, np.maximum(dr.vertical_m[name], 1e-3), col, label=name)
+        axes[2].plot(dr.t_s, dr.heading_deg[name], col, label=name)
+    axes[0].semilogy(
+        dr.t_s,
+        np.maximum(dr.true_distance_m, 1e-3),
+        "k--",
+        lw=0.8,
+        label="truth: distance from the start",
+    )
+    ax2 = axes[2].twinx()
+    ax2.plot(dr.t_s, dr.true_heading_deg, "k--", lw=0.8)
+    ax2.set_ylabel("true heading (deg, dashed)")
+    axes[0].set_ylabel("horizontal error (m)")
+    axes[1].set_ylabel("vertical error (m)")
+    axes[2].set_ylabel("heading error (deg)")
+    axes[2].set_xlabel("time since the navigator's start (s)")
+    axes[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle("Free-inertial dead reckoning on the cart")
+    span = float(dr.t_s[-1])
+    at = min(60.0, span)
+    h = {n: dr.at(n, at) for n in inputs}
+    caption = (
+        "A strapdown navigator started at the true state integrates each input over the "
+        f"recording (truth: the cart's trajectory). After {at:.0f} s horizontally: raw "
+        f"stator {h[RAW_STATOR][0]:.3g} m, raw rotor turned by the encoder "
+        f"{h[RAW_ROTOR][0]:.3g} m, modulation-corrected {h[CORRECTED][0]:.3g} m "
+        f"({h[RAW_STATOR][0] / max(h[CORRECTED][0], 1e-9):.0f}x smaller than the raw "
+        "stator). Across the axis the modulation separates the base's motion from both "
+        "sensors' biases; along it (vertical on this bench) only their difference is "
+        "seen, so the vertical specific force and the yaw rate keep the bias prior: the "
+        f"heading drifts as with the raw stator ({h[CORRECTED][2]:.2f} against "
+        f"{h[RAW_STATOR][2]:.2f} deg), most of what is left of the corrected horizontal "
+        "error, and the vertical channel, unstable in any free-inertial navigator, grows "
+        f"from its accelerometer bias ({h[CORRECTED][1]:.3g} m)."
+    )
+    return Figure("fig-navigation", "Dead reckoning on the cart", caption, _png(fig))
+
+
 def _facts(sessions: list[_Session], result: EstimateResult) -> list[tuple[str, str]]:
     rows = []
     first = sessions[0].rec.metadata.get("session", {})
@@ -649,6 +763,7 @@ def make_report(
         lambda: residual_figures(plt, sessions, result, apply),
         lambda: [plate_figure(plt, sessions)],
         lambda: [temperature_figure(plt, sessions)],
+        lambda: [f for f in [navigation_figure(plt, sessions, result)] if f is not None],
         lambda: [
             f
             for f in [fitted_allan_figure(plt, paths) or allan_figure(plt, sessions)]

@@ -197,3 +197,42 @@ def test_bench_calibrate_writes_the_report_into_its_folder(tmp_path):
     c = check_html(text)
     assert set(c.figures) == FIGURES  # the convergence from the joint replay's first pass
     assert "1-up.mcap" in text and "2-down.mcap" in text and "session 2" in text
+
+
+def test_a_cart_recording_shows_dead_reckoning_against_the_truth(tmp_path):
+    """On a moving base with the simulator's truth the report draws the navigator's
+    error growth; the corrected base motion beats the raw stator by 5x after 60 s."""
+    import re
+
+    from bench.report_html import _sessions, _stator_fix
+    from common.config import DEFAULT_BENCH_TOML
+    from estimator.navigation import (
+        CORRECTED,
+        RAW_ROTOR,
+        RAW_STATOR,
+        base_inputs,
+        dead_reckon,
+        nav_grid,
+    )
+    from estimator.replay import config_of
+
+    cfg_file = tmp_path / "cart.toml"
+    cfg_file.write_text(DEFAULT_BENCH_TOML.replace('motion = "still"', 'motion = "cart"', 1))
+    r = bench("run", str(cfg_file), "--duration", "70", "--out", "c.mcap", "-q", cwd=tmp_path,
+              report=True)  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    text = (tmp_path / "c.html").read_text()
+    c = check_html(text)
+    assert set(c.figures) == FIGURES | {"fig-navigation"}
+    caption = re.search(r'id="fig-navigation".*?<figcaption>(.*?)</figcaption>', text, re.S)
+    assert caption and "After 60 s horizontally" in caption.group(1)
+    # the same figures from the pieces (the live estimate's last window, the truth's cart)
+    s = _sessions([tmp_path / "c.mcap"])[0]
+    cfg = config_of(s.rec.metadata, s.path)
+    st, ro, tt = s.rec.imu[cfg.stator.name], s.rec.imu[cfg.rotor.name], s.rec.turntable
+    grid = nav_grid(s.t0_ns, int(st.t_ns[-1]))
+    inputs = base_inputs(cfg, st, ro, tt.t_ns, tt.angle, _stator_fix(s.rec), grid)
+    dr = dead_reckon(cfg, inputs, grid, float(s.rec.metadata["truth"]["gravity_mps2"]))
+    raw, cor, rot = (dr.at(n, 60.0) for n in (RAW_STATOR, CORRECTED, RAW_ROTOR))
+    assert raw[0] > 5 * cor[0] and rot[0] > 5 * cor[0], (raw, cor, rot)
+    assert dr.true_distance_m.max() > 20.0  # the truth: the cart did go somewhere

@@ -505,7 +505,12 @@ def describe_truth_constants(world: World) -> dict[str, object]:
     and ``*_offset0_rad`` (where the load started inside the play, load minus horn).
     """
     w0 = world.base.w0 if world.bench is None else world.bench.base_rotation.T @ world.base.w0
-    out: dict[str, object] = {"gravity_mps2": world.gravity, "earth_rate_b": w0.tolist()}
+    out: dict[str, object] = {
+        "gravity_mps2": world.gravity,
+        "earth_rate_b": w0.tolist(),
+        # the session clock's time (s) of the world's zero: where a cart's trajectory starts
+        "base_t0_s": world.base.t0_s,
+    }
     if world.bench is not None:
         b = world.bench
         rot = b.base_rotation
