@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import click
@@ -21,7 +22,13 @@ from bench.user_errors import (  # noqa: F401 - the CLI's vocabulary, also from 
     UserError,
     check_writable_file,
 )
-from common.config import DEFAULT_BENCH_TOML, ConfigError, default_bench_toml, load_config
+from common.config import (
+    DEFAULT_BENCH_TOML,
+    HORIZONTAL_AXES,
+    ConfigError,
+    default_bench_toml,
+    load_config,
+)
 
 
 class BenchGroup(click.Group):
@@ -91,9 +98,18 @@ def config_check(config: Path | None, no_estimate: bool) -> None:
     check_output_folder(Path(cfg.session.output_dir), cfg.source, create=False)
     t = cfg.turntable
     click.echo(f"{cfg.source}: ok")
+    zero = ""
+    if cfg.tilt is None and cfg.base.axis in HORIZONTAL_AXES:
+        b = cfg.base
+        zero = (
+            " (encoder zero unknown: found from gravity)"
+            if b.encoder_zero_sigma_deg >= 180
+            else f" (encoder zero {b.encoder_zero_deg:g} +- {b.encoder_zero_sigma_deg:g} deg "
+            "from up)"
+        )
     click.echo(
         f"  site: {cfg.site.name}, latitude {cfg.site.latitude_deg} deg, "
-        f"height {cfg.site.height_m} m; axis {cfg.base.axis}, base {cfg.base.motion}"
+        f"height {cfg.site.height_m} m; axis {cfg.base.axis}{zero}, base {cfg.base.motion}"
     )
     wrap = "slip ring" if t.slip_ring else f"cable wrap +/-{t.cable_wrap_turns} turns"
     click.echo(
@@ -153,18 +169,36 @@ def _clock(seconds: float) -> str:
     return f"{h}:{m:02d}:{sec:02d}" if h else f"{m}:{sec:02d}"
 
 
+def live_eta(elapsed_s: float, duration_s: float, wall_s: float, first_s: float) -> str:
+    """The wall time left of a session at its pace so far: session seconds since its
+    first status (``first_s``) over the wall seconds since (``wall_s``); a simulated
+    session's pace is said beside it ("12x real time"). Empty until there is a pace."""
+    done_s = elapsed_s - first_s
+    left_s = duration_s - elapsed_s
+    if done_s <= 0 or wall_s <= 0 or left_s <= 0:
+        return ""
+    pace = done_s / wall_s
+    left = left_s / pace
+    text = f"{left:.1f} s" if left < 10 else f"{left:.0f} s" if left < 60 else _clock(left)
+    if not 0.8 < pace < 1.25:
+        text += f" ({pace:.1f}x real time)" if pace < 10 else f" ({pace:.0f}x real time)"
+    return text
+
+
 class _Live:
     """The live line: elapsed, samples, drops, plate angle; a bar when on a terminal."""
 
-    def __init__(self, quiet: bool) -> None:
+    def __init__(self, quiet: bool, clock: Callable[[], float] | None = None) -> None:
         import time
 
         self.quiet = quiet
         self.tty = sys.stderr.isatty()
         self.last_wall = 0.0
         self.last_pct = -10
-        self._time = time.monotonic
-        self.t0 = time.monotonic()
+        self._time = clock or time.monotonic
+        #: the first status's wall time and session time: the pace is measured from
+        #: there (not from the set-up before the session's first second)
+        self.start: tuple[float, float] | None = None
 
     def __call__(self, st) -> None:
         if self.quiet:
@@ -180,9 +214,11 @@ class _Live:
             f"  plate {st.angle_deg:9.1f} deg"
             f" {st.rate_rpm:+6.2f} rpm" + (f"  {st.note}" if st.note else "")
         )
-        wall = now - self.t0
-        if 2.0 <= pct < 100.0 and wall > 1.0:  # the time left, at this session's pace
-            line += f"  ETA {_clock(wall * (100.0 - pct) / pct)}"
+        if self.start is None:
+            self.start = (now, st.elapsed_s)
+        eta = live_eta(st.elapsed_s, st.duration_s, now - self.start[0], self.start[1])
+        if eta:
+            line += f"  ETA {eta}"
         if self.tty:
             if now - self.last_wall >= 0.2:
                 click.echo("\r" + line, nl=False, err=True)
