@@ -45,7 +45,9 @@ from estimator.navigation import (
     nav_grid,
     turned_to_base,
 )
+from estimator.report import result_from
 from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples, concat_imu
+from simbench.estimate import chi2_band, final_biases
 
 DURATION_S = 300.0
 
@@ -98,8 +100,10 @@ def main(seed: int = 1) -> None:
     est = BiasEstimator(cfg, base="moving")
     imu: dict[str, list[ImuSamples]] = {cfg.stator.name: [], cfg.rotor.name: []}
     enc_t, enc_a = [], []
+    last: dict[str, TruthSamples] = {}
     for b in simulate_blocks(cfg, resolve_profile("carousel"), DURATION_S, world=world):
         if isinstance(b, TruthSamples):
+            last[b.name] = b
             continue
         if isinstance(b, ImuSamples):
             imu[b.name].append(b)
@@ -193,7 +197,47 @@ def main(seed: int = 1) -> None:
         "reading, and the cart's motion model (horizontal acceleration steps of 3 m/s^2 a "
         "second, roll and pitch rates 0.5 deg/s) lets the motion absorb the bias"
     )
+    windows_chi2(est, world, s.t_ns)
+    print(
+        f"  done when (moving base): horizontal error after 60 s at least 5x smaller than the "
+        f"raw stator's: {'yes' if ratio >= 5 else 'NO'} ({ratio:.0f}x; the vertical channel and "
+        "the along-axis terms: see 'why' above)"
+    )
+    res = result_from(est, final_biases(cfg, last))
+    print("  done when (moving base): unobservable directions its report names:")
+    for u in res.unobservable:
+        print(f"    - {u.split(':')[0]}")
     from perf.__main__ import the_loop
 
     wall, loop = time.perf_counter() - wall0, the_loop()
     print(f"  ({wall:.0f} s wall = {wall / loop:.0f} loops; the loop now {loop:.2f} s)")
+
+
+def windows_chi2(est: BiasEstimator, world: World, stator_t_ns: np.ndarray) -> None:
+    """The corrected base motion against the truth window by window: each component's
+    mean normalised square over the run (tests/test_moving_base.py asserts the same over
+    3 seeds). The windows share the biases' error, so the mean is at most as spread as
+    one chi-square(1) draw: the 6 components' sum against chi-square(6)'s 99 % band."""
+    f, w = world.base.state(stator_t_ns * 1e-9)
+    bm = est.base_motion.arrays()
+    lo, hi = np.searchsorted(stator_t_ns, bm["t0_ns"]), np.searchsorted(stator_t_ns, bm["t1_ns"])
+    true = {
+        "specific_force": np.array([f[i:j].mean(axis=0) for i, j in zip(lo, hi, strict=True)]),
+        "rate": np.array([w[i:j].mean(axis=0) for i, j in zip(lo, hi, strict=True)]),
+    }
+    parts, worst = [], 0.0
+    for key in ("specific_force", "rate"):
+        z = (bm[key] - true[key]) / bm[f"{key}_sigma"]
+        parts.append((z**2).mean(axis=0))
+        worst = max(worst, float(np.abs(z).max()))
+    total = float(np.sum(parts))
+    b_lo, b_hi = chi2_band(6)
+    ok = b_lo < total < b_hi
+    print(
+        f"  done when (moving base): the corrected base motion within its sigmas over the "
+        f"{len(bm['t0_ns'])} windows: {'yes' if ok else 'NO'}: the mean normalised square per "
+        f"component, f {', '.join(f'{v:.2f}' for v in parts[0])}, w "
+        f"{', '.join(f'{v:.2f}' for v in parts[1])}: sum {total:.2f} for 6 (99 % band "
+        f"{b_lo:.2f}-{b_hi:.2f}); the largest window |error|/sigma {worst:.1f} (along the "
+        "axis, z, the sigmas are the prior's, far above the error: resolved across only)"
+    )

@@ -49,11 +49,22 @@ def main() -> None:
     u_s = base.stator.mount_matrix.T @ [0, 0, 1.0]
     rows: dict[str, list[tuple[float, float]]] = {}
     total = {"accel": 0.0, "gyro": 0.0}
+    #: the rows passive is expected to lose, and how its report names each
+    heads = {
+        "rotor gyro along the spin axis": "rotor gyro bias along the turntable axis",
+        "stator gyro across the axis": "stator gyro bias across",
+    }
+    named = dict.fromkeys(heads, 0)
+    beyond3 = 0
     t0 = time.perf_counter()
+    default = active_and_passive(base, DURATION_S)[1]  # the default session (its seed)
     for seed in SEEDS:
         cfg = replace(base, simulation=replace(base.simulation, seed=seed))
         a, p = active_and_passive(cfg, DURATION_S)
         A, P = a.sensors, p.sensors
+        beyond3 += sum(int(np.sum(np.abs(_z(p, role)) > 3)) for role in P)
+        for row, head in heads.items():
+            named[row] += any(u.startswith(head) and "passive" in u for u in p.unobservable)
         w, V = np.linalg.eigh(P["rotor"].gyro_cov)  # the weak one: the true spin axis
         pairs = {
             "rotor gyro across the spin axis": (
@@ -83,8 +94,10 @@ def main() -> None:
         f"to both (largest 1-sigma in each direction, mean over seeds; {wall:.0f} s wall = "
         f"{wall / loop:.0f} loops, the loop now {loop:.2f} s):"
     )
+    ratios = {}
     for k, v in rows.items():
         act, pas = (float(np.mean(x)) / DPH for x in zip(*v, strict=True))
+        ratios[k] = pas / act
         print(f"    {k:34s} active {act:8.2f} deg/h   passive {pas:8.2f} deg/h  ({pas / act:.2f}x)")
     lo, hi = chi2_band(6 * n)
     for kind, v in total.items():
@@ -92,7 +105,37 @@ def main() -> None:
             f"  passive NEES, {kind} biases of both sensors: {v:.1f} for {6 * n} dof "
             f"(99 % band {lo:.1f}-{hi:.1f})"
         )
+    # the issue's done-when, item by item (printed, never asserted)
+    zs = np.concatenate([_z(default, role) for role in default.sensors])
+    print(
+        f"  done when (passive): the default session (seed {base.simulation.seed}): gyro biases "
+        f"of both sensors within 3 sigma of truth: {'yes' if np.all(np.abs(zs) < 3) else 'NO'} "
+        f"(largest |error|/sigma {np.abs(zs).max():.2f} of 6 components); over the {n} seeds "
+        f"{beyond3} of {6 * n} beyond 3 sigma (0.27 % expected)"
+    )
+    within = [k for k, r in ratios.items() if r <= 2.0]
+    gaps = [k for k, r in ratios.items() if r > 2.0]
+    print(
+        "  done when (passive): sigmas within 2x of active: "
+        + ", ".join(f"{k} ({ratios[k]:.2f}x)" for k in within)
+        + "; the gaps, named unobservable by the filter's own report in "
+        + ", ".join(f"{k} ({ratios[k]:.0f}x; in {named.get(k, 0)} of {n} seeds)" for k in gaps)
+    )
+    nees_ok = all(lo < v < hi for v in total.values())
+    print(
+        f"  done when (passive): NEES over {n} seeds in the 99 % band: "
+        f"{'yes' if nees_ok else 'NO'} (accel and gyro, above)"
+    )
+    print("  done when (passive): unobservable directions the default session's report names:")
+    for u in default.unobservable:
+        print(f"    - {u.split(':')[0]}")
     pushed()
+
+
+def _z(res, role: str) -> np.ndarray:
+    """A result's gyro-bias errors over their sigmas (a sensor's own axes)."""
+    s = res.sensors[role]
+    return (s.gyro_bias - res.truth[role]["gyro_bias"]) / s.sigma("gyro")
 
 
 def pushed(seeds=range(1, 7), duration: float = 300.0) -> None:
