@@ -415,6 +415,12 @@ def run_cmd(
                 f"{d.tilt_max_rate * rpm:.2f} rpm (limit {tl.max_rate_rpm:g}), peak acceleration "
                 f"{d.tilt_max_accel * rpm:.1f} rpm/s (limit {tl.max_accel_rpm_s:g}): within limits"
             )
+        if cfg.simulation.plate != "driven":
+            click.echo(
+                f"  the plate is not driven (simulation.plate = {cfg.simulation.plate!r}): the "
+                "session sends no command and leaves torque off; the plan below is for a plate "
+                "that stays still: what a hand or a spring turns it through is not known ahead"
+            )
         if not no_estimate:
             from estimator.plan import observability_plan
 

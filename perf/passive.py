@@ -106,12 +106,17 @@ def main() -> None:
             f"(99 % band {lo:.1f}-{hi:.1f})"
         )
     # the issue's done-when, item by item (printed, never asserted)
-    zs = np.concatenate([_z(default, role) for role in default.sensors])
+    zr, zs = _z(default, "rotor"), _z(default, "stator")
+    resolved = np.abs(np.r_[zr[:2], zs[:1]])
+    held = np.abs(np.r_[zr[2:], zs[1:]])
+    ok = bool(np.all(np.r_[resolved, held] < 3))
     print(
         f"  done when (passive): the default session (seed {base.simulation.seed}): gyro biases "
-        f"of both sensors within 3 sigma of truth: {'yes' if np.all(np.abs(zs) < 3) else 'NO'} "
-        f"(largest |error|/sigma {np.abs(zs).max():.2f} of 6 components); over the {n} seeds "
-        f"{beyond3} of {6 * n} beyond 3 sigma (0.27 % expected)"
+        f"of both sensors within 3 sigma of truth: {'yes' if ok else 'NO'} (|error|/sigma: "
+        f"rotor across the spin axis {resolved[0]:.2f}, {resolved[1]:.2f}, stator along "
+        f"{resolved[2]:.2f}; at their priors, rotor along {held[0]:.2f}, stator across "
+        f"{held[1]:.2f}, {held[2]:.2f}); over the {n} seeds {beyond3} of {6 * n} beyond 3 sigma "
+        "(0.27 % expected)"
     )
     within = [k for k, r in ratios.items() if r <= 2.0]
     gaps = [k for k, r in ratios.items() if r > 2.0]
@@ -133,9 +138,22 @@ def main() -> None:
 
 
 def _z(res, role: str) -> np.ndarray:
-    """A result's gyro-bias errors over their sigmas (a sensor's own axes)."""
+    """A result's gyro-bias errors over their sigmas in the directions that say what was
+    resolved: the rotor's across its weak direction (two) and along it; the stator's
+    along the nominal axis and across it (two). The resolved ones first."""
     s = res.sensors[role]
-    return (s.gyro_bias - res.truth[role]["gyro_bias"]) / s.sigma("gyro")
+    e = s.gyro_bias - res.truth[role]["gyro_bias"]
+    if role == "rotor":
+        Q = np.linalg.eigh(s.gyro_cov)[1].T  # rows: across, across, along (the weak one)
+    else:
+        u = res_axis(res, role)
+        Q = np.vstack([u, _across(u)])
+    return (Q @ e) / np.sqrt(np.diag(Q @ s.gyro_cov @ Q.T))
+
+
+def res_axis(res, role: str) -> np.ndarray:
+    """The nominal turntable axis in a sensor's axes."""
+    return res.sensors[role].mount.T @ np.array([0.0, 0.0, 1.0])
 
 
 def pushed(seeds=range(1, 7), duration: float = 300.0) -> None:

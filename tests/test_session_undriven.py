@@ -150,6 +150,9 @@ def test_check_and_run_agree_on_undriven_benches(tmp_path):
     )
     assert r.returncode == 0, r.stdout + r.stderr
     assert "0 commands" in r.stdout and "plate stopped, torque off" in r.stdout
+    r = bench("run", str(ok), "--dry-run", "--out", "d.mcap", cwd=tmp_path)
+    assert r.returncode == 0 and "the plate is not driven" in r.stdout, r.stdout + r.stderr
+    assert not (tmp_path / "d.mcap").exists()
     # a profile that turns the plate: the run refuses it as the check does the file's
     r = bench(
         "run", str(ok), "--profile", "carousel", "--duration", "6", "--out", "q.mcap", cwd=tmp_path
