@@ -124,15 +124,18 @@ class Recording:
 
 
 def _imu_block(name: str, d: dict[str, Any]) -> ImuSamples:
-    n = _rows(d, "t_ns")
+    t, ra, rg, temp = d["t_ns"], d["raw_accel"], d["raw_gyro"], d["temperature"]
+    n = t.shape[0]  # (decoded sequences are 1-d arrays: only their sizes can be wrong)
+    if ra.size != 3 * n or rg.size != 3 * n or temp.size != n:
+        ra, rg, temp = _n3(d, "raw_accel", n), _n3(d, "raw_gyro", n), _n1(d, "temperature", n)
     return ImuSamples(
         name=name,
-        t_ns=d["t_ns"],
-        raw_accel=_n3(d, "raw_accel", n),
-        raw_gyro=_n3(d, "raw_gyro", n),
+        t_ns=t,
+        raw_accel=ra.reshape(-1, 3),
+        raw_gyro=rg.reshape(-1, 3),
         accel_lsb=d["accel_lsb"],
         gyro_lsb=d["gyro_lsb"],
-        temperature=_n1(d, "temperature", n),
+        temperature=temp,
         drain_t_ns=d["drain_t_ns"],
         overflow=d["overflow"],
     )
@@ -153,9 +156,10 @@ def _truth_block(name: str, d: dict[str, Any]) -> TruthSamples:
 
 
 def _turntable_block(d: dict[str, Any], axis: str = "spin") -> TurntableSamples:
-    n = _rows(d, "t_ns")
+    n = d["t_ns"].shape[0]
     for f in _TT_FIELDS:
-        _n1(d, f, n)
+        if d[f].size != n:
+            _n1(d, f, n)  # (raises, naming the field)
     return TurntableSamples(**d, axis=axis)
 
 
@@ -368,6 +372,9 @@ def _walk(
     channels: dict[int, Channel] = {}
     schemas: dict[int, Schema] = {}
     foreign_ids: set[int] = set()
+    #: per channel, what its messages get: 0 counted only (foreign), 1 kept raw as the
+    #: last (skipped prefixes), 2 passed on raw (other topics), 3 decoded
+    route: dict[int, int] = {}
     next_seq: dict[int, int] = {}
     data_end = False
     ours = False  # written by modbench: its sequence numbers count 0, 1, 2, ... per channel
@@ -375,6 +382,7 @@ def _walk(
     # chunk and data-section CRCs are checked: a damaged file stops at the damage
     reader = _Reader(f, record_size_limit=1 << 30, validate_crcs=True, emit_chunks=True)
     it = _records(reader)
+    counts = state.message_counts
 
     def damaged(what: str) -> None:
         state.damage = f"damaged at byte {f.pos} (message {n_messages}): {what}"
@@ -419,14 +427,26 @@ def _walk(
                     break
                 next_seq[rec.channel_id] = rec.sequence + 1
             n_messages += 1
-            state.message_counts[ch.topic] = state.message_counts.get(ch.topic, 0) + 1
-            if rec.channel_id in foreign_ids:
+            topic = ch.topic
+            counts[topic] = counts.get(topic, 0) + 1
+            how = route.get(rec.channel_id)
+            if how is None:
+                how = route[rec.channel_id] = (
+                    0
+                    if rec.channel_id in foreign_ids
+                    else 1
+                    if skip_prefixes and topic.startswith(skip_prefixes)
+                    else 2
+                    if _expected_schema(topic) is None
+                    else 3
+                )
+            if how == 0:
                 continue
-            if skip_prefixes and ch.topic.startswith(skip_prefixes):
-                state.last_raw[ch.topic] = (schemas.get(ch.schema_id), ch, rec.data)
+            if how == 1:
+                state.last_raw[topic] = (schemas.get(ch.schema_id), ch, rec.data)
                 continue
-            if _expected_schema(ch.topic) is None:  # another topic: its raw bytes
-                yield ch.topic, rec.data
+            if how == 2:  # another topic: its raw bytes
+                yield topic, rec.data
                 continue
             try:
                 block = _block(ch, rec.data)
@@ -442,6 +462,7 @@ def _walk(
             schemas[rec.id] = rec
         elif isinstance(rec, Channel):
             channels[rec.id] = rec
+            route.pop(rec.id, None)  # (a channel declared again: routed again)
             why = _foreign(rec, schemas.get(rec.schema_id))
             if why is not None:
                 foreign_ids.add(rec.id)
