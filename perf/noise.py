@@ -13,11 +13,12 @@ of the intervals hold the truth (at 95 % and 99 %).
 Then the NEES of the bias estimates over 8 seeds of the default 10-minute session
 with flicker drift: at the datasheet level with the datasheet default, and at 0.3x
 and 3x with the chips' noise profile from a 1-hour stationary record of the same
-simulated chips (``tests/test_estimator_flicker.py`` asserts the same).
+simulated chips (``simbench.flicker``; ``tests/test_estimator_flicker.py`` asserts the same).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import replace
 
@@ -27,6 +28,8 @@ from drivers.mock.streams import simulate_blocks
 from drivers.mock.world import World, allan_truth
 from estimator.noise import CUSTOMARY, analyse_sensor
 from recordings.blocks import ImuSamples, concat_imu
+from simbench.estimate import chi2_band
+from simbench.flicker import SEEDS, SESSION_S, nees_over_seeds, stationary_profile
 
 DURATION_S = 3 * 3600.0
 CORE = ("white_noise_density", "bias_instability", "rate_random_walk")
@@ -79,19 +82,29 @@ def run_chip(chip: str, duration_s: float = DURATION_S, seed: int = 1) -> dict:
     return out
 
 
+def binomial_range(n: int, p: float, level: float = 0.95) -> tuple[int, int]:
+    """The central ``level`` range of a binomial(n, p) count (each tail at most half
+    of 1 - level)."""
+    pmf = [math.comb(n, k) * p**k * (1 - p) ** (n - k) for k in range(n + 1)]
+    tail = (1 - level) / 2
+    lo, acc = 0, pmf[0]
+    while acc < tail:
+        lo += 1
+        acc += pmf[lo]
+    hi, acc = n, pmf[n]
+    while acc < tail:
+        hi -= 1
+        acc += pmf[hi]
+    return lo, hi
+
+
 def nees_figures() -> None:
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from tests.test_estimator_flicker import SEEDS, nees_band, nees_over_seeds, stationary_profile
-
     k = 3 * 2 * len(SEEDS)
-    lo, hi = nees_band(k)
+    lo, hi = chi2_band(k)
     for scale, with_profile in ((1.0, False), (1.0, True), (0.3, True), (3.0, True)):
         t0 = time.perf_counter()
         prof = stationary_profile(scale) if with_profile else None
-        nees = nees_over_seeds(scale, prof, 600.0)
+        nees = nees_over_seeds(scale, prof, SESSION_S)
         how = "noise profile from a 1-hour stationary record" if with_profile else "datasheet"
         cells = ", ".join(
             f"{kind} {v / k:.2f}{'' if lo < v < hi else ' (OUT)'}" for kind, v in nees.items()
@@ -130,7 +143,10 @@ def main() -> None:
                 f"truth {row['truth'] * f:9.4g}  {'in' if ok95 else 'OUT'}{mark}"
             )
         n = len(r["rows"])
+        lo, hi = binomial_range(n, 0.05)
         print(
-            f"    {chip}: truth inside the 95 % interval {in95} of {n} "
-            f"(expected about {0.95 * n:.1f}), inside the 99 % interval {in99} of {n}"
+            f"    {chip}: truth inside the 95 % interval {in95} of {n}: outside {n - in95}, "
+            f"expected {0.05 * n:.1f} ({lo} to {hi} in 95 % of records, were the intervals "
+            f"exact); inside the 99 % interval {in99} of {n}: outside {n - in99}, expected "
+            f"{0.01 * n:.1f}"
         )
