@@ -39,6 +39,82 @@ def _session(out: Path, duration: float, estimate: bool, cfg=None) -> float:
     return wall
 
 
+#: the layers a simulated session's work is counted in (by the file a function is in)
+LAYERS = (
+    (
+        "world (sensing elements, plate, bench)",
+        (
+            "drivers/mock/world",
+            "drivers/mock/sensor_errors",
+            "drivers/mock/base_motion",
+            "drivers/mock/backlash",
+            "common/plate",
+        ),
+    ),
+    ("IMU emulators (registers, FIFO, I2C bus)", ("drivers/mock/fake_", "drivers/mock/imu_")),
+    ("IMU drivers (+ smbus2)", ("drivers/imu/", "smbus2", "ctypes")),
+    ("servo emulator (+ its serial port)", ("drivers/mock/servo_",)),
+    ("servo driver (+ dynamixel_sdk)", ("drivers/turntable/", "dynamixel_sdk")),
+    ("scheduler, timebase, timing", ("bench/", "recordings/timing")),
+    ("recorder (CDR, MCAP, zstd)", ("recordings/", "mcap/", "zstandard")),
+    ("live estimator", ("estimator/",)),
+)
+
+
+def call_counts(seconds: float = 30.0, cfg=None) -> None:
+    """Function calls per simulated second of a session (cProfile), and each layer's
+    share of the time, to show where a flat profile's time goes (the profiler's own
+    per-call cost inflates the many-small-calls layers: shares, not speeds)."""
+    import cProfile
+    import pstats
+
+    with tempfile.TemporaryDirectory() as d:
+        pr = cProfile.Profile()
+        pr.enable()
+        _session(Path(d) / "calls.mcap", seconds, True, cfg)
+        pr.disable()
+    stats = pstats.Stats(pr).stats  # type: ignore[attr-defined]
+    calls = dict.fromkeys([name for name, _ in LAYERS] + ["numpy, builtins, other"], 0)
+    time_in = dict.fromkeys(calls, 0.0)
+    for (path, _line, _fn), (_cc, nc, tt, _ct, _callers) in stats.items():
+        layer = next(
+            (name for name, keys in LAYERS if any(k in path for k in keys)),
+            "numpy, builtins, other",
+        )
+        calls[layer] += nc
+        time_in[layer] += tt
+    counted = {  # transactions, each a fixed cost however few samples it carries
+        "IMU drains": ("drivers/imu/base.py", "read_block"),
+        "I2C transactions": ("drivers/mock/fake_i2c.py", "_combined"),
+        "FIFO bursts (i2c_rdwr)": ("drivers/mock/fake_i2c.py", "i2c_rdwr"),
+        "world evaluations": ("drivers/mock/world.py", "read"),
+        "servo packets sent": ("drivers/mock/servo_port.py", "write"),
+        "CRC16s (emulator)": ("drivers/mock/servo_protocol.py", "crc16"),
+        "CRC16s (dynamixel_sdk)": ("protocol2_packet_handler.py", "updateCRC"),
+        "MCAP messages": ("mcap/writer.py", "add_message"),
+        "estimator steps": ("estimator/filter.py", "_step"),
+    }
+    per_s = {k: 0 for k in counted}
+    for (path, _line, fn), (_cc, nc, *_rest) in stats.items():
+        for k, (where, name) in counted.items():
+            if fn == name and path.endswith(where):
+                per_s[k] += nc
+    total_n, total_t = sum(calls.values()), sum(time_in.values())
+    print(
+        f"  where a {seconds:g}-s simulated session's work goes (cProfile, live estimator on): "
+        f"{total_n / seconds:,.0f} function calls per simulated second"
+    )
+    for name in calls:
+        print(
+            f"    {name:42s} {calls[name] / seconds:8,.0f} calls/s  "
+            f"{100 * time_in[name] / total_t:4.0f} % of the time"
+        )
+    print(
+        "    per simulated second: "
+        + ", ".join(f"{v / seconds:,.0f} {k}" for k, v in per_s.items())
+    )
+
+
 def jitter(path: Path) -> dict[str, tuple[float, float, float]]:
     """Reconstructed sample times minus the simulator's true instants (us)."""
     rec = read_recording(path)
@@ -172,6 +248,7 @@ def main() -> None:
                 f"  sample times vs truth, {name}: mean {mean:+.1f} us, std {std:.1f} us "
                 f"(after 10 s), worst {worst:.0f} us"
             )
+    call_counts()
     from perf.__main__ import the_loop
 
     realtime_figures(the_loop())
