@@ -3,7 +3,9 @@
 The reader walks the file sequentially (``mcap.stream_reader``), which works on a
 finished file and on one cut short by a crash alike: every record up to the last
 complete chunk is recovered, and the recording says ``complete = False`` and why it
-stopped. Sample blocks decode straight into numpy buffers (``recordings.cdr``).
+stopped. Chunks are taken apart here (``_chunk_records``: their CRC checked, each
+message framed with one ``struct`` call), since mcap's per-field stream reads cost
+most of a replay; sample blocks decode straight into numpy buffers (``recordings.cdr``).
 """
 
 from __future__ import annotations

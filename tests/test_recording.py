@@ -87,6 +87,35 @@ def test_round_trip_and_stop_record(tmp_path):
     rec.close("again", 0)  # safe twice
 
 
+def test_chunks_are_taken_apart_as_mcap_does(tmp_path):
+    """The reader's own chunk framing gives the records mcap's stream reader gives
+    (message indexes aside, which the reader skips), on a file of several chunks with
+    their schema and channel records, JSON and CDR messages."""
+    from mcap.records import MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    from recordings.reader import _Reader, _records
+
+    p = tmp_path / "s.mcap"
+    rec = SessionRecorder(p, flush_interval_s=1e9)
+    rec.metadata("session", {"config": {"a": 1}})
+    for k in range(7):
+        rec.event(k, "segment", f"segment {k}")
+        rec.imu(imu_block(k, n=3 + k))
+        rec.imu(imu_block(k, name="stator"))
+        rec.turntable(tt_block(k))
+        if k % 3 == 2:
+            rec.flush()  # a chunk boundary
+    rec.close("completed", 10**9)
+    with open(p, "rb") as f:
+        want = [r for r in StreamReader(f, validate_crcs=True).records]
+    with open(p, "rb") as f:
+        got = list(_records(_Reader(f, validate_crcs=True, emit_chunks=True)))
+    want = [r for r in want if not isinstance(r, MessageIndex)]
+    assert len(got) == len(want) > 30
+    assert got == want
+
+
 def test_existing_file_is_refused_unless_forced(tmp_path):
     p = tmp_path / "s.mcap"
     p.write_bytes(b"precious")
