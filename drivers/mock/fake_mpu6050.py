@@ -36,7 +36,8 @@ independently of the driver):
 Known differences from the datasheet, not modelled: the DLPF's exact response (the
 register map gives only a bandwidth and a delay per setting; the model's -3 dB points
 come out 153/156 Hz at DLPF_CFG 1 and 91/93 Hz at 2 (the fractional delay's linear
-interpolation is a gentle low-pass too), the table's from DLPF_CFG 3 on; at DLPF_CFG 5 and 6 its group delay is its first-order
+interpolation is a gentle low-pass too), the table's from DLPF_CFG 3 on; at DLPF_CFG 5 and 6
+its group delay is its first-order
 section's own, 15.4 and 31.3 ms, longer than the table's 13.8/13.4 and 19.0/18.6 ms);
 the filter starts from its first input after a wake or a change of DLPF_CFG (the
 chip's start-up transient is not documented); cycle mode, the auxiliary I2C master
