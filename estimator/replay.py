@@ -100,9 +100,9 @@ def _check_same_world(opened: list) -> None:
     """Simulated sessions of different seeds are different simulated sensors."""
     seeds = {}
     for p, state, _cfg, _blocks, _first in opened:
-        meta = state.metadata.get("session", {})
-        if json.loads(meta.get("simulated", "false")):
-            seeds[p] = json.loads(meta.get("seed", "null"))
+        # (metadata records carry no CRC: a damaged value is named, not a traceback)
+        if state.meta_json("session", "simulated", False):
+            seeds[p] = state.meta_json("session", "seed")
     if len(set(seeds.values())) > 1:
         listed = ", ".join(f"{p} (seed {s})" for p, s in seeds.items())
         raise ConfigError(

@@ -186,6 +186,19 @@ def test_each_damage_is_stated_and_the_clean_prefix_estimated(original, tmp_path
     assert r.exit_code == 1 and not cal.exists()
 
 
+def test_a_damaged_metadata_value_is_named_not_a_traceback(original, tmp_path):
+    """Metadata records carry no CRC: a flipped byte in the session's seed (the long fuzz
+    found one) is named by replay, exit 2, one line."""
+    i = original.find(b"\x04\x00\x00\x00seed")
+    assert i > 0
+    n = int.from_bytes(original[i + 8 : i + 12], "little")
+    p = tmp_path / "m.mcap"
+    p.write_bytes(original[: i + 12] + b"x" * n + original[i + 12 + n :])
+    r = CliRunner().invoke(main, ["replay", "--json", str(p)])
+    assert r.exit_code == 2 and r.exception is None or isinstance(r.exception, SystemExit)
+    assert r.output.startswith("Error: ") and "session.seed" in r.output, r.output
+
+
 def test_swapped_chunks_do_not_reach_the_estimator(original, tmp_path):
     """Two swapped chunks once put the rotor gyro bias 20 sigma off: now the estimate
     is the clean prefix's, which is the first chunk's prefix of the original."""
