@@ -30,11 +30,13 @@ is closed with a stop record saying why.
 from __future__ import annotations
 
 import contextlib
+import heapq
+import itertools
 import math
 import resource
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -44,7 +46,7 @@ from bench.devices import BenchDevices
 from bench.timebase import ChipTicks, SampleClock
 from common.config import TiltConfig
 from common.plate import PlatePlant
-from common.profiles import TILT_SETTLE_S, Command, Profile
+from common.profiles import TILT_SETTLE_S, Command, Profile, SineBlock
 from drivers.turntable.errors import PersistentSettingsError
 from recordings.blocks import ImuSamples, TruthSamples
 from recordings.timing import GAP_FACTOR, TimingLog
@@ -127,6 +129,31 @@ class SessionInterruptedError(Exception):
 
 class DeviceFaultError(Exception):
     """A device failed during the session; the plate was stopped."""
+
+
+def command_stream(
+    first: list[Command], timeline: list[Command | SineBlock], settle_s: float
+) -> Iterator[Command]:
+    """The session's commands in time order, made as they are needed: ``first`` (the
+    tilt's move to level), then the profile's timeline ``settle_s`` later. A sine
+    segment's 50 Hz commands are made a chunk at a time (a 7-day sine is 30 million
+    of them); the others are sorted (stable: one instant's commands keep their
+    order)."""
+    plain = sorted(
+        (replace(c, t_s=c.t_s + settle_s) for c in timeline if isinstance(c, Command)),
+        key=lambda c: c.t_s,
+    )
+    sines = [_sine_commands(b, settle_s) for b in timeline if isinstance(b, SineBlock)]
+    return itertools.chain(first, heapq.merge(plain, *sines, key=lambda c: c.t_s))
+
+
+def _sine_commands(b: SineBlock, settle_s: float, chunk: int = 4096) -> Iterator[Command]:
+    for j0 in range(0, b.n, chunk):
+        j1 = min(j0 + chunk, b.n)
+        for t, r in zip(b.times(j0, j1), b.rates(j0, j1), strict=True):
+            yield Command(
+                float(t) + settle_s, "velocity", float(r), accel=b.accel, segment=b.segment
+            )
 
 
 @dataclass
@@ -416,22 +443,20 @@ class Session:
                 first.append(to_level)
                 settle = min(settle + t_move, 0.5 * s.duration_s)
         timeline = (
-            s.profile.commands(s.duration_s - settle, self.dev.max_accel)
+            s.profile.timeline(s.duration_s - settle, self.dev.max_accel)
             if tilt is None
-            else s.profile.commands(s.duration_s - settle, self.dev.max_accel, tilt)
+            else s.profile.timeline(s.duration_s - settle, self.dev.max_accel, tilt)
         )
-        cmds: list[Command] = first + sorted(  # (stable: one instant's commands keep order)
-            (replace(c, t_s=c.t_s + settle) for c in timeline), key=lambda c: c.t_s
-        )
+        cmds = command_stream(first, timeline, settle)
         if self.dev.undriven:  # a hand or a spring turns the plate: command nothing
-            cmds = []
+            cmds = iter(())
             self._event(
                 "undriven",
                 f"the plate is not driven (simulation.plate = {self.dev.cfg.simulation.plate!r})"
                 ": torque off, the servo only read",
                 {"plate": self.dev.cfg.simulation.plate},
             )
-        ci = 0
+        pending = next(cmds, None)
         tt_period = int(1e9 / s.turntable_hz)
         drain_period = int(s.drain_s * 1e9)
         next_tt = t_start
@@ -447,14 +472,14 @@ class Session:
             self._check_signalled()
             now = self.clock.now_ns()
             due: list[Command] = []
-            while ci < len(cmds) and t_start + int(cmds[ci].t_s * 1e9) <= now:
-                c = cmds[ci]
+            while pending is not None and t_start + int(pending.t_s * 1e9) <= now:
+                c = pending
                 if c.segment != segment:
                     segment = c.segment
                     seg = s.profile.segments[segment]
                     self._event("segment", seg.describe(), {"index": segment, "kind": seg.kind})
                 due.append(c)
-                ci += 1
+                pending = next(cmds, None)
             if due:  # (a spin and a tilt command due together start together)
                 self.dev.command_all(due)
                 if self.on_command:
@@ -482,8 +507,8 @@ class Session:
             if now >= end:
                 break
             upcoming = min(next_tt, next_block, *next_drain.values(), end)
-            if ci < len(cmds):
-                upcoming = min(upcoming, t_start + int(cmds[ci].t_s * 1e9))
+            if pending is not None:
+                upcoming = min(upcoming, t_start + int(pending.t_s * 1e9))
             wait = upcoming - self.clock.now_ns()
             if wait > 0:
                 self.clock.sleep(wait * 1e-9)

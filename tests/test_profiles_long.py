@@ -143,3 +143,34 @@ def test_config_check_and_dry_run_of_a_week_long_session(tmp_path):
     r = CliRunner().invoke(main, ["run", str(f), "--dry-run", "--no-estimate"])
     assert r.exit_code == 0, r.output
     assert "20161 commands" in r.output and "turns from the start -1.48 to +1.50" in r.output
+
+
+@pytest.mark.parametrize(
+    ("spec", "two_axis"),
+    [("sine", False), ("carousel", False), ("file", False), ("file", True), ("two-axis", True)],
+)
+def test_the_session_s_command_stream_is_the_profile_s_commands(tmp_path, spec, two_axis):
+    # made as needed (a week of sine is 30 million commands), in the order a stable
+    # sort of all of them would give, the settling time later
+    from dataclasses import replace
+
+    from bench.session import command_stream
+    from common.profiles import Command
+
+    bench = BENCH2 if two_axis else BENCH
+    if spec == "file":
+        f = tmp_path / "p.toml"
+        f.write_text(PROFILE_FILE.format(tilt="tilt_deg = 60" if two_axis else ""))
+        spec = str(f)
+    p = resolve_profile(spec)
+    acc = bench.turntable.max_accel
+    first = [Command(0.0, "position", 1.0, angle=0.5, accel=1.0, axis="tilt")] if two_axis else []
+    got = list(command_stream(first, p.timeline(200.0, acc, bench.tilt), 1.5))
+    want = first + sorted(
+        (replace(c, t_s=c.t_s + 1.5) for c in p.commands(200.0, acc, bench.tilt)),
+        key=lambda c: c.t_s,
+    )
+    assert got == want
+    # and a week of sine is a stream, not a list: its first commands come at once
+    week = command_stream([], resolve_profile("sine").timeline(7 * 86400.0, acc), 0.0)
+    assert [next(week).t_s for _ in range(3)] == pytest.approx([0.0, 0.02, 0.04])

@@ -252,6 +252,9 @@ class WithTiltMoves:
             )
         return out
 
+    def timeline(self, duration_s: float, max_accel: float, tilt=None) -> list[Command]:
+        return self.commands(duration_s, max_accel, tilt)  # (what a session asks for)
+
 
 def test_spin_and_tilt_commands_due_together_go_out_in_one_sync_write(tmp_path) -> None:
     plan = plan_for(tmp_path, "w.mcap", 20.0, profile="carousel")
