@@ -132,7 +132,9 @@ def base_inputs(
     if rotor is not None and enc_t_ns is not None and enc_angle is not None:
         Mr = cfg.rotor.mount_matrix
         pr = float(np.median(np.diff(rotor.t_ns))) * 1e-9
-        th = np.interp(rotor.t_ns, enc_t_ns, enc_angle)
+        # the plate's angle from x_B: the encoder's plus its zero's (as the bench file says)
+        zero = math.radians(cfg.base.encoder_zero_deg)
+        th = np.interp(rotor.t_ns, enc_t_ns, enc_angle) + zero
         dvr, dwr = increments(
             rotor.t_ns,
             turned_to_base(rotor.accel @ Mr.T, th),

@@ -11,10 +11,17 @@ import numpy as np
 from common.config import BenchConfig
 from common.profiles import resolve_profile
 from drivers.mock.streams import simulate_blocks
-from drivers.mock.world import World
+from drivers.mock.world import World, describe_truth_constants
 from estimator.filter import BiasEstimator
 from estimator.report import EstimateResult, result_from
+from estimator.truth import truth_linearization
 from recordings.blocks import TruthSamples
+
+#: the simulated blocks' length (s): 10x a session's FIFO drain, for speed (each drain
+#: costs a call per IMU). The world's samples and the estimate do not depend on it
+#: (tests/test_estimator.py, ``test_window_grid_does_not_depend_on_block_sizes``): a
+#: two-axis session is estimated bit for bit the same, 2.3x faster than at 50 ms
+DRAIN_S = 0.5
 
 #: a sensor's true biases at the session's end, by role (what ``result_from`` takes)
 Biases = dict[str, dict[str, np.ndarray]]
@@ -26,13 +33,13 @@ def feed(
     profile: str = "carousel",
     duration_s: float = 120.0,
     *,
-    drain_s: float = 0.05,
+    drain_s: float = DRAIN_S,
     truth_every: int = 10,
     world: World | None = None,
 ) -> dict[str, TruthSamples]:
     """Play ``profile`` for ``duration_s`` on the simulated world of ``cfg`` and hand
-    every sample block to each estimator (not finished); the last truth block per
-    sensor name."""
+    every sample block (``drain_s`` long) to each estimator (not finished); the last
+    truth block per sensor name."""
     last: dict[str, TruthSamples] = {}
     blocks = simulate_blocks(
         cfg, resolve_profile(profile), duration_s, drain_s, truth_every=truth_every, world=world
@@ -86,3 +93,19 @@ def chi2_band(k: int, z: float = 2.5758) -> tuple[float, float]:
     """Two-sided bounds of chi-square(k), 99 % by default (Wilson-Hilferty)."""
     a = 2.0 / (9.0 * k)
     return k * (1 - a - z * math.sqrt(a)) ** 3, k * (1 - a + z * math.sqrt(a)) ** 3
+
+
+def estimate_with_bound(
+    cfg: BenchConfig, profile: str, duration_s: float, world: World | None = None
+) -> tuple[BiasEstimator, BiasEstimator, dict, dict[str, TruthSamples]]:
+    """The estimator and its Cramer-Rao bound (the same filter linearised once at the
+    simulator's truth) fed the same blocks of one session, both finished; the world's
+    truth constants and the last truth block per sensor name."""
+    world = world if world is not None else World(cfg)
+    consts = describe_truth_constants(world)
+    est = BiasEstimator(cfg)
+    crb = BiasEstimator(cfg, linearize_at=truth_linearization(est, consts))
+    last = feed(cfg, [est, crb], profile, duration_s, world=world)
+    est.finish()
+    crb.finish()
+    return est, crb, consts, last

@@ -527,7 +527,12 @@ def describe_truth_constants(world: World) -> dict[str, object]:
     and ``*_offset0_rad`` (where the load started inside the play, load minus horn).
     """
     w0 = world.base.w0 if world.bench is None else world.bench.base_rotation.T @ world.base.w0
-    out: dict[str, object] = {"gravity_mps2": world.gravity, "earth_rate_b": w0.tolist()}
+    out: dict[str, object] = {
+        "gravity_mps2": world.gravity,
+        "earth_rate_b": w0.tolist(),
+        # the session clock's time (s) of the world's zero: where a cart's trajectory starts
+        "base_t0_s": world.base.t0_s,
+    }
     if world.bench is None:  # one axis: the encoder zero's angle from x_B about z_B
         out["encoder_zero_rad"] = world.encoder_zero
     if world.bench is not None:
