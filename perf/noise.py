@@ -150,3 +150,7 @@ def main() -> None:
             f"exact); inside the 99 % interval {in99} of {n}: outside {n - in99}, expected "
             f"{0.01 * n:.1f}"
         )
+    print(
+        "  (how often the intervals hold the truth over many seeds, per term: "
+        "python -m perf.noise_coverage; its last figures are in docs/estimator-model.md)"
+    )
