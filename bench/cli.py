@@ -318,7 +318,8 @@ def _record_history(result, calibration: Path | None, configured: str = "") -> N
 @click.option(
     "--fix-servo-settings",
     is_flag=True,
-    help="set the servos' persistent settings (Drive Mode, Secondary ID) if they are wrong",
+    help="set the servos' persistent settings (Drive Mode, Secondary ID, Velocity Limit, "
+    "Return Delay Time) if they are wrong for this session",
 )
 @click.option(
     "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
@@ -366,6 +367,7 @@ def run_cmd(
         estimate=not no_estimate,
         create_folder=not dry_run,
         rt=rt,
+        fix_servo_settings=fix_servo_settings,
     )
     plan.fix_servo_settings = fix_servo_settings
     if noise is not None:
@@ -414,6 +416,12 @@ def run_cmd(
                 f" to {math.degrees(d.tilt_max_angle):+.1f} deg ({span}), peak rate "
                 f"{d.tilt_max_rate * rpm:.2f} rpm (limit {tl.max_rate_rpm:g}), peak acceleration "
                 f"{d.tilt_max_accel * rpm:.1f} rpm/s (limit {tl.max_accel_rpm_s:g}): within limits"
+            )
+        if cfg.simulation.plate != "driven":
+            click.echo(
+                f"  the plate is not driven (simulation.plate = {cfg.simulation.plate!r}): the "
+                "session sends no command and leaves torque off; the plan below is for a plate "
+                "that stays still: what a hand or a spring turns it through is not known ahead"
             )
         if not no_estimate:
             from estimator.plan import observability_plan

@@ -18,6 +18,7 @@ from drivers.mock.world import World
 from estimator.filter import BiasEstimator
 from estimator.report import result_from
 from recordings.blocks import ImuSamples, TruthSamples
+from simbench.estimate import DRAIN_S, chi2_band
 
 
 def cart_cfg(seed: int):
@@ -29,18 +30,13 @@ def cart_cfg(seed: int):
     )
 
 
-def chi2_band(k: int, z: float = 2.576) -> tuple[float, float]:
-    a = 2 / (9 * k)
-    return k * (1 - a - z * math.sqrt(a)) ** 3, k * (1 - a + z * math.sqrt(a)) ** 3
-
-
 def cart_session(seed: int, duration: float = 300.0):
     """(estimator, its result, per window: true mean f and w over the stator's samples)."""
     cfg = cart_cfg(seed)
     world = World(cfg)
     est = BiasEstimator(cfg, base="moving")
     times, last = [], {}
-    for b in simulate_blocks(cfg, resolve_profile("carousel"), duration, world=world):
+    for b in simulate_blocks(cfg, resolve_profile("carousel"), duration, DRAIN_S, world=world):
         if isinstance(b, TruthSamples):
             last[b.name] = b
             continue
@@ -210,7 +206,7 @@ def test_single_sensor_modulation_on_the_cart_is_honest():
     world = World(cfg)
     est = BiasEstimator(cfg, base="moving", model="single-sensor")
     times = []
-    for b in simulate_blocks(cfg, resolve_profile("carousel"), 120.0, world=world):
+    for b in simulate_blocks(cfg, resolve_profile("carousel"), 120.0, DRAIN_S, world=world):
         if isinstance(b, TruthSamples):
             continue
         if isinstance(b, ImuSamples) and b.name == cfg.rotor.name:

@@ -52,6 +52,7 @@ from common.plate import PlatePlant
 from common.specs import CHIP_SPECS, DEG, G0
 from drivers.mock.backlash import Backlash
 from drivers.mock.base_motion import BaseMotion
+from drivers.mock.dlpf import internal_rates_hz
 from drivers.mock.imu_source import ImuReading
 from drivers.mock.passive_plate import SegmentPlate, passive_plate
 from drivers.mock.sensor_errors import BiasProcess, ErrorParams, draw_errors, flicker_process
@@ -400,6 +401,9 @@ class World:
                 rng,
                 bias_drift=config.simulation.bias_drift,
                 drift_scale=config.simulation.drift_scale,
+                # the fake MPU-6050 reads its sensing element at its internal rates and
+                # low-pass filters it (its DLPF): the white noise is drawn for those
+                noise_rates_hz=internal_rates_hz(cfg.odr_hz) if cfg.chip == "MPU-6050" else None,
             )
             self.imus[cfg.name] = SimulatedImu(self, cfg, params, rng)
 
@@ -523,7 +527,12 @@ def describe_truth_constants(world: World) -> dict[str, object]:
     and ``*_offset0_rad`` (where the load started inside the play, load minus horn).
     """
     w0 = world.base.w0 if world.bench is None else world.bench.base_rotation.T @ world.base.w0
-    out: dict[str, object] = {"gravity_mps2": world.gravity, "earth_rate_b": w0.tolist()}
+    out: dict[str, object] = {
+        "gravity_mps2": world.gravity,
+        "earth_rate_b": w0.tolist(),
+        # the session clock's time (s) of the world's zero: where a cart's trajectory starts
+        "base_t0_s": world.base.t0_s,
+    }
     if world.bench is None:  # one axis: the encoder zero's angle from x_B about z_B
         out["encoder_zero_rad"] = world.encoder_zero
     if world.bench is not None:
