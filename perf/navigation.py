@@ -27,10 +27,8 @@ from dataclasses import replace
 import numpy as np
 
 from common.config import load_config
-from common.profiles import resolve_profile
 from common.specs import DPH, G0
 from common.trajectory import CartTrajectory
-from drivers.mock.streams import simulate_blocks
 from drivers.mock.world import World
 from estimator.filter import BiasEstimator
 from estimator.navigation import (
@@ -46,8 +44,8 @@ from estimator.navigation import (
     turned_to_base,
 )
 from estimator.report import result_from
-from recordings.blocks import ImuSamples, TruthSamples, TurntableSamples, concat_imu
-from simbench.estimate import chi2_band, final_biases
+from recordings.blocks import ImuSamples, TurntableSamples, concat_imu
+from simbench.estimate import chi2_band, feed, final_biases
 
 DURATION_S = 300.0
 
@@ -100,17 +98,15 @@ def main(seed: int = 1) -> None:
     est = BiasEstimator(cfg, base="moving")
     imu: dict[str, list[ImuSamples]] = {cfg.stator.name: [], cfg.rotor.name: []}
     enc_t, enc_a = [], []
-    last: dict[str, TruthSamples] = {}
-    for b in simulate_blocks(cfg, resolve_profile("carousel"), DURATION_S, world=world):
-        if isinstance(b, TruthSamples):
-            last[b.name] = b
-            continue
+
+    def keep(b) -> None:
         if isinstance(b, ImuSamples):
             imu[b.name].append(b)
         elif isinstance(b, TurntableSamples):
             enc_t.append(b.t_ns)
             enc_a.append(b.angle)
-        est(b)
+
+    last = feed(cfg, [est], "carousel", DURATION_S, world=world, also=keep)
     est.finish()
     enc_t, enc_a = np.concatenate(enc_t), np.concatenate(enc_a)
     s, r = concat_imu(imu[cfg.stator.name]), concat_imu(imu[cfg.rotor.name])

@@ -4,7 +4,7 @@ last truth per sensor, and judge the estimates against it (NEES, chi-square band
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -36,10 +36,12 @@ def feed(
     drain_s: float = DRAIN_S,
     truth_every: int = 10,
     world: World | None = None,
+    also: Callable[[object], None] | None = None,
 ) -> dict[str, TruthSamples]:
     """Play ``profile`` for ``duration_s`` on the simulated world of ``cfg`` and hand
-    every sample block (``drain_s`` long) to each estimator (not finished); the last
-    truth block per sensor name."""
+    every sample block (``drain_s`` long) to each estimator (not finished), and to
+    ``also`` when given (what a caller keeps: samples, times); the last truth block per
+    sensor name."""
     last: dict[str, TruthSamples] = {}
     blocks = simulate_blocks(
         cfg, resolve_profile(profile), duration_s, drain_s, truth_every=truth_every, world=world
@@ -50,6 +52,8 @@ def feed(
         else:
             for e in estimators:
                 e(b)
+            if also is not None:
+                also(b)
     return last
 
 

@@ -10,15 +10,13 @@ import numpy as np
 import pytest
 
 from common.config import ConfigError, load_config, parse_config
-from common.profiles import resolve_profile
 from common.specs import DPH, G0
 from common.trajectory import CartTrajectory, TrajectoryError
-from drivers.mock.streams import simulate_blocks
 from drivers.mock.world import World
 from estimator.filter import BiasEstimator
 from estimator.report import result_from
-from recordings.blocks import ImuSamples, TruthSamples
-from simbench.estimate import DRAIN_S, chi2_band
+from recordings.blocks import ImuSamples
+from simbench.estimate import chi2_band, feed, final_biases
 
 
 def cart_cfg(seed: int):
@@ -35,19 +33,14 @@ def cart_session(seed: int, duration: float = 300.0):
     cfg = cart_cfg(seed)
     world = World(cfg)
     est = BiasEstimator(cfg, base="moving")
-    times, last = [], {}
-    for b in simulate_blocks(cfg, resolve_profile("carousel"), duration, DRAIN_S, world=world):
-        if isinstance(b, TruthSamples):
-            last[b.name] = b
-            continue
+    times = []
+
+    def keep(b) -> None:
         if isinstance(b, ImuSamples) and b.name == cfg.stator.name:
             times.append(b.t_ns)
-        est(b)
+
+    truth = final_biases(cfg, feed(cfg, [est], "carousel", duration, world=world, also=keep))
     est.finish()
-    truth = {
-        cfg.imu(n).role: {"accel_bias": t.accel_bias[-1], "gyro_bias": t.gyro_bias[-1]}
-        for n, t in last.items()
-    }
     t = np.concatenate(times)
     f, w = world.base.state(t * 1e-9)
     bm = est.base_motion.arrays()
@@ -206,12 +199,12 @@ def test_single_sensor_modulation_on_the_cart_is_honest():
     world = World(cfg)
     est = BiasEstimator(cfg, base="moving", model="single-sensor")
     times = []
-    for b in simulate_blocks(cfg, resolve_profile("carousel"), 120.0, DRAIN_S, world=world):
-        if isinstance(b, TruthSamples):
-            continue
+
+    def keep(b) -> None:
         if isinstance(b, ImuSamples) and b.name == cfg.rotor.name:
             times.append(b.t_ns)
-        est(b)
+
+    feed(cfg, [est], "carousel", 120.0, world=world, also=keep)
     est.finish()
     t = np.concatenate(times)
     truth = dict(zip(("specific_force", "rate"), world.base.state(t * 1e-9), strict=True))
