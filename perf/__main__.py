@@ -13,6 +13,7 @@ SECTIONS = [
     ("world model", "perf.world", "main"),
     ("IMU drivers", "perf.imu", "main"),
     ("turntable driver", "perf.turntable", "main"),
+    ("profile limit check (config check, --dry-run)", "perf.profiles", "main"),
     ("sessions", "perf.session", "main"),
     ("estimator", "perf.estimator", "main"),
     ("two-axis bench", "perf.two_axis", "main"),
