@@ -36,11 +36,12 @@ from typing import Any
 
 import numpy as np
 
-from bench.devices import BenchDevices, imu_settings, open_bench
+from bench.devices import BenchDevices, open_bench
+from bench.request import check_request
 from bench.run import plan_session, run_session, software_version
 from bench.session import SessionResult, Status
 from common.config import BenchConfig, ConfigError, parse_config
-from common.profiles import check_limits, resolve_profile
+from common.profiles import resolve_profile
 from common.site import base_attitude
 from common.specs import CHIP_SPECS
 from estimator.filter import BiasEstimator, base_model_for
@@ -134,6 +135,9 @@ class CalibrationPlan:
     #: the chips' noise profile for the joint estimate (`--noise`; not kept for
     #: --resume: give it again)
     noise_path: Path | None = None
+    #: the technician's consent to set the servos' persistent settings
+    #: (`--fix-servo-settings`; not kept for --resume: give it again)
+    fix_servo_settings: bool = False
 
     @property
     def two_axis(self) -> bool:
@@ -234,9 +238,11 @@ def plan_calibration(
     out: Path | None,
     seed: int | None,
     force: bool,
+    fix_servo_settings: bool = False,
 ) -> CalibrationPlan:
     """Plan a new calibration of ``cfg``; refuse (CalibrateError, ConfigError) before
-    anything moves. Nothing is written yet (``run_calibration`` makes the folder)."""
+    anything moves. Nothing is written yet (``run_calibration`` makes the folder).
+    ``fix_servo_settings``: the sessions may set the servos' persistent settings."""
     cfg = with_seed(cfg, seed)
     steps = _steps(cfg)
     dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
@@ -265,6 +271,7 @@ def plan_calibration(
         config_path=config_path,
         force=force,
         created_utc=datetime.now(UTC).isoformat(timespec="seconds"),
+        fix_servo_settings=fix_servo_settings,
     )
     _check_plan(plan, what)
     return plan
@@ -274,11 +281,14 @@ def _check_plan(plan: CalibrationPlan, what: str) -> None:
     """Everything a session would refuse, refused now: profiles against the limits,
     driver settings, the estimator's view of the benches, the output names."""
     inputs = [p for p in [plan.config_path] if p is not None]
-    for s in plan.steps:
-        prof = resolve_profile(s.cfg.session.profile)
-        where = prof.source if prof.source != "<built-in>" else s.cfg.source
-        check_limits(prof, plan.duration_s, s.cfg.turntable, where, tilt=s.cfg.tilt)
-        imu_settings(s.cfg)
+    for s in plan.steps:  # each session's checks, as bench run makes them
+        prof = check_request(
+            s.cfg,
+            duration_s=plan.duration_s,
+            estimate=False,  # the joint estimate's preconditions: below
+            simulated=plan.sim,
+            fix_servo_settings=plan.fix_servo_settings,
+        ).profile
         if prof.source != "<built-in>":
             inputs.append(Path(prof.source))
     if plan.cfg.rotor is None:
@@ -358,9 +368,10 @@ def write_state(plan: CalibrationPlan) -> None:
     os.replace(tmp, plan.state_path)
 
 
-def resume_calibration(folder: Path) -> CalibrationPlan:
+def resume_calibration(folder: Path, *, fix_servo_settings: bool = False) -> CalibrationPlan:
     """The unfinished calibration in ``folder``, from its state file; a foreign or
-    damaged folder is refused (CalibrateError)."""
+    damaged folder is refused (CalibrateError). ``fix_servo_settings``: as in
+    :func:`plan_calibration` (the consent is not kept: it is given again)."""
     what = f"--resume {folder}"
     if not folder.is_dir():
         raise CalibrateError(f"{what}: no such folder")
@@ -445,6 +456,7 @@ def resume_calibration(folder: Path) -> CalibrationPlan:
             while (folder / f"{stem}-try{k}.mcap").exists() or f"{stem}-try{k}.mcap" in s.attempts:
                 k += 1
             s.file = f"{stem}-try{k}.mcap"
+    plan.fix_servo_settings = fix_servo_settings
     _check_plan(plan, what)
     return plan
 
@@ -810,6 +822,7 @@ def _run_step(
             estimate=False,  # the estimate that counts is the joint one at the end
             elapsed_s=elapsed_s,
             pause_s=pause_s,
+            fix_servo_settings=plan.fix_servo_settings,
         )
     except (ConfigError, RecordingError) as e:
         raise CalibrationFaultError(f"session {step.index}: {e}") from None

@@ -696,9 +696,26 @@ def noise_cmd(files, as_json: bool, plot: Path | None, force: bool, ci_level: fl
 @click.option(
     "--noise", type=click.Path(path_type=Path), help="the chips' noise profile (bench noise --json)"
 )
+@click.option(
+    "--fix-servo-settings",
+    is_flag=True,
+    help="set the servos' persistent settings (as bench run --fix-servo-settings)",
+)
 @NO_REPORT
 def calibrate_cmd(
-    config, sim, two_axis, duration, out, seed, as_json, resume, force, quiet, noise, no_report
+    config,
+    sim,
+    two_axis,
+    duration,
+    out,
+    seed,
+    as_json,
+    resume,
+    force,
+    quiet,
+    noise,
+    fix_servo_settings,
+    no_report,
 ):
     """A complete calibration: every session the bench needs, then the estimate.
 
@@ -739,7 +756,7 @@ def calibrate_cmd(
         if resume is not None:
             if out is not None or force:
                 raise UserError("--resume goes on in its own folder; drop --out and --force")
-            plan = cal.resume_calibration(resume)
+            plan = cal.resume_calibration(resume, fix_servo_settings=fix_servo_settings)
             if sim and not plan.sim:
                 raise UserError(
                     f"--resume {resume}: this calibration runs on a real bench; drop --sim"
@@ -761,6 +778,7 @@ def calibrate_cmd(
                 out=out,
                 seed=seed,
                 force=force,
+                fix_servo_settings=fix_servo_settings,
             )
     except cal.CalibrateError as e:
         raise UserError(str(e)) from None

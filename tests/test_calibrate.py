@@ -24,6 +24,15 @@ from recordings.reader import Recording, iter_blocks, iter_records, read_recordi
 
 ROOT = Path(__file__).resolve().parents[1]
 UG = 1e-6 * G0
+#: a bench at 115200 baud: the simulated servo's factory Return Delay Time (500 us)
+#: makes its state read too slow for the session's 10 ms reads
+SLOW_BAUD = default_bench_toml().replace("baud = 1000000", "baud = 115200", 1)
+
+
+def _write(d: Path, text: str) -> Path:
+    p = d / "b.toml"
+    p.write_text(text)
+    return p
 
 
 def bench(*args: str, cwd: Path, **kw) -> subprocess.CompletedProcess:
@@ -334,6 +343,11 @@ def test_a_resumed_folder_must_be_ours_and_unchanged(tmp_path):
             ["b.toml", "--two-axis"],
             "--two-axis: b.toml has no [tilt] table",
         ),
+        (  # what bench run refuses, calibrate refuses before its first session
+            lambda d: (d / "b.toml").write_text(SLOW_BAUD),
+            ["b.toml", "--sim"],
+            "factory Return Delay Time = 250 (wanted 243)",
+        ),
     ],
 )
 def test_refusals_are_one_line_and_move_nothing(tmp_path, setup, args, words):
@@ -345,6 +359,25 @@ def test_refusals_are_one_line_and_move_nothing(tmp_path, setup, args, words):
     assert r.stderr.startswith("Error: ") and words in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
     assert sorted(p.name for p in tmp_path.rglob("*")) == before  # nothing written
+
+
+def test_fix_servo_settings_lets_the_plan_through(tmp_path):
+    cfg = load_config(_write(tmp_path, SLOW_BAUD))
+    with pytest.raises(Exception, match="Return Delay Time"):
+        cal.plan_calibration(
+            cfg, config_path=None, sim=True, duration_s=20, out=tmp_path / "o", seed=1, force=False
+        )
+    plan = cal.plan_calibration(
+        cfg,
+        config_path=None,
+        sim=True,
+        duration_s=20,
+        out=tmp_path / "o",
+        seed=1,
+        force=False,
+        fix_servo_settings=True,
+    )
+    assert plan.fix_servo_settings and not (tmp_path / "o").exists()
 
 
 def test_resume_refuses_another_bench_or_duration(tmp_path):
