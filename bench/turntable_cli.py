@@ -201,8 +201,10 @@ def servo_options(f: Any) -> Any:
     """--config/--port/--baud/--id/--model, shared by the turntable commands.
 
     The port, baud, id and model come from the bench file given with ``--config`` (or,
-    without it, the built-in default bench: port ``sim`` at 1,000,000 baud); each flag
-    given overrides its value. The command gets them resolved, as ``port``, ``baud``,
+    with ``--port`` and no file, the built-in bench's: 1,000,000 baud, id 1); each flag
+    given overrides its value. One of ``--config`` and ``--port`` is required: a
+    ``stop`` typed in a hurry must never "succeed" on the emulated servo while the
+    real plate turns. The command gets them resolved, as ``port``, ``baud``,
     ``servo_id`` and ``model``.
     """
 
@@ -240,14 +242,14 @@ def servo_options(f: Any) -> Any:
     g = click.option(
         "--port",
         help="serial port of the U2D2 (e.g. /dev/ttyUSB0), or 'sim' for an emulated servo "
-        "(default: the bench file's turntable port)",
+        "(default: the --config file's turntable port; one of the two is required)",
     )(g)
     return click.option(
         "--config",
         "-c",
         type=click.Path(dir_okay=False, path_type=Path),
-        help="bench file to take the port, baud, id and model from (default: the built-in "
-        "bench, port sim at 1000000 baud)",
+        help="bench file to take the port, baud, id and model from (without it: --port, "
+        "at the built-in bench's 1000000 baud and id 1)",
     )(g)
 
 
@@ -271,7 +273,15 @@ def resolve_servo(
 ) -> tuple[str, int, int, str]:
     """(port, baud, servo id, model): the flags given, the rest from the bench file
     (``config``, or the built-in default bench). The model of a servo at the file's
-    tilt id is the tilt servo's; at an id the file does not name, XM430-W350."""
+    tilt id is the tilt servo's; at an id the file does not name, XM430-W350.
+    Without ``config`` a ``port`` is required (UserError, exit 2)."""
+    if config is None and port is None:
+        from bench.user_errors import UserError
+
+        raise UserError(
+            "which servo? give --config BENCH.toml (its turntable port, baud and id) or "
+            "--port PATH (the U2D2, e.g. /dev/ttyUSB0; --port sim for the emulated servo)"
+        )
     cfg = _bench(config)
     t = cfg.turntable
     sid = t.servo_id if servo_id is None else servo_id

@@ -259,3 +259,16 @@ def test_devices_checks_both_servos_of_a_two_axis_bench(tmp_path) -> None:
     assert "id   7  XM430-W350 (model 1020), firmware v46  <- the configured tilt servo" in (
         result.output
     )
+
+
+@pytest.mark.parametrize(
+    "cmd", [["stop"], ["status"], ["spin", "--rpm", "5", "--seconds", "1"], ["goto", "90"]]
+)
+def test_a_turntable_command_names_its_servo(cmd) -> None:
+    """With neither --config nor --port a command is refused: a hurried `stop` must not
+    "succeed" on the emulated servo while the real plate turns."""
+    result = run(*cmd)
+    assert result.exit_code == 2, result.output
+    line = assert_one_line_error(result)
+    assert line.startswith("Error: which servo? give --config BENCH.toml") and "--port" in line
+    assert "stopped" not in result.output
