@@ -526,9 +526,11 @@ def read_specific_force(devices: BenchDevices, name: str, seconds: float = CHECK
 
 
 def offset_tilt_deg(chip: str) -> float:
-    """The angle the chip's turn-on offset bound (all three axes at it) can tilt the
-    gravity it reads by: an uncalibrated sensor on a level base reads that much."""
-    return math.degrees(math.atan(math.sqrt(3) * CHIP_SPECS[chip].accel_turn_on_mg * 1e-3))
+    """The angle the chip's turn-on offset bounds (every axis at its own bound: the
+    MPU-6050's Z is wider than its X and Y) can tilt the gravity it reads by: an
+    uncalibrated sensor on a level base reads that much."""
+    bound_mg = np.linalg.norm(CHIP_SPECS[chip].per_axis("accel_turn_on_mg"))
+    return math.degrees(math.atan(float(bound_mg) * 1e-3))
 
 
 def check_tolerance_deg(chip: str) -> float:

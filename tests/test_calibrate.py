@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -17,7 +18,7 @@ import pytest
 from bench import calibrate as cal
 from bench.devices import open_bench
 from common.config import default_bench_toml, load_config
-from common.specs import G0
+from common.specs import CHIP_SPECS, G0
 from estimator.replay import _gap_s, replay
 from recordings.blocks import TruthSamples
 from recordings.reader import Recording, iter_blocks, iter_records, read_recording
@@ -463,3 +464,21 @@ def test_sigterm_in_the_second_session_keeps_the_first_and_says_how_to_go_on(tmp
     steps = json.loads(state.read_text())["steps"]
     assert [s["done"] for s in steps] == [True, False]
     assert read_recording(tmp_path / "c" / "2-down.mcap", truth=False).complete
+
+
+@pytest.mark.parametrize("chip", sorted(CHIP_SPECS))
+def test_the_orientation_tolerance_holds_a_chip_at_its_offset_bounds(chip):
+    """A chip within its datasheet's zero-g bounds (every axis at its own bound, the
+    MPU-6050's Z wider than X and Y), on a level base, with gravity along any axis,
+    reads gravity within the angle the orientation check allows for the offset."""
+    bound = np.array(CHIP_SPECS[chip].per_axis("accel_turn_on_mg")) * 1e-3
+    worst = 0.0
+    for axis in range(3):
+        for sign in (1.0, -1.0):
+            g = np.zeros(3)
+            g[axis] = sign
+            for corner in np.array(np.meshgrid(*[[-1.0, 1.0]] * 3)).T.reshape(-1, 3):
+                read = g + corner * bound
+                cos = read @ g / np.linalg.norm(read)
+                worst = max(worst, math.degrees(math.acos(min(1.0, cos))))
+    assert worst <= cal.offset_tilt_deg(chip) + 1e-9, (worst, cal.offset_tilt_deg(chip))
