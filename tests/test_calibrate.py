@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -17,13 +18,22 @@ import pytest
 from bench import calibrate as cal
 from bench.devices import open_bench
 from common.config import default_bench_toml, load_config
-from common.specs import G0
+from common.specs import CHIP_SPECS, G0
 from estimator.replay import _gap_s, replay
 from recordings.blocks import TruthSamples
 from recordings.reader import Recording, iter_blocks, iter_records, read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 UG = 1e-6 * G0
+#: a bench at 115200 baud: the simulated servo's factory Return Delay Time (500 us)
+#: makes its state read too slow for the session's 10 ms reads
+SLOW_BAUD = default_bench_toml().replace("baud = 1000000", "baud = 115200", 1)
+
+
+def _write(d: Path, text: str) -> Path:
+    p = d / "b.toml"
+    p.write_text(text)
+    return p
 
 
 def bench(*args: str, cwd: Path, **kw) -> subprocess.CompletedProcess:
@@ -334,6 +344,11 @@ def test_a_resumed_folder_must_be_ours_and_unchanged(tmp_path):
             ["b.toml", "--two-axis"],
             "--two-axis: b.toml has no [tilt] table",
         ),
+        (  # what bench run refuses, calibrate refuses before its first session
+            lambda d: (d / "b.toml").write_text(SLOW_BAUD),
+            ["b.toml", "--sim"],
+            "factory Return Delay Time = 250 (wanted 243)",
+        ),
     ],
 )
 def test_refusals_are_one_line_and_move_nothing(tmp_path, setup, args, words):
@@ -345,6 +360,25 @@ def test_refusals_are_one_line_and_move_nothing(tmp_path, setup, args, words):
     assert r.stderr.startswith("Error: ") and words in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
     assert sorted(p.name for p in tmp_path.rglob("*")) == before  # nothing written
+
+
+def test_fix_servo_settings_lets_the_plan_through(tmp_path):
+    cfg = load_config(_write(tmp_path, SLOW_BAUD))
+    with pytest.raises(Exception, match="Return Delay Time"):
+        cal.plan_calibration(
+            cfg, config_path=None, sim=True, duration_s=20, out=tmp_path / "o", seed=1, force=False
+        )
+    plan = cal.plan_calibration(
+        cfg,
+        config_path=None,
+        sim=True,
+        duration_s=20,
+        out=tmp_path / "o",
+        seed=1,
+        force=False,
+        fix_servo_settings=True,
+    )
+    assert plan.fix_servo_settings and not (tmp_path / "o").exists()
 
 
 def test_resume_refuses_another_bench_or_duration(tmp_path):
@@ -430,3 +464,21 @@ def test_sigterm_in_the_second_session_keeps_the_first_and_says_how_to_go_on(tmp
     steps = json.loads(state.read_text())["steps"]
     assert [s["done"] for s in steps] == [True, False]
     assert read_recording(tmp_path / "c" / "2-down.mcap", truth=False).complete
+
+
+@pytest.mark.parametrize("chip", sorted(CHIP_SPECS))
+def test_the_orientation_tolerance_holds_a_chip_at_its_offset_bounds(chip):
+    """A chip within its datasheet's zero-g bounds (every axis at its own bound, the
+    MPU-6050's Z wider than X and Y), on a level base, with gravity along any axis,
+    reads gravity within the angle the orientation check allows for the offset."""
+    bound = np.array(CHIP_SPECS[chip].per_axis("accel_turn_on_mg")) * 1e-3
+    worst = 0.0
+    for axis in range(3):
+        for sign in (1.0, -1.0):
+            g = np.zeros(3)
+            g[axis] = sign
+            for corner in np.array(np.meshgrid(*[[-1.0, 1.0]] * 3)).T.reshape(-1, 3):
+                read = g + corner * bound
+                cos = read @ g / np.linalg.norm(read)
+                worst = max(worst, math.degrees(math.acos(min(1.0, cos))))
+    assert worst <= cal.offset_tilt_deg(chip) + 1e-9, (worst, cal.offset_tilt_deg(chip))
