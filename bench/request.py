@@ -68,9 +68,10 @@ def check_simulated_servos(cfg: BenchConfig, dry: DryRun) -> None:
     from drivers.turntable.driver import needs_problems
 
     tt = cfg.turntable
-    servos = [("turntable", tt.model, dry.max_command_rate)]
+    spin_rate, tilt_rate = peak_command_rates(cfg, dry)
+    servos = [("turntable", tt.model, spin_rate)]
     if cfg.tilt is not None:
-        servos.append(("tilt", cfg.tilt.model, dry.tilt_max_command_rate))
+        servos.append(("tilt", cfg.tilt.model, tilt_rate))
     for table, model, rate in servos:
         items = control_table(model).by_name
         factory = {k: items[k].default for k in ("Velocity Limit", "Return Delay Time")}
@@ -85,6 +86,19 @@ def check_simulated_servos(cfg: BenchConfig, dry: DryRun) -> None:
                 f"{cfg.source}: [{table}] the simulated {model}'s factory {name} = {found} "
                 f"(wanted {want}): {why}; {fix}, or let bench run --fix-servo-settings set it"
             )
+
+
+def peak_command_rates(cfg: BenchConfig, dry: DryRun) -> tuple[float | None, float | None]:
+    """The fastest rate (rad/s) the session asks of the turntable and of the tilt servo,
+    what their Velocity Limits must allow: the profile's commands (the dry run's), and
+    on a two-axis bench also the tilt's move to level, which the session makes first
+    (at ``tilt.max_rate``) whenever the tilt is not level, whatever the profile."""
+    from bench.session import level_move_rate
+
+    tilt_rate = dry.tilt_max_command_rate
+    if cfg.tilt is not None:
+        tilt_rate = max(tilt_rate or 0.0, level_move_rate(cfg.tilt))
+    return dry.max_command_rate, tilt_rate
 
 
 def check_undriven(cfg: BenchConfig, prof: Profile) -> None:

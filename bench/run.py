@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.devices import BenchDevices, open_bench
-from bench.request import check_output_folder, check_request
+from bench.request import check_output_folder, check_request, peak_command_rates
 from bench.session import (
     Session,
     SessionInterruptedError,
@@ -250,8 +250,9 @@ def run_session(
                 plan.cfg, sim=plan.sim, realtime=plan.realtime, elapsed_s=plan.elapsed_s
             )
         devices.fix_servo_settings = plan.fix_servo_settings
-        # the servos' Velocity Limits must allow what this profile asks (checked at connect)
-        devices.peak_rates = (plan.dry_run.max_command_rate, plan.dry_run.tilt_max_command_rate)
+        # the servos' Velocity Limits must allow what this session asks (checked at connect):
+        # the profile's commands, and the tilt's move to level
+        devices.peak_rates = peak_command_rates(plan.cfg, plan.dry_run)
         # a virtual clock stands still while the loop waits: there a full queue waits
         virtual = _is_virtual(devices)
         if recorder is None:

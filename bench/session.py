@@ -97,6 +97,12 @@ def restore_signals(held: dict[int, Any]) -> None:
 LEVEL_TOLERANCE = 0.25 * 2 * math.pi / 4096
 
 
+def level_move_rate(tilt: TiltConfig) -> float:
+    """The rate (rad/s) the move to level asks of the tilt servo (its Profile Velocity):
+    the tilt's ``max_rate``. Its Velocity Limit must allow it, whatever the profile asks."""
+    return tilt.max_rate
+
+
 def level_move(tilt: TiltConfig, angle: float) -> tuple[Command | None, float]:
     """The command that brings the tilt from ``angle`` to its level position at its
     limits, and how long that takes with its settling (None, 0 if it is there)."""
@@ -109,8 +115,9 @@ def level_move(tilt: TiltConfig, angle: float) -> tuple[Command | None, float]:
             f"{tilt.servo_id} goto ...) before a session"
         )
     plant = PlatePlant(angle0=angle, ripple_fraction=0.0)
-    plant.command_position(0.0, tilt.level, tilt.max_rate, tilt.max_accel)
-    c = Command(0.0, "position", tilt.max_rate, tilt.level, tilt.max_accel, axis="tilt")
+    rate = level_move_rate(tilt)
+    plant.command_position(0.0, tilt.level, rate, tilt.max_accel)
+    c = Command(0.0, "position", rate, tilt.level, tilt.max_accel, axis="tilt")
     return c, plant.at_rest_from() + TILT_SETTLE_S
 
 

@@ -138,3 +138,69 @@ def test_a_session_finding_the_tilt_outside_its_range_is_refused(tmp_path, monke
     assert "outside [tilt] range_deg" in r.output and "Traceback" not in r.output
     rec = read_recording(out)
     assert any(e.get("kind") == "refused" for e in rec.events), rec.events
+
+
+def test_the_tilt_s_velocity_limit_must_allow_the_move_to_level(tmp_path, monkeypatch):
+    """``carousel`` never tilts, but the session first brings the tilt to level at
+    ``[tilt] max_rate_rpm``: a tilt servo whose Velocity Limit is below that is refused
+    at connect (exit 2, nothing moved), not a fault at the first command (exit 1); with
+    consent its limit is set to that rate."""
+    from click.testing import CliRunner
+    from dynamixel_sdk import PacketHandler
+
+    from bench.cli import main
+    from common.config import default_bench_toml
+
+    bench = tmp_path / "b2.toml"
+    bench.write_text(default_bench_toml(two_axis=True))
+    opened = run_module.open_bench
+    devs = []
+
+    def left_by_another_program(*a, **k):
+        dev = opened(*a, **k)
+        w = dev.world
+        w.tilt.command_position(w.t_start_s, math.radians(60.0), 50.0, 500.0)
+        dev.clock.advance_ns(int(0.5e9))
+        # Dynamixel Wizard lowered the tilt servo's Velocity Limit to 20 x 0.229 rpm
+        port = dev.tilt.port
+        port.setBaudRate(dev.cfg.turntable.baud)
+        assert PacketHandler(2.0).write4ByteTxRx(port, dev.tilt.servo_id, 44, 20)[:2] == (0, 0)
+        devs.append((dev, w.tilt.state(dev.clock.now_ns() * 1e-9).angle[0]))
+        return dev
+
+    monkeypatch.setattr(run_module, "open_bench", left_by_another_program)
+    args = ["run", str(bench), "--sim", "--profile", "carousel", "--duration", "20s"]
+    r = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "a.mcap")])
+    assert r.exit_code == 2, r.output
+    assert "Velocity Limit = 20 (wanted 22)" in r.output, r.output
+    assert "4.58 rpm is below the 5.00 rpm" in r.output and "Traceback" not in r.output
+    dev, left_at = devs[-1]
+    assert dev.world.tilt.state(dev.clock.now_ns() * 1e-9).angle[0] == left_at  # not moved
+    r = CliRunner().invoke(
+        main, [*args, "--out", str(tmp_path / "b.mcap"), "--fix-servo-settings", "-q"]
+    )
+    assert r.exit_code == 0, r.output
+    dev, _ = devs[-1]
+    assert abs(dev.world.tilt.state(dev.clock.now_ns() * 1e-9).angle[0]) < math.radians(0.1)
+    (tilt,) = (s for s in dev.tilt.port.bus.servos if s.servo_id == dev.tilt.servo_id)
+    assert tilt.register("Velocity Limit") == 22
+
+
+def test_the_check_counts_the_move_to_level_against_the_simulated_tilt_servo(tmp_path):
+    """The simulated tilt servo's factory Velocity Limit (XM430-W350: 45.8 rpm) against a
+    [tilt] max_rate_rpm above it: refused by the check, even for a profile that never
+    tilts (the session's move to level asks max_rate_rpm)."""
+    from click.testing import CliRunner
+
+    from bench.cli import main
+    from common.config import default_bench_toml
+
+    bench = tmp_path / "b2.toml"
+    text = default_bench_toml(two_axis=True)
+    assert "max_rate_rpm = 5.0 " in text
+    text = text.replace("max_rate_rpm = 5.0 ", "max_rate_rpm = 50.0", 1)
+    bench.write_text(text.replace('profile = "two-axis"', 'profile = "carousel"', 1))
+    r = CliRunner().invoke(main, ["config", "check", str(bench)])
+    assert r.exit_code == 2, r.output
+    assert "[tilt] the simulated XM430-W350's factory Velocity Limit = 200" in r.output
+    assert "45.80 rpm is below the 50.00 rpm" in r.output
