@@ -103,6 +103,7 @@ class BenchDevices:
             watchdog_s=watchdog_s,
             fix_settings=fix,
             max_rate_rad_s=self.peak_rates[0],
+            rate_cap_rad_s=tt.max_rate,
             read_budget_s=budget,
             servos_read=n,
         )
@@ -113,6 +114,7 @@ class BenchDevices:
                 watchdog_s=watchdog_s,
                 fix_settings=fix,
                 max_rate_rad_s=self.peak_rates[1],
+                rate_cap_rad_s=self.cfg.tilt.max_rate,
                 read_budget_s=budget,
                 servos_read=n,
             )

@@ -910,6 +910,13 @@ def check_limits(
             f"{where}: profile {profile.name!r} reaches {d.max_rate / RPM:.2f} rpm; the turntable "
             f"limit is max_rate_rpm = {tt.max_rate_rpm:g}"
         )
+    asked = d.max_command_rate or 0.0
+    if asked > tt.max_rate * (1 + 1e-9):
+        raise ConfigError(
+            f"{where}: profile {profile.name!r} commands {asked / RPM:.2f} rpm (its goals' peak; "
+            f"the plate reaches {d.max_rate / RPM:.2f} rpm); the turntable limit is "
+            f"max_rate_rpm = {tt.max_rate_rpm:g}"
+        )
     wrap = max(abs(d.min_turns), abs(d.max_turns))
     if not tt.slip_ring and wrap > tt.cable_wrap_turns + 1e-6:
         raise ConfigError(
@@ -947,6 +954,13 @@ def _check_tilt(
         raise ConfigError(
             f"{where}: profile {profile.name!r} tilts at {d.tilt_max_rate / RPM:.2f} rpm; the "
             f"limit is tilt.max_rate_rpm = {tilt.max_rate_rpm:g}"
+        )
+    asked = d.tilt_max_command_rate or 0.0
+    if asked > tilt.max_rate * (1 + 1e-9):
+        raise ConfigError(
+            f"{where}: profile {profile.name!r} commands the tilt at {asked / RPM:.2f} rpm (its "
+            f"goals' peak; the tilt reaches {d.tilt_max_rate / RPM:.2f} rpm); the limit is "
+            f"tilt.max_rate_rpm = {tilt.max_rate_rpm:g}"
         )
     if d.tilt_max_accel > tilt.max_accel * (1 + 1e-6):
         raise ConfigError(

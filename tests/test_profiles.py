@@ -47,6 +47,42 @@ def test_profile_beyond_the_limits_is_refused_before_anything_moves():
         check_limits(resolve_profile("carousel:accel_rpm_s=100"), 60, TT, "here")
 
 
+def test_a_profile_whose_goals_exceed_the_rate_limit_is_refused_though_the_plate_stays_below():
+    """The sine's goals peak at amplitude x 2 pi / period (20.94 rpm here); the plate,
+    lagging them at the acceleration limit, reaches only 19.2 rpm: refused all the same
+    (the servo's Velocity Limit would have to allow the goals)."""
+    p = resolve_profile("sine:period_s=2,amplitude_deg=40")
+    assert np.abs(dry_run(p, 10, TT.max_accel).rate).max() < TT.max_rate
+    with pytest.raises(ConfigError) as e:
+        check_limits(p, 10, TT, "here")
+    said = str(e.value)
+    assert "\n" not in said and said.startswith("here: profile 'sine:period_s=2,amplitude_deg=40'")
+    assert "commands 20.94 rpm" in said and "reaches 19.20 rpm" in said
+    assert "max_rate_rpm = 20" in said
+    # the tilt's commands are held to tilt.max_rate_rpm the same way (the profiles' tilt
+    # moves ask exactly that today, so a dry run with more stands in for one)
+    from common.profiles import _check_tilt, analyse
+
+    cfg = load_config(two_axis=True)
+    two = resolve_profile("two-axis")
+    d, cmds = analyse(two, 600, cfg.turntable.max_accel, cfg.tilt)
+    assert d.tilt_max_command_rate == pytest.approx(cfg.tilt.max_rate)
+    _check_tilt(two, d, cmds, cfg.tilt, "here")
+    with pytest.raises(ConfigError, match="commands the tilt at 5.50 rpm .*tilt.max_rate_rpm = 5"):
+        _check_tilt(two, replace(d, tilt_max_command_rate=5.5 * RPM), cmds, cfg.tilt, "here")
+
+
+@pytest.mark.parametrize("two_axis", [False, True])
+def test_no_built_in_profile_commands_more_than_the_built_in_benches_allow(two_axis):
+    cfg = load_config(two_axis=two_axis)
+    for kind in KINDS:
+        if kind == "two-axis" and not two_axis:
+            continue
+        dur = 20.0 if kind == "constant" else 600.0  # (constant winds the cable)
+        d = check_limits(resolve_profile(kind), dur, cfg.turntable, "here", tilt=cfg.tilt)
+        assert d.max_command_rate <= cfg.turntable.max_rate
+
+
 @pytest.mark.parametrize(
     ("spec", "words"),
     [

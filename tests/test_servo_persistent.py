@@ -212,6 +212,22 @@ def test_a_session_asking_more_than_the_velocity_limit_is_refused_before_anythin
     assert result.final_angle_deg > 57.0 and not dev.turntable.port.emulator.torque
 
 
+def test_consent_never_sets_a_velocity_limit_above_the_bench_s_max_rate():
+    clock, plant, port = _bench()
+    _left_by_another_program(port, VELOCITY_LIMIT, 20, 4)  # 4.58 rpm
+    tt = Turntable(port, 1, "XM430-W350", clock=clock)
+    with pytest.raises(PersistentSettingsError) as e:
+        tt.connect(1_000_000, max_rate_rad_s=21 * RPM, rate_cap_rad_s=20 * RPM, fix_settings=True)
+    said = str(e.value)
+    assert "Velocity Limit = 20 (wanted 92, 21.07 rpm): not set" in said
+    assert "above the bench's limit of 20.00 rpm (max_rate_rpm)" in said
+    assert port.emulator.register("Velocity Limit") == 20 and not port.emulator.torque
+    # up to the limit itself (rounded up to the 0.229 rpm unit: 88 x 0.229 = 20.15 rpm)
+    tt.connect(1_000_000, max_rate_rad_s=20 * RPM, rate_cap_rad_s=20 * RPM, fix_settings=True)
+    assert port.emulator.register("Velocity Limit") == 88
+    assert tt.close().ok
+
+
 def test_the_check_and_the_run_refuse_the_simulated_servo_s_return_delay_alike(tmp_path):
     from click.testing import CliRunner
 

@@ -177,6 +177,8 @@ class Turntable:
         self._position_limits = (0, 4095)
         #: what the caller of connect needs of the servo (see connect)
         self._needs: tuple[float | None, float | None, int, int] = (None, None, 1, 57600)
+        #: the most ``fix_settings`` may set Velocity Limit to, rad/s (see connect)
+        self._rate_cap: float | None = None
         self._freshness = ReplyFreshness()
         #: reboots the driver did not do, seen as the Realtime Tick starting again (a
         #: supply dip, another program): torque went off, RAM went back to its defaults
@@ -230,6 +232,7 @@ class Turntable:
         max_rate_rad_s: float | None = None,
         read_budget_s: float | None = None,
         servos_read: int = 1,
+        rate_cap_rad_s: float | None = None,
     ) -> ServoInfo:
         """Open the port at ``baud``, ping, check the model, read the configuration.
 
@@ -241,9 +244,12 @@ class Turntable:
         Limit; ``read_budget_s``: how long a state read, one READ or a SYNC READ of
         ``servos_read`` servos, may take on the wire, against Return Delay Time) are
         refused with PersistentSettingsError (:meth:`persistent_problems`), or set
-        with ``fix_settings`` (the technician's consent).
+        with ``fix_settings`` (the technician's consent). ``rate_cap_rad_s`` (the
+        bench's ``max_rate``): ``fix_settings`` never sets Velocity Limit above it
+        (rounded up to the 0.229 rpm unit); a rate above it is refused even with consent.
         """
         self._needs = (max_rate_rad_s, read_budget_s, max(1, servos_read), baud)
+        self._rate_cap = rate_cap_rad_s
         try:
             opened = self.port.setBaudRate(baud)
         except _PORT_FAILURES as exc:
@@ -361,6 +367,14 @@ class Turntable:
                 "program left them); give consent to set them (bench run "
                 "--fix-servo-settings), or set them with Dynamixel Wizard"
             )
+        cap = self._rate_cap
+        for name, value, want, _why in problems:
+            if name == "Velocity Limit" and cap is not None and want > velocity_limit_raw(cap):
+                raise PersistentSettingsError(
+                    f"{self._where()}: Velocity Limit = {value} (wanted {want}, "
+                    f"{_rpm(want * VELOCITY_RAD_S):.2f} rpm): not set, above the bench's limit "
+                    f"of {_rpm(cap):.2f} rpm (max_rate_rpm); ask less of the profile"
+                )
         if config["Torque Enable"]:
             self.write_item("Torque Enable", 0, alarm_ok=True)  # (EEPROM: torque off)
         wanted = {}
@@ -1038,6 +1052,12 @@ def _at_rest(state: TurntableState) -> bool:
     return not state.moving and abs(state.velocity_rad_s) <= 1.5 * VELOCITY_RAD_S
 
 
+def velocity_limit_raw(rate_rad_s: float) -> int:
+    """The smallest Velocity Limit (raw, 0.229 rpm units, at most 1023) that allows
+    ``rate_rad_s``: the rate rounded up to the unit."""
+    return min(math.ceil(rate_rad_s / VELOCITY_RAD_S - 1e-9), 1023)
+
+
 def needs_problems(
     config: dict[str, int],
     max_rate_rad_s: float | None,
@@ -1056,7 +1076,7 @@ def needs_problems(
             (
                 "Velocity Limit",
                 limit,
-                min(math.ceil(max_rate_rad_s / VELOCITY_RAD_S - 1e-9), 1023),
+                velocity_limit_raw(max_rate_rad_s),
                 f"{_rpm(limit * VELOCITY_RAD_S):.2f} rpm is below the "
                 f"{_rpm(max_rate_rad_s):.2f} rpm the session's profile asks for: the servo "
                 "would refuse that goal in mid-session",
