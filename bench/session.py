@@ -150,17 +150,8 @@ def command_stream(
         (replace(c, t_s=c.t_s + settle_s) for c in timeline if isinstance(c, Command)),
         key=lambda c: c.t_s,
     )
-    sines = [_sine_commands(b, settle_s) for b in timeline if isinstance(b, SineBlock)]
+    sines = [b.iter_commands(shift_s=settle_s) for b in timeline if isinstance(b, SineBlock)]
     return itertools.chain(first, heapq.merge(plain, *sines, key=lambda c: c.t_s))
-
-
-def _sine_commands(b: SineBlock, settle_s: float, chunk: int = 4096) -> Iterator[Command]:
-    for j0 in range(0, b.n, chunk):
-        j1 = min(j0 + chunk, b.n)
-        for t, r in zip(b.times(j0, j1), b.rates(j0, j1), strict=True):
-            yield Command(
-                float(t) + settle_s, "velocity", float(r), accel=b.accel, segment=b.segment
-            )
 
 
 @dataclass

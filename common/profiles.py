@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -188,11 +189,27 @@ class SineBlock:
         r[np.abs(r) < SERVO_VELOCITY_STEP_RPM * RPM / 2] = 0.0
         return r
 
+    def iter_commands(
+        self, j0: int = 0, j1: int | None = None, *, shift_s: float = 0.0, chunk: int = 4096
+    ) -> Iterator[Command]:
+        """Commands ``j0`` to ``j1`` (default: the last) as Command objects on this block's
+        axis, ``shift_s`` later, made ``chunk`` at a time (a 7-day sine holds 30 million):
+        the one place a sine block's commands are made."""
+        end = self.n if j1 is None else min(j1, self.n)
+        for k0 in range(j0, end, chunk):
+            k1 = min(k0 + chunk, end)
+            for t, r in zip(self.times(k0, k1), self.rates(k0, k1), strict=True):
+                yield Command(
+                    float(t) + shift_s,
+                    "velocity",
+                    float(r),
+                    accel=self.accel,
+                    segment=self.segment,
+                    axis=self.axis,
+                )
+
     def expand(self) -> list[Command]:
-        return [
-            Command(float(t), "velocity", float(r), accel=self.accel, segment=self.segment)
-            for t, r in zip(self.times(), self.rates(), strict=True)
-        ]
+        return list(self.iter_commands())
 
 
 @dataclass(frozen=True)
@@ -672,12 +689,10 @@ def play_sine(plant: PlatePlant, b: SineBlock, stream: _Stream | None = None) ->
     ``stream``: the dry run's, which takes the motion's segments."""
     dt = 1.0 / SINE_UPDATE_HZ
     j = 0
-    while j < b.n:  # the first commands, from whatever the plate was doing
-        t = float(b.times(j, j + 1)[0])
-        r = float(b.rates(j, j + 1)[0])
-        _command(plant, Command(t, "velocity", r, accel=b.accel, segment=b.segment))
+    for c in b.iter_commands(chunk=64):  # the first commands, from whatever the plate did
+        _command(plant, c)
         j += 1
-        if j == b.n or plant.nominal(t + dt)[1] == r:
+        if j == b.n or plant.nominal(c.t_s + dt)[1] == c.rate:
             break
     if j >= b.n:
         return
@@ -700,8 +715,7 @@ def play_sine(plant: PlatePlant, b: SineBlock, stream: _Stream | None = None) ->
         if np.any(np.abs(dr[:steps]) > b.accel * h[:steps] * (1 - 1e-12)):
             # the plate cannot follow: command by command from here (exact, slower)
             plant.reset_to(float(tc[0]), theta, prev)
-            for t, r in zip(b.times(i0), b.rates(i0), strict=True):
-                c = Command(float(t), "velocity", float(r), accel=b.accel, segment=b.segment)
+            for c in b.iter_commands(i0):
                 if stream is not None:
                     stream.commands -= 1  # (counted with the block)
                     stream.play(c)
@@ -730,8 +744,8 @@ def play_sine(plant: PlatePlant, b: SineBlock, stream: _Stream | None = None) ->
                 b.accel if np.any(dr[:steps] != 0) else 0.0,
             )
     plant.reset_to(t_last, theta, prev)
-    r_last = float(b.rates(b.n - 1)[0])
-    _command(plant, Command(t_last, "velocity", r_last, accel=b.accel, segment=b.segment))
+    (c_last,) = b.iter_commands(b.n - 1)
+    _command(plant, c_last)
 
 
 # -- dry run and limits -----------------------------------------------------------------

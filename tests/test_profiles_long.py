@@ -174,3 +174,25 @@ def test_the_session_s_command_stream_is_the_profile_s_commands(tmp_path, spec, 
     # and a week of sine is a stream, not a list: its first commands come at once
     week = command_stream([], resolve_profile("sine").timeline(7 * 86400.0, acc), 0.0)
     assert [next(week).t_s for _ in range(3)] == pytest.approx([0.0, 0.02, 0.04])
+
+
+def test_a_sine_block_s_commands_are_made_in_one_place_on_its_axis():
+    # SineBlock.iter_commands makes them for expand(), the session's stream and the
+    # plate model's play_sine alike; a block on the tilt axis gives tilt commands
+    from dataclasses import replace
+
+    import numpy as np
+
+    from bench.session import command_stream
+
+    b = profiles.SineBlock(1.0, 300, 0.3, 2.0, 5.0, segment=2, axis="tilt")
+    cmds = b.expand()
+    assert len(cmds) == 300
+    assert all(c.axis == "tilt" and c.segment == 2 and c.kind == "velocity" for c in cmds)
+    assert all(c.accel == 5.0 for c in cmds)
+    assert [c.t_s for c in cmds] == pytest.approx(1.0 + np.arange(300) / 50.0)
+    assert [c.rate for c in cmds] == list(b.rates())
+    assert list(b.iter_commands(chunk=7)) == cmds
+    part = list(b.iter_commands(10, 20, shift_s=0.5))
+    assert part == [replace(c, t_s=c.t_s + 0.5) for c in cmds[10:20]]
+    assert list(command_stream([], [b], 1.5)) == [replace(c, t_s=c.t_s + 1.5) for c in cmds]
