@@ -97,6 +97,12 @@ def restore_signals(held: dict[int, Any]) -> None:
 LEVEL_TOLERANCE = 0.25 * 2 * math.pi / 4096
 
 
+def level_move_rate(tilt: TiltConfig) -> float:
+    """The rate (rad/s) the move to level asks of the tilt servo (its Profile Velocity):
+    the tilt's ``max_rate``. Its Velocity Limit must allow it, whatever the profile asks."""
+    return tilt.max_rate
+
+
 def level_move(tilt: TiltConfig, angle: float) -> tuple[Command | None, float]:
     """The command that brings the tilt from ``angle`` to its level position at its
     limits, and how long that takes with its settling (None, 0 if it is there)."""
@@ -109,8 +115,9 @@ def level_move(tilt: TiltConfig, angle: float) -> tuple[Command | None, float]:
             f"{tilt.servo_id} goto ...) before a session"
         )
     plant = PlatePlant(angle0=angle, ripple_fraction=0.0)
-    plant.command_position(0.0, tilt.level, tilt.max_rate, tilt.max_accel)
-    c = Command(0.0, "position", tilt.max_rate, tilt.level, tilt.max_accel, axis="tilt")
+    rate = level_move_rate(tilt)
+    plant.command_position(0.0, tilt.level, rate, tilt.max_accel)
+    c = Command(0.0, "position", rate, tilt.level, tilt.max_accel, axis="tilt")
     return c, plant.at_rest_from() + TILT_SETTLE_S
 
 
@@ -143,17 +150,8 @@ def command_stream(
         (replace(c, t_s=c.t_s + settle_s) for c in timeline if isinstance(c, Command)),
         key=lambda c: c.t_s,
     )
-    sines = [_sine_commands(b, settle_s) for b in timeline if isinstance(b, SineBlock)]
+    sines = [b.iter_commands(shift_s=settle_s) for b in timeline if isinstance(b, SineBlock)]
     return itertools.chain(first, heapq.merge(plain, *sines, key=lambda c: c.t_s))
-
-
-def _sine_commands(b: SineBlock, settle_s: float, chunk: int = 4096) -> Iterator[Command]:
-    for j0 in range(0, b.n, chunk):
-        j1 = min(j0 + chunk, b.n)
-        for t, r in zip(b.times(j0, j1), b.rates(j0, j1), strict=True):
-            yield Command(
-                float(t) + settle_s, "velocity", float(r), accel=b.accel, segment=b.segment
-            )
 
 
 @dataclass
