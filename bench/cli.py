@@ -102,10 +102,10 @@ def config_check(config: Path | None, no_estimate: bool) -> None:
     if cfg.tilt is None and cfg.base.axis in HORIZONTAL_AXES:
         b = cfg.base
         zero = (
-            " (encoder zero unknown: found from gravity)"
-            if b.encoder_zero_sigma_deg >= 180
-            else f" (encoder zero {b.encoder_zero_deg:g} +- {b.encoder_zero_sigma_deg:g} deg "
-            "from up)"
+            f" (encoder zero {b.encoder_zero_deg:g} +- {b.encoder_zero_sigma_deg:g} deg from up)"
+            if b.encoder_zero_known
+            else f" (encoder zero {b.encoder_zero_deg:g} deg, sigma "
+            f"{b.encoder_zero_sigma_deg:g} (unknown): found from gravity)"
         )
     click.echo(
         f"  site: {cfg.site.name}, latitude {cfg.site.latitude_deg} deg, "

@@ -198,6 +198,13 @@ class BaseConfig:
     #: or the rows of ``trajectory_file`` / ``trajectory_rows``
     trajectory: CartTrajectory | None = None
 
+    @property
+    def encoder_zero_known(self) -> bool:
+        """Whether the bench file trusts ``encoder_zero_deg`` at all: a sigma below 180 deg.
+        At 180 (the default) the value is only the estimator's starting point and gravity
+        finds the zero."""
+        return self.encoder_zero_sigma_deg < 180.0
+
 
 class _ServoLimits:
     """A servo axis's rate and acceleration limits in rad/s and rad/s^2."""

@@ -195,6 +195,9 @@ class Quantity:
     truth: np.ndarray | None = None
     #: what the bench file said (value, 1-sigma), where it says something
     configured: tuple[float, float] | None = None
+    #: whether the bench file trusts its value (False: a starting point only, the sigma
+    #: "unknown"; for the encoder zero, ``BaseConfig.encoder_zero_known``)
+    configured_known: bool = True
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -373,9 +376,10 @@ class EstimateResult:
                 if q.configured is not None:
                     c_val, c_sig = q.configured
                     vals += (
-                        " (bench file: not given)"
-                        if c_sig >= math.radians(179.9)
-                        else f" (bench file {c_val / scale:.4g} +- {c_sig / scale:.3g})"
+                        f" (bench file {c_val / scale:.4g} +- {c_sig / scale:.3g})"
+                        if q.configured_known
+                        else f" (bench file {c_val / scale:.4g}, sigma {c_sig / scale:.3g} "
+                        "(unknown): found from gravity)"
                     )
                 lines.append(f"  {name:28s} {vals} {unit}")
         if self.notes:
@@ -870,6 +874,7 @@ def encoder_zero_of(est: BiasEstimator, truth: float | None = None) -> Quantity:
         "rad",
         None if truth is None else np.atleast_1d(np.asarray(truth, dtype=float)),
         configured=(math.radians(b.encoder_zero_deg), math.radians(b.encoder_zero_sigma_deg)),
+        configured_known=b.encoder_zero_known,
     )
 
 
@@ -887,10 +892,12 @@ def _encoder_zero_note(est: BiasEstimator, q: Quantity) -> list[str]:
         f"set [base] encoder_zero_deg = {d(value):.1f} and encoder_zero_sigma_deg = "
         f"{max(2 * d(sigma), 1.0):.1f} in the bench file"
     )
-    if cfg_sigma >= math.radians(179.9):
+    if not q.configured_known:
         return [
-            f"the encoder's zero is {where}, found from gravity (the bench file does not "
-            f"give it, [base] encoder_zero_deg); the estimate accounts for it; {fix}"
+            f"the encoder's zero is {where}, found from gravity (the bench file gives "
+            f"{d(cfg_value):g} deg, sigma {d(cfg_sigma):g} (unknown), [base] "
+            f"encoder_zero_deg and encoder_zero_sigma_deg: a starting point only); the "
+            f"estimate accounts for it; {fix}"
         ]
     coarse = getattr(est, "coarse_zero", None)
     if coarse is not None:

@@ -58,6 +58,32 @@ def test_the_keys_are_read_on_a_horizontal_axis(tmp_path):
     cfg = load_config(_write(tmp_path, HORIZONTAL))
     assert (cfg.base.encoder_zero_deg, cfg.base.encoder_zero_sigma_deg) == (0.0, 180.0)
     assert cfg.simulation.encoder_zero_deg is None
+    assert not cfg.base.encoder_zero_known
+
+
+def test_a_zero_given_without_its_sigma_is_said_to_be_given(tmp_path):
+    """`encoder_zero_deg = 20` alone: the value is the estimator's starting point, its
+    sigma 180 (unknown); `config check` says both, not "unknown"."""
+    from click.testing import CliRunner
+
+    from bench.cli import main
+
+    text = HORIZONTAL.replace("heading_deg = 0.0", "heading_deg = 0.0\nencoder_zero_deg = 20")
+    p = _write(tmp_path, text.replace('output_dir = "sessions"', f'output_dir = "{tmp_path}"'))
+    cfg = load_config(p)
+    assert (cfg.base.encoder_zero_deg, cfg.base.encoder_zero_known) == (20.0, False)
+    r = CliRunner().invoke(main, ["config", "check", str(p)])
+    assert r.exit_code == 0, r.output
+    assert "encoder zero 20 deg, sigma 180 (unknown): found from gravity" in r.output
+    assert "encoder zero unknown" not in r.output
+    p.write_text(
+        p.read_text().replace(
+            "encoder_zero_deg = 20", "encoder_zero_deg = 20\nencoder_zero_sigma_deg = 179.5"
+        )
+    )
+    assert load_config(p).base.encoder_zero_known
+    r = CliRunner().invoke(main, ["config", "check", str(p)])
+    assert "encoder zero 20 +- 179.5 deg from up" in r.output, r.output
 
 
 @pytest.mark.parametrize(
@@ -234,7 +260,9 @@ def test_a_session_on_the_emulated_bench_reports_the_zero(tmp_path):
     r = bench("run", str(p), "--duration", "40", "--out", "h.mcap", cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "note: the encoder's zero is " in r.stdout
-    assert "found from gravity (the bench file does not give it" in r.stdout
+    assert "found from gravity (the bench file gives 0 deg, sigma 180 (unknown)" in r.stdout
+    assert "(bench file 0, sigma 180 (unknown): found from gravity) deg" in r.stdout
+    assert "not given" not in r.stdout and "does not give" not in r.stdout
     r = bench("replay", "h.mcap", "--json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     z = json.loads(r.stdout)["geometry"]["encoder_zero"]
