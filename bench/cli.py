@@ -394,8 +394,13 @@ def run_cmd(
         rpm = 60 / (2 * 3.141592653589793)
         click.echo(f"dry run: {plan.profile.name} for {plan.duration_s:g} s on the {where}")
         click.echo(f"  segments: {plan.profile.describe()}")
+        sent = (
+            "0 commands sent (undriven plate)"
+            if cfg.simulation.undriven
+            else f"{d.commands} commands"
+        )
         click.echo(
-            f"  {d.commands} commands; peak rate {d.max_rate * rpm:.2f} rpm "
+            f"  {sent}; peak rate {d.max_rate * rpm:.2f} rpm "
             f"(limit {cfg.turntable.max_rate_rpm:g}), peak acceleration "
             f"{d.max_accel * rpm:.1f} rpm/s (limit {cfg.turntable.max_accel_rpm_s:g}),"
         )
@@ -417,7 +422,7 @@ def run_cmd(
                 f"{d.tilt_max_rate * rpm:.2f} rpm (limit {tl.max_rate_rpm:g}), peak acceleration "
                 f"{d.tilt_max_accel * rpm:.1f} rpm/s (limit {tl.max_accel_rpm_s:g}): within limits"
             )
-        if cfg.simulation.plate != "driven":
+        if cfg.simulation.undriven:
             click.echo(
                 f"  the plate is not driven (simulation.plate = {cfg.simulation.plate!r}): the "
                 "session sends no command and leaves torque off; the plan below is for a plate "

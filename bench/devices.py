@@ -76,7 +76,7 @@ class BenchDevices:
     def undriven(self) -> bool:
         """The plate is turned by a hand or a spring, not by its servo
         (``simulation.plate``): the session leaves torque off and only reads it."""
-        return self.cfg.simulation.plate != "driven"
+        return self.cfg.simulation.undriven
 
     @property
     def max_accel(self) -> float:

@@ -44,7 +44,7 @@ def check_request(
     at their factory settings, so what connect would refuse of them is refused here
     too, unless ``fix_servo_settings`` (the session will set them)."""
     prof = resolve_profile(profile or cfg.session.profile)
-    if cfg.simulation.plate != "driven":
+    if cfg.simulation.undriven:
         check_undriven(cfg, prof)
     dur = float(duration_s if duration_s is not None else cfg.session.duration_s)
     where = prof.source if prof.source != "<built-in>" else cfg.source

@@ -318,6 +318,12 @@ class SimulationConfig:
     #: as ``[base] encoder_zero_deg`` says
     encoder_zero_deg: float | None = None
 
+    @property
+    def undriven(self) -> bool:
+        """The plate is turned by a hand or a spring, not by its servo (``plate`` is not
+        "driven"): the session leaves torque off, sends no command and only reads it."""
+        return self.plate != "driven"
+
 
 @dataclass(frozen=True)
 class BenchConfig:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import subprocess
 import sys
 from dataclasses import replace
@@ -136,6 +137,15 @@ def test_every_way_out_turns_torque_off_without_waiting_for_rest(tmp_path):
     assert devices.clock.now_ns() * 1e-9 < 9.5  # no 5-s wait for a plate at rest
 
 
+def test_undriven_is_one_property_of_the_simulation_table():
+    cfg = load_config()
+    assert not cfg.simulation.undriven
+    for plate in ("spring", "pushed"):
+        sim = replace(cfg.simulation, plate=plate)
+        assert sim.undriven
+        assert open_bench(replace(cfg, simulation=sim), sim=True).undriven
+
+
 def test_check_and_run_agree_on_undriven_benches(tmp_path):
     ok = tmp_path / "pushed.toml"
     ok.write_text(
@@ -152,6 +162,9 @@ def test_check_and_run_agree_on_undriven_benches(tmp_path):
     assert "0 commands" in r.stdout and "plate stopped, torque off" in r.stdout
     r = bench("run", str(ok), "--dry-run", "--out", "d.mcap", cwd=tmp_path)
     assert r.returncode == 0 and "the plate is not driven" in r.stdout, r.stdout + r.stderr
+    # the dry run does not contradict itself: no "1 commands" before "sends no command"
+    assert "  0 commands sent (undriven plate); peak rate" in r.stdout, r.stdout
+    assert not re.search(r"\b[1-9][0-9]* commands", r.stdout), r.stdout
     assert not (tmp_path / "d.mcap").exists()
     # a profile that turns the plate: the run refuses it as the check does the file's
     r = bench(
