@@ -65,6 +65,12 @@ class NotARecordingError(ValueError):
     """The file is not an MCAP file (or not one this reader understands)."""
 
 
+class DamagedChunkError(ValueError):
+    """A chunk read whole whose records do not frame (a length that runs past the
+    chunk's end): damage, not a file cut short (only chunks written without a CRC get
+    this far; a CRC catches it first)."""
+
+
 @dataclass
 class EstimateTrack:
     t_ns: np.ndarray
@@ -292,16 +298,25 @@ def _chunk_records(chunk: Chunk) -> list[Any]:
     head = _MESSAGE_HEAD.unpack_from
     while pos < size:
         if pos + 9 > size:
-            raise EndOfFile()
+            raise DamagedChunkError(
+                f"chunk record framing: {size - pos} bytes at offset {pos} of the chunk's "
+                f"{size}, too few for a record's opcode and length"
+            )
         opcode = data[pos]
         (length,) = struct.unpack_from("<Q", data, pos + 1)
         body = pos + 9
         end = body + length
         if end > size:
-            raise EndOfFile()
+            raise DamagedChunkError(
+                f"chunk record framing: a record of {length} bytes (opcode 0x{opcode:02x}) at "
+                f"offset {pos} runs past the chunk's end ({size} bytes)"
+            )
         if opcode == Opcode.MESSAGE:
             if length < 22:
-                raise ValueError(f"a message record of {length} bytes (at least 22)")
+                raise DamagedChunkError(
+                    f"chunk record framing: a message record of {length} bytes (at least "
+                    f"22) at offset {pos}"
+                )
             ch, seq, log_t, pub_t = head(data, body)
             records.append(
                 Message(

@@ -363,3 +363,31 @@ def test_damaged_recording_fuzz(original, tmp_path, d):
 @given(damages())
 def test_damaged_recording_fuzz_long(original, tmp_path, d):
     _fuzz(original, tmp_path, *d)
+
+
+def test_a_record_that_runs_past_its_chunk_is_damage_not_a_cut(tmp_path):
+    """A chunk written without a CRC (by another tool) whose message record's length
+    runs past the chunk's end: the chunk was read whole, so the file is damaged there,
+    not cut short inside a record."""
+    from mcap.writer import CompressionType
+
+    p = tmp_path / "nocrc.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f, compression=CompressionType.NONE, enable_crcs=False)
+        w.start(profile="", library="some-other-tool 1.0")
+        sid = w.register_schema("x", "jsonschema", b"{}")
+        ch = w.register_channel("/other/topic", "json", sid)
+        for i in range(4):
+            w.add_message(ch, i, f'{{"payload": {i}}}'.encode(), i)
+        w.finish()
+    data = bytearray(p.read_bytes())
+    at = data.index(b'{"payload": 2}') - 22 - 9  # the record's opcode and length
+    assert data[at] == 0x05 and struct.unpack_from("<Q", data, at + 1)[0] == 22 + 14
+    struct.pack_into("<Q", data, at + 1, 10_000)
+    p.write_bytes(bytes(data))
+    rec = read_recording(p)
+    assert not rec.complete and rec.damage is not None, rec.error
+    assert "chunk record framing" in rec.damage and "runs past the chunk's end" in rec.damage
+    assert "inside a record" not in (rec.error or "")
+    r = CliRunner().invoke(main, ["info", str(p)])
+    assert r.exit_code == 0 and "DAMAGED" in r.output, r.output
