@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -72,12 +73,27 @@ class MessageDef:
             fields.append(Field(fname, base, seq))
         return MessageDef(name, text, tuple(fields))
 
+    @cached_property
+    def _plan(self) -> tuple:
+        """Per field: (name, kind: 0 sequence, 1 number, 2 string, 3 bool; dtype, size,
+        struct format), worked out once per definition, not per field and message; kept
+        on the definition itself, so it goes when the definition does."""
+        rows = []
+        for f in self.fields:
+            if f.type == "string":
+                rows.append((f.name, 2, None, 1, ""))
+            else:
+                dt = PRIMITIVES[f.type]
+                kind = 0 if f.sequence else 3 if f.type == "bool" else 1
+                rows.append((f.name, kind, dt, dt.itemsize, _STRUCT[f.type]))
+        return tuple(rows)
+
     def encode(self, values: dict[str, Any]) -> bytes:
         """Encode a dict of field values (numpy arrays for sequences) as CDR."""
         parts = [CDR_LE_HEADER]
         pos = 0  # bytes after the encapsulation header (alignment counts from there)
         pack = struct.pack
-        for name, kind, dt, size, _fmt in _plan(self):
+        for name, kind, dt, size, _fmt in self._plan:
             v = values[name]
             if kind == 0:
                 arr = np.ascontiguousarray(v, dtype=dt).reshape(-1)
@@ -109,7 +125,7 @@ class MessageDef:
         out: dict[str, Any] = {}
         unpack = struct.unpack_from
         frombuffer = np.frombuffer
-        for name, kind, dt, size, fmt in _plan(self):
+        for name, kind, dt, size, fmt in self._plan:
             if kind == 0:  # a sequence: its count aligned to 4, the elements to their size
                 pos += -pos % 4  # (4 from the start is 0 from the header's end: the same)
                 (n,) = unpack("<I", buf, pos)
@@ -153,25 +169,6 @@ _STRUCT = {
     "float32": "<f",
     "float64": "<d",
 }
-_PLANS: dict[int, tuple] = {}
-
-
-def _plan(mdef: MessageDef) -> tuple:
-    """Per field: (name, kind: 0 sequence, 1 number, 2 string, 3 bool; dtype, size,
-    struct format), worked out once per definition, not per field and message."""
-    plan = _PLANS.get(id(mdef))
-    if plan is None or plan[0] is not mdef:
-        rows = []
-        for f in mdef.fields:
-            if f.type == "string":
-                rows.append((f.name, 2, None, 1, ""))
-            else:
-                dt = PRIMITIVES[f.type]
-                kind = 0 if f.sequence else 3 if f.type == "bool" else 1
-                rows.append((f.name, kind, dt, dt.itemsize, _STRUCT[f.type]))
-        plan = (mdef, tuple(rows))
-        _PLANS[id(mdef)] = plan
-    return plan[1]
 
 
 def _align(pos: int, size: int) -> int:

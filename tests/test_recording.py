@@ -32,6 +32,24 @@ def test_cdr_layout_matches_ros2_rules():
     assert d["d"].size == 0
 
 
+def test_a_definition_and_its_plan_go_together():
+    """The field plan is cached on the definition: a definition no longer used is freed
+    (no module-level cache keyed by id() keeping every one alive), and a new one with
+    other fields, even at a reused address, gets its own plan."""
+    import gc
+    import weakref
+
+    refs = []
+    for k in range(50):
+        m = MessageDef.parse(f"t/msg/T{k}", f"int16[] a\nfloat64 b{k}\n")
+        d = m.decode(m.encode({"a": [k], f"b{k}": 0.25 * k}))
+        assert list(d["a"]) == [k] and d[f"b{k}"] == 0.25 * k
+        refs.append(weakref.ref(m))
+        del m
+    gc.collect()
+    assert all(r() is None for r in refs)
+
+
 def imu_block(k: int, n: int = 50, name: str = "rotor") -> ImuSamples:
     rng = np.random.default_rng(k)
     t = (k * n + np.arange(n, dtype=np.int64)) * 1_000_000
