@@ -142,6 +142,8 @@ def report_cmd(files, out, spec, force, quiet) -> None:
         prog.done()
     failed = sorted({c.sensor for c in rep.checks if not c.ok})
     click.echo(f"wrote {rep.out} ({len(rep.figures)} figures)")
+    for why in rep.skipped:
+        click.echo(f"note: figure of {why}", err=True)
     if rep.checks:
         click.echo(
             "pass/fail: " + ("FAIL " + ", ".join(failed) if failed else "every sensor passes")

@@ -11,7 +11,9 @@ and rate (and the tilt's); temperatures; on a simulated cart, free-inertial dead
 reckoning from the raw stator, the raw rotor and the modulation-corrected base motion
 against the truth (``estimator.navigation``); the Allan deviation of the still data with
 the IEEE terms fitted by `bench noise`'s analysis (estimator.noise; without
-allantools, the stator's raw curve against its datasheet's white noise).
+allantools, the stator's raw curve against its datasheet's white noise). Each figure
+step fails soft: one the recordings cannot give (a damaged or odd track) is left out
+and the report says which and why (the exception), never a traceback.
 
 matplotlib because it renders static images headless, which is what a mailed
 file needs (an interactive library would need its script inline, megabytes of it).
@@ -34,11 +36,9 @@ from typing import Any
 import numpy as np
 
 from common.site import earth_rate_enu, normal_gravity
+from estimator.navigation import BIAS_PREFIX
 from estimator.report import KINDS, EstimateResult, display_unit
 from recordings.reader import Recording, read_recording
-
-#: the filter's state-name prefixes of a sensor's bias (constant + wander): accel d, gyro b
-BIAS_PREFIX = {"accel": "d", "gyro": "b"}
 
 
 class ReportError(ValueError):
@@ -58,6 +58,9 @@ class Report:
     out: Path
     figures: list[Figure] = field(default_factory=list)
     checks: list[Any] = field(default_factory=list)
+    #: the figures left out because drawing them failed on these recordings, and why
+    #: (``make_report``: each step fails soft; the report says so where they would be)
+    skipped: list[str] = field(default_factory=list)
 
 
 def _plt():
@@ -480,24 +483,17 @@ figure{margin:1em 0}figcaption{font-size:0.85em;color:#555}img{max-width:100%}
 
 def _stator_fix(rec: Recording) -> tuple[np.ndarray, ...] | None:
     """The stator's bias (constant + wander) and scale/misalignment E of each filter at
-    the estimate's last window of this session (its track), or None without them."""
-    out = []
+    the estimate's last window of this session (its track), or None without them;
+    ValueError when the track's names and values do not go together."""
+    from estimator.navigation import state_blocks, stator_fix_of
+
+    blocks = {}
     for kind in KINDS:
         track = rec.estimates.get(kind)
         if track is None or not len(track.t_ns):
             return None
-        last = dict(zip(track.names, np.asarray(track.x)[-1], strict=True))
-        p = BIAS_PREFIX[kind]
-        try:
-            bias = np.array([last[f"{p}_s[{i}]"] for i in range(3)])
-            E = np.array([last[f"E_s[{i}]"] for i in range(9)]).reshape(3, 3)
-        except KeyError:
-            return None
-        wander = [v for k, v in last.items() if k.startswith(f"{p}w_s[")]
-        if wander:
-            bias = bias + np.reshape(wander, (-1, 3)).sum(axis=0)
-        out += [bias, E]
-    return tuple(out)
+        blocks[kind] = state_blocks(track.names, np.asarray(track.x)[-1])
+    return stator_fix_of(blocks)
 
 
 def navigation_figure(plt, sessions: list[_Session], result: EstimateResult) -> Figure | None:
@@ -638,6 +634,7 @@ def render_html(
     checks: list[Any] | None,
     result: EstimateResult,
     figures: list[Figure],
+    skipped: list[str] | None = None,
 ) -> str:
     e = html.escape
     out = [
@@ -683,6 +680,12 @@ def render_html(
     if result.notes:
         out.append("<ul>" + "".join(f"<li>{e(n)}</li>" for n in result.notes) + "</ul>")
     out.append('<h2 id="figures">Figures</h2>')
+    if skipped:
+        out.append(
+            '<ul id="figures-skipped">'
+            + "".join(f"<li>Figure of {e(w)}</li>" for w in skipped)
+            + "</ul>"
+        )
     for f in figures:
         data = base64.b64encode(f.png).decode("ascii")
         out.append(
@@ -704,6 +707,21 @@ def _attach_tracks(sessions: list[_Session], tracks: dict[tuple[int, str], list]
                 x=np.array([r[2] for r in rows]),
                 sigma=np.array([r[3] for r in rows]),
             )
+
+
+def _fail_soft(
+    plt, what: str, step: Callable[[], list[Figure]], skipped: list[str]
+) -> list[Figure]:
+    """One optional figure step: what it draws, or nothing and a line in ``skipped``
+    (the exception's type and message) when these recordings make it fail (a damaged
+    or odd track): the rest of the report is still made, without a traceback."""
+    try:
+        return step()
+    except Exception as e:  # noqa: BLE001 - any failure of one figure skips that figure
+        plt.close("all")  # (a figure half drawn)
+        why = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+        skipped.append(f"{what}: left out ({why})")
+        return []
 
 
 def make_report(
@@ -758,23 +776,29 @@ def make_report(
             np.linalg.solve(np.eye(3) + Eg, (g - rg.applied).T).T,
         )
 
-    steps: list[Callable[[], list[Figure]]] = [
-        lambda: convergence_figures(plt, sessions, result),
-        lambda: residual_figures(plt, sessions, result, apply),
-        lambda: [plate_figure(plt, sessions)],
-        lambda: [temperature_figure(plt, sessions)],
-        lambda: [f for f in [navigation_figure(plt, sessions, result)] if f is not None],
-        lambda: [
-            f
-            for f in [fitted_allan_figure(plt, paths) or allan_figure(plt, sessions)]
-            if f is not None
-        ],
+    steps: list[tuple[str, Callable[[], list[Figure]]]] = [
+        ("the bias convergence", lambda: convergence_figures(plt, sessions, result)),
+        ("the residuals", lambda: residual_figures(plt, sessions, result, apply)),
+        ("the plate's angle and rate", lambda: [plate_figure(plt, sessions)]),
+        ("the temperatures", lambda: [temperature_figure(plt, sessions)]),
+        (
+            "the dead reckoning on the cart",
+            lambda: [f for f in [navigation_figure(plt, sessions, result)] if f is not None],
+        ),
+        (
+            "the Allan deviation",
+            lambda: [
+                f
+                for f in [fitted_allan_figure(plt, paths) or allan_figure(plt, sessions)]
+                if f is not None
+            ],
+        ),
     ]
-    for k, step in enumerate(steps):
+    for k, (what, step) in enumerate(steps):
         say("drawing the figures", 0.3 + 0.65 * k / len(steps))
-        rep.figures += step()
+        rep.figures += _fail_soft(plt, what, step, rep.skipped)
     title = "modbench calibration report: " + ", ".join(p.name for p in paths)
-    text = render_html(title, _facts(sessions, result), checks, result, rep.figures)
+    text = render_html(title, _facts(sessions, result), checks, result, rep.figures, rep.skipped)
     tmp = rep.out.with_name(f".{rep.out.name}.{os.getpid()}.part")
     try:
         tmp.write_text(text, encoding="utf-8")

@@ -107,6 +107,54 @@ def corrected(samples: ImuSamples, accel_bias, accel_E, gyro_bias, gyro_E, mount
     return f, w
 
 
+#: the filter's state-name prefixes of a sensor's bias (constant + wander): accel d, gyro b
+BIAS_PREFIX = {"accel": "d", "gyro": "b"}
+
+
+def state_blocks(names: list[str], x: np.ndarray) -> dict[str, np.ndarray]:
+    """A filter's state vector by block, from its entries' names as the filter gives
+    them (``BiasEstimator.state_names``: ``d_s[0]``, ``d_s[1]``, ..., or ``zero`` for a
+    block of one); ValueError when the names and the values do not go together (a
+    recorded track that is damaged or from another version)."""
+    x = np.asarray(x, dtype=float).reshape(-1)
+    if len(names) != x.size:
+        raise ValueError(f"{len(names)} state names for {x.size} values")
+    out: dict[str, list[float]] = {}
+    for name, v in zip(names, x, strict=True):
+        block, _, index = name.partition("[")
+        got = out.setdefault(block, [])
+        if (index and index != f"{len(got)}]") or (not index and got):
+            raise ValueError(f"state {name!r}: not the next entry of block {block!r}")
+        got.append(float(v))
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def stator_fix_of(
+    blocks: dict[str, dict[str, np.ndarray]],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The stator's bias (constant plus every wander component, as the filter's
+    ``bias_value`` sums them) and scale/misalignment ``E`` of each filter, from the
+    filters' state blocks by kind (``state_blocks``): (accel bias, accel E, gyro bias,
+    gyro E), ``base_inputs``'s ``stator_fix``; None when a filter or its stator blocks
+    are missing; ValueError when a block has the wrong size."""
+    out: list[np.ndarray] = []
+    for kind in ("accel", "gyro"):
+        b = blocks.get(kind)
+        p = BIAS_PREFIX[kind]
+        if b is None or f"{p}_s" not in b or "E_s" not in b:
+            return None
+        bias, E, wander = b[f"{p}_s"], b["E_s"], b.get(f"{p}w_s", np.zeros(0))
+        for what, v, ok in (
+            (f"{p}_s", bias, bias.size == 3),
+            ("E_s", E, E.size == 9),
+            (f"{p}w_s", wander, wander.size % 3 == 0),
+        ):
+            if not ok:
+                raise ValueError(f"the {kind} filter's {what} has {v.size} entries")
+        out += [bias + wander.reshape(-1, 3).sum(axis=0), E.reshape(3, 3)]
+    return out[0], out[1], out[2], out[3]
+
+
 def nav_grid(t0_ns: int, t1_ns: int) -> np.ndarray:
     """The navigator's step times (ns) from START_S after ``t0_ns`` to near ``t1_ns``."""
     return np.arange(t0_ns + START_S * 1e9, t1_ns - 0.2e9, STEP_S * 1e9)

@@ -43,6 +43,8 @@ from estimator.navigation import (
     dead_reckon,
     increments,
     nav_grid,
+    state_blocks,
+    stator_fix_of,
     turned_to_base,
 )
 from estimator.report import result_from
@@ -115,14 +117,7 @@ def main(seed: int = 1) -> None:
     enc_t, enc_a = np.concatenate(enc_t), np.concatenate(enc_a)
     s, r = concat_imu(imu[cfg.stator.name]), concat_imu(imu[cfg.rotor.name])
     grid = nav_grid(0, int(DURATION_S * 1e9))
-    La, Lg = est.accel.L, est.gyro.L
-    xa, xg = est.kf["accel"].x, est.kf["gyro"].x
-    fix = (
-        est.accel.bias_value(xa, "s"),
-        xa[La["E_s"]].reshape(3, 3),
-        est.gyro.bias_value(xg, "s"),
-        xg[Lg["E_s"]].reshape(3, 3),
-    )
+    fix = stator_fix_of({k: state_blocks(est.state_names(k), est.kf[k].x) for k in est.kf})
     inputs = base_inputs(cfg, s, r, enc_t, enc_a, fix, grid)
     Mr = cfg.rotor.mount_matrix
     pr = float(np.median(np.diff(r.t_ns))) * 1e-9

@@ -13,6 +13,7 @@ import sys
 from html.parser import HTMLParser
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("matplotlib")
@@ -236,3 +237,106 @@ def test_a_cart_recording_shows_dead_reckoning_against_the_truth(tmp_path):
     raw, cor, rot = (dr.at(n, 60.0) for n in (RAW_STATOR, CORRECTED, RAW_ROTOR))
     assert raw[0] > 5 * cor[0] and rot[0] > 5 * cor[0], (raw, cor, rot)
     assert dr.true_distance_m.max() > 20.0  # the truth: the cart did go somewhere
+
+
+def _rewritten(src: Path, dst: Path, change) -> None:
+    """``src`` copied record by record into ``dst`` (a sound file, as the recorder writes
+    one), each /estimate/ message's decoded block passed through ``change(kind, d)``."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    from recordings.schemas import ESTIMATE_BLOCK
+
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        r = make_reader(f)
+        w = Writer(g, compression=CompressionType.ZSTD)
+        w.start(profile=r.get_header().profile, library=r.get_header().library)
+        for m in r.iter_metadata():
+            w.add_metadata(m.name, m.metadata)
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        for schema, channel, msg in r.iter_messages(log_time_order=False):
+            if channel.id not in channels:
+                if schema.id not in schemas:
+                    schemas[schema.id] = w.register_schema(
+                        schema.name, schema.encoding, schema.data
+                    )
+                channels[channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding, schemas[schema.id], channel.metadata
+                )
+            data = msg.data
+            if channel.topic.startswith("/estimate/") and schema.name == ESTIMATE_BLOCK.name:
+                d = dict(ESTIMATE_BLOCK.decode(data))
+                data = ESTIMATE_BLOCK.encode(change(channel.topic.rsplit("/", 1)[1], d))
+            w.add_message(channels[channel.id], msg.log_time, data, msg.publish_time, msg.sequence)
+        w.finish()
+
+
+def test_a_cart_recording_with_an_odd_track_gets_its_report_without_that_figure(tmp_path):
+    """The live estimate's track of a cart recording renamed so the stator's wander has
+    two entries, not three (a damaged or foreign file could have it): the reader takes
+    it (names and values agree in number), `bench report` makes the report, the dead
+    reckoning left out with a note that says why, the rest all there."""
+    from click.testing import CliRunner
+
+    from bench.cli import main
+    from bench.report_html import _sessions, _stator_fix
+    from common.config import DEFAULT_BENCH_TOML
+    from recordings.reader import read_recording
+
+    cfg_file = tmp_path / "cart.toml"
+    cfg_file.write_text(DEFAULT_BENCH_TOML.replace('motion = "still"', 'motion = "cart"', 1))
+    r = bench("run", str(cfg_file), "--duration", "40", "--out", "c.mcap", "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+    def rename(kind: str, d: dict) -> dict:
+        if kind == "accel":
+            d["state_names"] = d["state_names"].replace("dw_s[2]", "x_extra")
+        return d
+
+    odd = tmp_path / "odd.mcap"
+    _rewritten(tmp_path / "c.mcap", odd, rename)
+    rec = read_recording(odd)
+    assert rec.complete and rec.damage is None and "x_extra" in rec.estimates["accel"].names
+    with pytest.raises(ValueError, match="the accel filter's dw_s has 2 entries"):
+        _stator_fix(_sessions([odd])[0].rec)
+    r = CliRunner().invoke(main, ["report", str(odd), "--out", str(tmp_path / "odd.html")])
+    assert r.exit_code == 0, r.output
+    assert "note: figure of the dead reckoning on the cart: left out (ValueError: " in r.output
+    text = (tmp_path / "odd.html").read_text()
+    c = check_html(text)
+    assert set(c.figures) == FIGURES  # every figure but the navigator's
+    assert "figures-skipped" in c.ids and "dw_s has 2 entries" in text
+    # the untouched copy: the navigator's figure and no note
+    same = tmp_path / "same.mcap"
+    _rewritten(tmp_path / "c.mcap", same, lambda kind, d: d)
+    r = CliRunner().invoke(main, ["report", str(same), "--out", str(tmp_path / "same.html")])
+    assert r.exit_code == 0 and "note:" not in r.output, r.output
+    c = check_html((tmp_path / "same.html").read_text())
+    assert set(c.figures) == FIGURES | {"fig-navigation"} and "figures-skipped" not in c.ids
+
+
+def test_the_stator_fix_from_state_names_is_the_filters_bias_value():
+    """``estimator.navigation.stator_fix_of`` (one helper for the report's recorded track
+    and perf's live filter) gives what the filter's models give: constant plus wander."""
+    from common.config import load_config
+    from estimator.filter import BiasEstimator
+    from estimator.navigation import state_blocks, stator_fix_of
+
+    est = BiasEstimator(load_config())
+    rng = np.random.default_rng(3)
+    for f in est.kf.values():
+        f.x = rng.normal(size=f.x.size)
+    fix = stator_fix_of({k: state_blocks(est.state_names(k), est.kf[k].x) for k in est.kf})
+    xa, xg = est.kf["accel"].x, est.kf["gyro"].x
+    np.testing.assert_array_equal(fix[0], est.accel.bias_value(xa, "s"))
+    np.testing.assert_array_equal(fix[1], xa[est.accel.L["E_s"]].reshape(3, 3))
+    np.testing.assert_array_equal(fix[2], est.gyro.bias_value(xg, "s"))
+    np.testing.assert_array_equal(fix[3], xg[est.gyro.L["E_s"]].reshape(3, 3))
+    assert est.accel.L["dw_s"].stop > est.accel.L["dw_s"].start  # a wander to add
+    with pytest.raises(ValueError, match="3 state names for 2 values"):
+        state_blocks(["a[0]", "a[1]", "b"], np.zeros(2))
+    with pytest.raises(ValueError, match=r"'a\[2\]': not the next entry of block 'a'"):
+        state_blocks(["a[0]", "a[2]"], np.zeros(2))
+    with pytest.raises(ValueError, match="has 2 entries"):
+        stator_fix_of({"accel": {"d_s": np.zeros(2), "E_s": np.zeros(9)}, "gyro": {}})
