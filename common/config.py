@@ -198,6 +198,13 @@ class BaseConfig:
     #: or the rows of ``trajectory_file`` / ``trajectory_rows``
     trajectory: CartTrajectory | None = None
 
+    @property
+    def encoder_zero_known(self) -> bool:
+        """Whether the bench file trusts ``encoder_zero_deg`` at all: a sigma below 180 deg.
+        At 180 (the default) the value is only the estimator's starting point and gravity
+        finds the zero."""
+        return self.encoder_zero_sigma_deg < 180.0
+
 
 class _ServoLimits:
     """A servo axis's rate and acceleration limits in rad/s and rad/s^2."""
@@ -310,6 +317,12 @@ class SimulationConfig:
     #: a horizontal axis: the simulated bench's true encoder zero (deg from up); None:
     #: as ``[base] encoder_zero_deg`` says
     encoder_zero_deg: float | None = None
+
+    @property
+    def undriven(self) -> bool:
+        """The plate is turned by a hand or a spring, not by its servo (``plate`` is not
+        "driven"): the session leaves torque off, sends no command and only reads it."""
+        return self.plate != "driven"
 
 
 @dataclass(frozen=True)
