@@ -396,6 +396,7 @@ def _walk(
     data_end = False
     ours = False  # written by modbench: its sequence numbers count 0, 1, 2, ... per channel
     n_messages = 0
+    state_names: dict[str, str] = {}  # per estimate topic, its first block's
     # chunk and data-section CRCs are checked: a damaged file stops at the damage
     reader = _Reader(f, record_size_limit=1 << 30, validate_crcs=True, emit_chunks=True)
     it = _records(reader)
@@ -467,6 +468,14 @@ def _walk(
                 continue
             try:
                 block = _block(ch, rec.data)
+                if topic.startswith(TOPIC_ESTIMATE + "/"):  # one state vector per track
+                    first = state_names.setdefault(topic, block["state_names"])
+                    if block["state_names"] != first:
+                        k0, k1 = first.count(",") + 1, block["state_names"].count(",") + 1
+                        raise ValueError(
+                            f"its state names change from the track's first ({k0} names, "
+                            f"then {k1})"
+                        )
             except Exception as e:  # any decode failure of a block is damage, named
                 damaged(f"{ch.topic}: the block does not decode ({type(e).__name__}: {e})")
                 state.message_counts[ch.topic] -= 1

@@ -272,7 +272,22 @@ def _rewritten(src: Path, dst: Path, change) -> None:
         w.finish()
 
 
-def test_a_cart_recording_with_an_odd_track_gets_its_report_without_that_figure(tmp_path):
+@pytest.fixture(scope="module")
+def cart_recording(tmp_path_factory) -> Path:
+    """A 40-s `bench run` on the simulated cart."""
+    from common.config import DEFAULT_BENCH_TOML
+
+    where = tmp_path_factory.mktemp("cart")
+    cfg_file = where / "cart.toml"
+    cfg_file.write_text(DEFAULT_BENCH_TOML.replace('motion = "still"', 'motion = "cart"', 1))
+    r = bench("run", str(cfg_file), "--duration", "40", "--out", "c.mcap", "-q", cwd=where)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return where / "c.mcap"
+
+
+def test_a_cart_recording_with_an_odd_track_gets_its_report_without_that_figure(
+    tmp_path, cart_recording
+):
     """The live estimate's track of a cart recording renamed so the stator's wander has
     two entries, not three (a damaged or foreign file could have it): the reader takes
     it (names and values agree in number), `bench report` makes the report, the dead
@@ -281,13 +296,7 @@ def test_a_cart_recording_with_an_odd_track_gets_its_report_without_that_figure(
 
     from bench.cli import main
     from bench.report_html import _sessions, _stator_fix
-    from common.config import DEFAULT_BENCH_TOML
     from recordings.reader import read_recording
-
-    cfg_file = tmp_path / "cart.toml"
-    cfg_file.write_text(DEFAULT_BENCH_TOML.replace('motion = "still"', 'motion = "cart"', 1))
-    r = bench("run", str(cfg_file), "--duration", "40", "--out", "c.mcap", "-q", cwd=tmp_path)
-    assert r.returncode == 0, r.stdout + r.stderr
 
     def rename(kind: str, d: dict) -> dict:
         if kind == "accel":
@@ -295,7 +304,7 @@ def test_a_cart_recording_with_an_odd_track_gets_its_report_without_that_figure(
         return d
 
     odd = tmp_path / "odd.mcap"
-    _rewritten(tmp_path / "c.mcap", odd, rename)
+    _rewritten(cart_recording, odd, rename)
     rec = read_recording(odd)
     assert rec.complete and rec.damage is None and "x_extra" in rec.estimates["accel"].names
     with pytest.raises(ValueError, match="the accel filter's dw_s has 2 entries"):
@@ -309,11 +318,45 @@ def test_a_cart_recording_with_an_odd_track_gets_its_report_without_that_figure(
     assert "figures-skipped" in c.ids and "dw_s has 2 entries" in text
     # the untouched copy: the navigator's figure and no note
     same = tmp_path / "same.mcap"
-    _rewritten(tmp_path / "c.mcap", same, lambda kind, d: d)
+    _rewritten(cart_recording, same, lambda kind, d: d)
     r = CliRunner().invoke(main, ["report", str(same), "--out", str(tmp_path / "same.html")])
     assert r.exit_code == 0 and "note:" not in r.output, r.output
     c = check_html((tmp_path / "same.html").read_text())
     assert set(c.figures) == FIGURES | {"fig-navigation"} and "figures-skipped" not in c.ids
+
+
+def test_a_track_whose_state_changes_size_is_damage_not_a_traceback(tmp_path, cart_recording):
+    """An estimate track whose later blocks name fewer states than its first (each block
+    sound by itself): the reader stops there as at any damage, `bench info` says so and
+    `bench report` reports the clean prefix, neither with a traceback."""
+    from click.testing import CliRunner
+
+    from bench.cli import main
+    from recordings.reader import read_recording
+
+    seen = {"accel": 0}
+
+    def shrink(kind: str, d: dict) -> dict:
+        if kind == "accel":
+            seen["accel"] += 1
+            if seen["accel"] == 2:
+                names = d["state_names"].split(",")
+                rows, k = len(d["t_ns"]), len(names)
+                d["state_names"] = ",".join(names[:-1])
+                for key in ("x", "sigma"):
+                    d[key] = np.asarray(d[key]).reshape(rows, k)[:, :-1].reshape(-1).copy()
+        return d
+
+    bad = tmp_path / "bad.mcap"
+    _rewritten(cart_recording, bad, shrink)
+    rec = read_recording(bad)
+    assert not rec.complete and rec.damage is not None, rec.error
+    assert "/estimate/accel" in rec.damage and "state names change" in rec.damage
+    assert rec.estimates["accel"].x.shape[0] >= 1  # the clean prefix: the first block
+    r = CliRunner().invoke(main, ["info", str(bad)])
+    assert r.exit_code == 0 and "DAMAGED" in r.output, r.output
+    r = CliRunner().invoke(main, ["report", str(bad), "--out", str(tmp_path / "bad.html")])
+    assert r.exit_code == 0 and (tmp_path / "bad.html").exists(), r.output
 
 
 def test_the_stator_fix_from_state_names_is_the_filters_bias_value():
