@@ -26,7 +26,7 @@ demo: $(STAMP)
 	$(BIN)/bench run --sim --duration 10m --out $(DEMO_OUT) --calibration $(DEMO_OUT:.mcap=.toml)
 	$(BIN)/bench info $(DEMO_OUT)
 	@echo "next: open the report   xdg-open $(DEMO_OUT:.mcap=.html)"
-	@echo "      a Kalibr imu.yaml $(BIN)/bench export $(DEMO_OUT:.mcap=.toml) --format kalibr --out imu.yaml"
+	@echo "      a Kalibr imu.yaml $(BIN)/bench export $(DEMO_OUT:.mcap=.toml) --format kalibr --out demo-imu.yaml"
 
 # loadgroup: a module whose tests share a seeded simulation runs on one worker, the
 # modules with slow tests first (tests/conftest.py orders and groups them)

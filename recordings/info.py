@@ -137,6 +137,15 @@ def finite(obj: Any) -> Any:
     return obj
 
 
+def _no_stop_reason(s: dict[str, Any]) -> str:
+    """What a missing stop record means: past the damage (not read), or never written."""
+    if s.get("damage"):
+        return "none read (a stop record past the damage was not read)"
+    if not s["complete"]:
+        return "none recorded (the session did not end cleanly)"
+    return "none recorded"
+
+
 def human(s: dict[str, Any]) -> str:
     lines = [
         f"file:        {s['file']} ({s['size_bytes'] / 1e6:.2f} MB)",
@@ -148,7 +157,7 @@ def human(s: dict[str, Any]) -> str:
             if s.get("damage")
             else f"NO (recovered what was written; {s['read_error']})"
         ),
-        f"stop reason: {s['stop_reason'] or 'none recorded (the session did not end cleanly)'}",
+        f"stop reason: {s['stop_reason'] or _no_stop_reason(s)}",
         f"duration:    {s['duration_s']:.3f} s",
     ]
     if "session" in s:

@@ -473,8 +473,7 @@ def _walk(
                     if block["state_names"] != first:
                         k0, k1 = first.count(",") + 1, block["state_names"].count(",") + 1
                         raise ValueError(
-                            f"its state names change from the track's first ({k0} names, "
-                            f"then {k1})"
+                            f"its state names change from the track's first ({k0} names, then {k1})"
                         )
             except Exception as e:  # any decode failure of a block is damage, named
                 damaged(f"{ch.topic}: the block does not decode ({type(e).__name__}: {e})")

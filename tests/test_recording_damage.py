@@ -186,6 +186,19 @@ def test_each_damage_is_stated_and_the_clean_prefix_estimated(original, tmp_path
     assert r.exit_code == 1 and not cal.exists()
 
 
+def test_info_of_a_damaged_finished_session_does_not_call_it_unclean(original, tmp_path):
+    """The session ended cleanly; its stop record lies past the damage: say so."""
+    p = tmp_path / "d.mcap"
+    mid = len(original) // 2  # eight bytes inverted mid-file, before the stop record
+    p.write_bytes(
+        original[:mid] + bytes(b ^ 0xFF for b in original[mid : mid + 8]) + original[mid + 8 :]
+    )
+    r = CliRunner().invoke(main, ["info", str(p)])
+    assert r.exit_code == 0 and "DAMAGED" in r.output, r.output
+    assert "stop reason: none read (a stop record past the damage was not read)" in r.output
+    assert "did not end cleanly" not in r.output
+
+
 def test_a_damaged_metadata_value_is_named_not_a_traceback(original, tmp_path):
     """Metadata records carry no CRC: a flipped byte in the session's seed (the long fuzz
     found one) is named by replay, exit 2, one line."""
