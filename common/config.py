@@ -384,6 +384,8 @@ class _Checker:
 
     def fail(self, key: str, message: str) -> ConfigError:
         where = f"{self.path}.{key}" if self.path else key
+        if not where.isprintable():  # (a quoted key with a newline: the error stays one line)
+            where = where.encode("unicode_escape").decode("ascii")
         return ConfigError(f"{self.source}: {where}: {message}")
 
     def _get(self, key: str, default: Any) -> Any:

@@ -31,7 +31,14 @@ from toml_dump import dumps
 from bench.cli import main
 from bench.devices import open_bench
 from bench.run import plan_session
-from common.config import CHIP_SPECS, ODRS_HZ, ConfigError, default_bench_toml, load_config
+from common.config import (
+    CHIP_SPECS,
+    ODRS_HZ,
+    ConfigError,
+    default_bench_toml,
+    load_config,
+    parse_config,
+)
 from common.profiles import KINDS
 
 BASES = [tomllib.loads(default_bench_toml(False)), tomllib.loads(default_bench_toml(True))]
@@ -228,6 +235,20 @@ def test_raw_text_edits_are_refused_cleanly(doc, data):
 @given(documents())
 def test_config_fuzz_long(doc):
     _check_and_run(dumps(doc))
+
+
+def test_a_key_with_a_newline_is_named_on_one_line(tmp_path):
+    """The long fuzz's find: `[base]` with the quoted key "\\n" gave a two-line error."""
+    text = default_bench_toml().replace("[base]\n", '[base]\n"\\n" = 1\n', 1)
+    assert tomllib.loads(text)["base"]["\n"] == 1
+    p = tmp_path / "bench.toml"
+    p.write_text(text)
+    r = CliRunner().invoke(main, ["config", "check", str(p)])
+    assert r.exit_code == 2 and r.output.startswith("Error: "), r.output
+    assert r.output.count("\n") == 1, r.output
+    with pytest.raises(ConfigError, match=r"base\.\\n: unknown key") as e:
+        parse_config(tomllib.loads(text), "bench.toml")
+    assert "\n" not in str(e.value)
 
 
 @pytest.mark.parametrize(
