@@ -71,8 +71,12 @@ def default_path(configured: str = "") -> Path:
     return Path(base) / "modbench" / "calibrations.sqlite"
 
 
-def sensor_key(serial: str | None, name: str) -> str:
-    return serial if serial else f"name:{name}"
+def sensor_key(serial: str | None, name: str, simulated: bool = False) -> str:
+    """A sensor's key in the store: its serial, else ``name:<name>``; a simulated
+    sensor's under ``sim:`` (a simulated "rotor" is not the real one of that name, and
+    its calibrations must not be the previous ones of a real sensor's trend)."""
+    key = serial if serial else f"name:{name}"
+    return f"sim:{key}" if simulated else key
 
 
 def connect(path: Path, *, create: bool = True) -> sqlite3.Connection:
@@ -142,7 +146,7 @@ def record(
     rows = [
         (
             now,
-            sensor_key(s.serial, s.name or role),
+            sensor_key(s.serial, s.name or role, simulated),
             s.serial,
             s.name or role,
             role,
@@ -244,8 +248,8 @@ def entries(path: Path, key: str | None = None, family_sigma: float = FAMILY_SIG
         )
         args: tuple = ()
         if key is not None:
-            q += " WHERE sensor_key = ? OR serial = ? OR sensor_key = ?"
-            args = (key, key, f"name:{key}")
+            q += " WHERE sensor_key IN (?, ?, ?, ?) OR serial = ?"
+            args = (key, f"name:{key}", f"sim:{key}", f"sim:name:{key}", key)
         rows = con.execute(q + " ORDER BY sensor_key, created_utc, id", args).fetchall()
     except sqlite3.DatabaseError as e:
         raise HistoryError(f"{path}: not a calibration history ({e})") from None

@@ -67,6 +67,28 @@ def test_changes_in_sigmas_and_the_flags(tmp_path):
     assert len(history.entries(db, "SN1-S")) == 3 and len(history.entries(db)) == 6
 
 
+def test_a_simulated_sensor_is_not_the_real_one_of_its_name(tmp_path):
+    """A simulated "SN1" and a real one share a name, not a trend: each change is
+    against the same kind's previous calibration; asking for the name lists both."""
+    db = tmp_path / "h.sqlite"
+    history.record(db, result("SN1", 100, 50), calibration_file="real1.toml", simulated=False)
+    history.record(db, result("SN1", 900, 50), calibration_file="sim.toml", simulated=True)
+    history.record(db, result("SN1", 110, 50), calibration_file="real2.toml", simulated=False)
+    es = history.entries(db, "SN1")
+    assert sorted(Path(e.calibration_file).name for e in es) == [
+        "real1.toml",
+        "real2.toml",
+        "sim.toml",
+    ]
+    real2 = next(e for e in es if Path(e.calibration_file).name == "real2.toml")
+    sim = next(e for e in es if e.simulated)
+    assert real2.change_sigma["accel"] == pytest.approx(10 / (20 * 2**0.5), rel=1e-9)
+    assert not real2.out_of_family  # not judged against the simulated 900 ug
+    assert sim.change_sigma == {"accel": None, "gyro": None}  # the first simulated one
+    assert history.sensor_key("SN1", "rotor", simulated=True) == "sim:SN1"
+    assert history.sensor_key(None, "rotor", simulated=True) == "sim:name:rotor"
+
+
 def test_prior_limited_axes_do_not_count_as_change(tmp_path):
     db = tmp_path / "h.sqlite"
     a, b = result("SN2", 100, 50), result("SN2", 5000, 50)
@@ -129,14 +151,14 @@ def test_bench_run_records_and_bench_history_lists(tmp_path):
     r = bench("history", "R-77", "--json", cwd=tmp_path, env_extra=env)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    cals = out["sensors"]["R-77"]["calibrations"]
+    cals = out["sensors"]["sim:R-77"]["calibrations"]  # simulated: its own key
     assert [Path(c["calibration_file"]).name for c in cals] == ["c1.toml", "c2.toml"]
     assert all(Path(c["calibration_file"]).is_absolute() for c in cals)
     assert cals[0]["simulated"] and set(cals[1]["change_sigma"]) == {"accel", "gyro"}
-    assert out["sensors"]["R-77"]["stale"] is False
+    assert out["sensors"]["sim:R-77"]["stale"] is False
     r = bench("history", "--db", str(db), cwd=tmp_path)
-    assert r.returncode == 0 and "R-77 (rotor, ICM-42688-P)" in r.stdout
-    assert "name:stator" in r.stdout  # a sensor without a serial: keyed by its name
+    assert r.returncode == 0 and "sim:R-77 (rotor, ICM-42688-P)" in r.stdout
+    assert "sim:name:stator" in r.stdout  # a sensor without a serial: keyed by its name
 
 
 def test_bench_history_refuses_in_one_line(tmp_path):
