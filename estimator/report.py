@@ -680,8 +680,9 @@ def unobservable_directions(est: BiasEstimator) -> list[str]:
 
 
 def unobservable_text(entries: list[dict[str, Any]]) -> list[str]:
-    """One line per prior-limited direction of ``unobservable_entries``, or one per
-    sensor and kind when all three are (its sigma: the largest of the three)."""
+    """One line per prior-limited direction of ``unobservable_entries``, one per sensor
+    and kind when all three are, or when the two across the turntable axis are for one
+    reason (its sigma: the largest of them)."""
     out: list[str] = []
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for e in entries:
@@ -696,6 +697,14 @@ def unobservable_text(entries: list[dict[str, Any]]) -> list[str]:
                 f"prior-limited): {group[0]['reason']}"
             )
             continue
+        across = [e for e in group if not e["along_turntable_axis"]]
+        if len(across) == 2 and across[0]["reason"] == across[1]["reason"]:
+            sig = max(e["sigma"] for e in across) / scale
+            out.append(
+                f"{role} {what} bias across the turntable axis (sigma up to {sig:.3g} "
+                f"{unit}, prior-limited): {across[0]['reason']}"
+            )
+            group = [e for e in group if e["along_turntable_axis"]]
         for e in group:
             where = (
                 "along the turntable axis"
@@ -739,6 +748,12 @@ def _reason(
             "passive (no encoder): the rotor's along-axis rate is spent on the plate's "
             "turn, so its bias only makes the integrated angle drift, which nothing "
             "demodulated here shows"
+        )
+    if est.passive and role == "stator" and not along:
+        return (
+            "passive (no encoder): the stator's bias across the axis rests on the heading "
+            "prior of the horizontal Earth rate: without the plate's angle it is not found "
+            "by gyrocompassing (the active estimate's encoder gives the angle)"
         )
     if est.base != "still" and along:
         return "no Earth-rate knowledge (moving base): the rate along the axis is unknown"
@@ -841,7 +856,7 @@ def result_from(
         sessions=est.sessions,
         sensors=sensors,
         unobservable=unobservable_text(entries)
-        + (passive_unobservable(est) if est.passive else []),
+        + (passive_unobservable(est) if est.passive and not _stator_gyro_across(entries) else []),
         truth=truth,
         session=session,
         sensor_geometry=sensor_geometry,
@@ -938,6 +953,14 @@ def bias_covariance_of(est: BiasEstimator) -> dict[str, dict[str, Any]]:
             "unit": "(m/s^2)^2" if kind == "accel" else "(rad/s)^2",
         }
     return out
+
+
+def _stator_gyro_across(entries: list[dict[str, Any]]) -> bool:
+    """Whether ``entries`` already name a stator gyro direction across the axis."""
+    return any(
+        e["sensor"] == "stator" and e["kind"] == "gyro" and not e["along_turntable_axis"]
+        for e in entries
+    )
 
 
 def unobservable_entries(est: BiasEstimator) -> list[dict[str, Any]]:

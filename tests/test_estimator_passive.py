@@ -167,6 +167,7 @@ def test_passive_against_active_state_by_state(seeds):
         assert stator_across > 2 * sigma_in(a["stator"].gyro_cov, across(u_s))
         named = next(u for u in passive.unobservable if u.startswith("stator gyro bias across"))
         assert f"{stator_across / DPH:.3g} deg/h" in named and "passive" in named
+        assert sum(u.startswith("stator gyro") for u in passive.unobservable) == 1  # once
         assert not any(u.startswith("stator gyro") for u in active.unobservable)
 
 

@@ -125,5 +125,12 @@ def test_the_text_and_the_entries_give_one_sigma(horizontal):
             scale, unit = UNITS[kind]
             if "all directions" in line:
                 assert len(sig) == 3 and f"sigma up to {max(sig) / scale:.3g} {unit}" in line
+            elif "sigma up to" in line:  # the two across the axis, one reason
+                across = [
+                    e["sigma"]
+                    for e in res.unobservable_entries
+                    if (e["sensor"], e["kind"]) == (role, kind) and not e["along_turntable_axis"]
+                ]
+                assert len(across) == 2 and f"sigma up to {max(across) / scale:.3g} {unit}" in line
             else:
                 assert any(f"sigma {x / scale:.3g} {unit}" in line for x in sig), line
