@@ -9,6 +9,17 @@
 The port, baud, id and model come from the bench file (``--config``; without it the
 built-in bench: port ``sim``, 1,000,000 baud, id 1); the flags override them.
 
+The commands that move (spin, goto) keep the bench's limits, checked before anything
+moves: the rate against ``max_rate_rpm``, ``--accel`` against ``max_accel_rpm_s``
+(without ``--accel``: that limit), and where the plate ends (a goto's angle; a spin's
+present angle plus ``--rpm`` times ``--seconds``) against the cable wrap,
+``cable_wrap_turns`` either way from 0 deg unless ``slip_ring = true``. The limits are
+the ``--config`` file's (with only ``--port``: the built-in bench's turntable table,
+said in the refusal); at the bench's tilt servo id, its ``[tilt]`` table's (rate,
+acceleration, ``range_deg`` or, ``continuous``, ``cable_wrap_turns`` from level). A
+refusal is one line, exit code 2, naming the limit and its key; the servo is left
+still, torque off.
+
 ``--port sim`` runs the same commands on an emulated bus (wall clock), to try them
 with no hardware: servos at ids 1 and 2 (the built-in two-axis bench's turntable and
 tilt servo) and at ``--id``, so ``--id 2`` reaches the tilt servo as on a real
@@ -25,6 +36,7 @@ import math
 import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +45,7 @@ from dynamixel_sdk import PortHandler
 
 from bench.session import hold_signals, restore_signals
 from common.clock import WallClock
+from common.config import BenchConfig, TiltConfig, TurntableConfig
 from common.locks import LockedError, acquire
 from common.plate import PlatePlant
 from drivers.mock.servo_emulator import ServoBus, ServoEmulator
@@ -81,9 +94,8 @@ def _accel_option(f: Any) -> Any:
     return click.option(
         "--accel",
         type=float,
-        default=30.0,
-        show_default=True,
-        help="rpm/s",
+        default=None,
+        help="rpm/s (default: the bench's max_accel_rpm_s; more is refused)",
         callback=_finite(0.1, 600.0, "rpm/s"),
     )(f)
 
@@ -197,7 +209,72 @@ def _connected(port: str, baud: int, servo_id: int, model: str) -> Iterator[Turn
         raise click.exceptions.Exit(130)
 
 
-def servo_options(f: Any) -> Any:
+@dataclass(frozen=True)
+class AxisLimits:
+    """The bench's limits for the servo a command drives: its ``[turntable]`` table's,
+    or at the bench's tilt servo id its ``[tilt]`` table's; ``source`` says whose."""
+
+    axis: TurntableConfig | TiltConfig
+    source: str
+
+    @property
+    def table(self) -> str:
+        return "tilt" if isinstance(self.axis, TiltConfig) else "turntable"
+
+    def _refuse(self, what: str, limit: str) -> _Refused:
+        return _Refused(f"{what}: over the bench's limit {self.table}.{limit} ({self.source})")
+
+    def check_rate(self, rpm: float, accel_rpm_s: float | None) -> None:
+        """Refuse (exit 2) a rate or acceleration over the table's limits."""
+        a = self.axis
+        if abs(rpm) > a.max_rate_rpm * (1 + 1e-9):
+            raise self._refuse(f"{abs(rpm):g} rpm", f"max_rate_rpm = {a.max_rate_rpm:g}")
+        if accel_rpm_s is not None and accel_rpm_s > a.max_accel_rpm_s * (1 + 1e-9):
+            raise self._refuse(
+                f"--accel {accel_rpm_s:g} rpm/s", f"max_accel_rpm_s = {a.max_accel_rpm_s:g}"
+            )
+
+    def check_angle(self, what: str, angle_rad: float) -> None:
+        """Refuse (exit 2) a move that ends outside the cable wrap (or the tilt's range),
+        as ``TurntableConfig.allows`` / ``TiltConfig.allows`` say."""
+        a = self.axis
+        deg = math.degrees(angle_rad)
+        if isinstance(a, TiltConfig):
+            if a.allows(angle_rad, a.level):
+                return
+            if a.continuous:
+                turns = abs(angle_rad - a.level) / (2 * math.pi)
+                raise self._refuse(
+                    f"{what} ends at {deg:.1f} deg, {turns:.2f} turns from level "
+                    f"({a.level_deg:g} deg)",
+                    f"cable_wrap_turns = {a.cable_wrap_turns:g}",
+                )
+            lo, hi = a.range_deg
+            raise self._refuse(f"{what} ends at {deg:.1f} deg", f"range_deg = [{lo:g}, {hi:g}]")
+        if a.allows(angle_rad, 0.0):
+            return
+        turns = abs(angle_rad) / (2 * math.pi)
+        raise self._refuse(
+            f"{what} ends at {deg:.1f} deg, {turns:.2f} turns from 0 deg",
+            f"cable_wrap_turns = {a.cable_wrap_turns:g}; or slip_ring = true",
+        )
+
+
+def axis_limits(cfg: BenchConfig, config: Path | None, servo_id: int) -> AxisLimits:
+    """The limits for the servo at ``servo_id``: the tilt's at the bench's tilt id, else
+    the turntable's."""
+    source = str(config) if config is not None else "the built-in bench's, no --config given"
+    if cfg.tilt is not None and servo_id == cfg.tilt.servo_id:
+        return AxisLimits(cfg.tilt, source)
+    return AxisLimits(cfg.turntable, source)
+
+
+def moving_servo_options(f: Any) -> Any:
+    """``servo_options`` for a command that moves: it gets the bench's ``limits`` too."""
+    return servo_options(f, limits=True)
+
+
+def servo_options(f: Any, limits: bool = False) -> Any:
     """--config/--port/--baud/--id/--model, shared by the turntable commands.
 
     The port, baud, id and model come from the bench file given with ``--config`` (or,
@@ -205,7 +282,7 @@ def servo_options(f: Any) -> Any:
     given overrides its value. One of ``--config`` and ``--port`` is required: a
     ``stop`` typed in a hurry must never "succeed" on the emulated servo while the
     real plate turns. The command gets them resolved, as ``port``, ``baud``,
-    ``servo_id`` and ``model``.
+    ``servo_id`` and ``model`` (and with ``limits``, its ``AxisLimits``).
     """
 
     @functools.wraps(f)
@@ -218,6 +295,8 @@ def servo_options(f: Any) -> Any:
         **kwargs: Any,
     ) -> Any:
         target = resolve_servo(config, port, baud, servo_id, model)
+        if limits:
+            kwargs["limits"] = axis_limits(_bench(config), config, target[2])
         return f(*target, **kwargs)
 
     g: Any = resolved
@@ -352,7 +431,7 @@ def status(port: str, baud: int, servo_id: int, model: str) -> None:
 
 
 @turntable.command("spin")
-@servo_options
+@moving_servo_options
 @click.option(
     "--rpm",
     type=float,
@@ -365,11 +444,26 @@ def status(port: str, baud: int, servo_id: int, model: str) -> None:
 )
 @_accel_option
 def spin(
-    port: str, baud: int, servo_id: int, model: str, rpm: float, seconds: float, accel: float
+    port: str,
+    baud: int,
+    servo_id: int,
+    model: str,
+    rpm: float,
+    seconds: float,
+    accel: float | None,
+    limits: AxisLimits,
 ) -> None:
-    """Spin at --rpm for --seconds, then stop (Ctrl-C stops the plate too)."""
+    """Spin at --rpm for --seconds, then stop (Ctrl-C stops the plate too); within the
+    bench's rate, acceleration and cable-wrap limits."""
+    limits.check_rate(rpm, accel)
+    accel = limits.axis.max_accel_rpm_s if accel is None else accel
     with connected(port, baud, servo_id, model) as tt:
-        _check_alarm(tt.read_state(), port)
+        here = tt.read_state()
+        _check_alarm(here, port)
+        limits.check_angle(
+            f"spin at {rpm:g} rpm for {seconds:g} s from {here.angle_deg:.1f} deg",
+            here.angle_rad + rpm * RPM * seconds,
+        )
         tt.spin(rpm * RPM, accel * RPM)
         click.echo(f"spinning at {rpm:g} rpm for {seconds:g} s (Ctrl-C stops)")
         next_print = 0.0
@@ -387,17 +481,32 @@ def spin(
 
 
 @turntable.command("goto", context_settings={"ignore_unknown_options": True})
-@servo_options
+@moving_servo_options
 @click.argument("degrees", type=float, callback=_finite(-360_000.0, 360_000.0, "deg"))
 @click.option(
-    "--rpm", type=float, default=10.0, show_default=True, callback=_finite(0.23, 1000.0, "rpm")
+    "--rpm",
+    type=float,
+    default=None,
+    callback=_finite(0.23, 1000.0, "rpm"),
+    help="peak rate (default: 10, or the bench's max_rate_rpm if lower; more is refused)",
 )
 @_accel_option
 def goto(
-    port: str, baud: int, servo_id: int, model: str, degrees: float, rpm: float, accel: float
+    port: str,
+    baud: int,
+    servo_id: int,
+    model: str,
+    degrees: float,
+    rpm: float | None,
+    accel: float | None,
+    limits: AxisLimits,
 ) -> None:
     """Turn to DEGREES (absolute, multi-turn; negative ones too: goto -90), then torque
-    off."""
+    off; within the bench's rate, acceleration and cable-wrap (or tilt range) limits."""
+    rpm = min(10.0, limits.axis.max_rate_rpm) if rpm is None else rpm
+    limits.check_rate(rpm, accel)
+    accel = limits.axis.max_accel_rpm_s if accel is None else accel
+    limits.check_angle(f"goto {degrees:g} deg", math.radians(degrees))
     with connected(port, baud, servo_id, model) as tt:
         here = tt.read_state()
         _check_alarm(here, port)

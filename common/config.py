@@ -239,6 +239,13 @@ class TurntableConfig(_ServoLimits):
     def simulated(self) -> bool:
         return self.port == "sim"
 
+    def allows(self, reading_rad: float, start_rad: float = 0.0) -> bool:
+        """Whether a plate angle is within ``cable_wrap_turns`` of ``start_rad`` (any
+        angle with a slip ring)."""
+        if self.slip_ring:
+            return True
+        return abs(reading_rad - start_rad) <= self.cable_wrap_turns * 2 * math.pi + 1e-9
+
 
 @dataclass(frozen=True)
 class TiltConfig(_ServoLimits):

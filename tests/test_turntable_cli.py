@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 
+import click
 import numpy as np
 import pytest
 from click.testing import CliRunner, Result
@@ -52,6 +53,18 @@ def assert_plate_stopped(port: EmulatedPortHandler) -> None:
     assert not port.is_open
 
 
+@pytest.fixture
+def fast(tmp_path) -> str:
+    """A bench file whose turntable limits let the servo go as fast as it can."""
+    from common.config import DEFAULT_BENCH_TOML
+
+    text = DEFAULT_BENCH_TOML.replace("max_rate_rpm = 20.0", "max_rate_rpm = 60", 1)
+    text = text.replace("max_accel_rpm_s = 30.0", "max_accel_rpm_s = 600", 1)
+    config = tmp_path / "fast.toml"
+    config.write_text(text)
+    return str(config)
+
+
 def test_status(ports) -> None:
     result = run("status", "--port", "sim")
     assert result.exit_code == 0, result.output
@@ -70,8 +83,8 @@ def test_status_of_an_xl430_at_another_id_and_baud(ports) -> None:
     assert "XL430-W250 (model 1060)" in result.output and "load 0.0 %" in result.output
 
 
-def test_spin_always_stops_after(ports) -> None:
-    result = run("spin", "--port", "sim", "--rpm", "30", "--seconds", "0.6", "--accel", "120")
+def test_spin_always_stops_after(ports, fast) -> None:
+    result = run("spin", "-c", fast, "--rpm", "30", "--seconds", "0.6", "--accel", "120")
     assert result.exit_code == 0, result.output
     assert "spinning at 30 rpm" in result.output
     assert "plate stopped, torque off" in result.output
@@ -83,7 +96,9 @@ def test_spin_always_stops_after(ports) -> None:
 
 
 @pytest.mark.parametrize("how", ["ctrl-c", "sigterm", "sighup"])
-def test_interrupted_spin_stops_the_plate(ports, monkeypatch: pytest.MonkeyPatch, how) -> None:
+def test_interrupted_spin_stops_the_plate(
+    ports, fast, monkeypatch: pytest.MonkeyPatch, how
+) -> None:
     from drivers.mock.servo_port import EmulatedSerial
 
     writes = {"n": 0}
@@ -98,7 +113,7 @@ def test_interrupted_spin_stops_the_plate(ports, monkeypatch: pytest.MonkeyPatch
         return real_write(self, data)
 
     monkeypatch.setattr(EmulatedSerial, "write", interrupting_write)
-    result = run("spin", "--port", "sim", "--rpm", "30", "--seconds", "30")
+    result = run("spin", "-c", fast, "--rpm", "30", "--seconds", "5")
     assert result.exit_code != 0
     assert "Traceback" not in result.output
     (port,) = ports
@@ -111,8 +126,8 @@ def test_interrupted_spin_stops_the_plate(ports, monkeypatch: pytest.MonkeyPatch
     assert signal.getsignal(signal.SIGHUP) is signal.SIG_DFL
 
 
-def test_goto(ports) -> None:
-    result = run("goto", "45", "--port", "sim", "--rpm", "40", "--accel", "200")
+def test_goto(ports, fast) -> None:
+    result = run("goto", "45", "-c", fast, "--rpm", "40", "--accel", "200")
     assert result.exit_code == 0, result.output
     assert "at 45.00 deg" in result.output
     (port,) = ports
@@ -133,8 +148,9 @@ def test_a_missing_port_is_one_line() -> None:
     assert "serial port /dev/ttyNONEXISTENT does not exist" in line
 
 
-def test_a_refused_rate_is_one_line_and_nothing_moves(ports) -> None:
-    result = run("spin", "--port", "sim", "--rpm", "100", "--seconds", "1")
+def test_a_refused_rate_is_one_line_and_nothing_moves(ports, fast) -> None:
+    # within the bench's 60 rpm, over the servo's own Velocity Limit
+    result = run("spin", "-c", fast, "--rpm", "50", "--seconds", "1")
     line = assert_one_line_error(result)
     assert "exceeds the servo's Velocity Limit of 45.80 rpm" in line
     (port,) = ports
@@ -177,9 +193,9 @@ def test_registered_in_the_bench_command() -> None:
 
 
 # -- two servos on one bus -----------------------------------------------------------------
-def test_id_2_reaches_the_second_servo_on_the_emulated_bus(ports) -> None:
+def test_id_2_reaches_the_second_servo_on_the_emulated_bus(ports, fast) -> None:
     result = run(
-        "spin", "--port", "sim", "--id", "2", "--rpm", "20", "--seconds", "0.6", "--accel", "200"
+        "spin", "-c", fast, "--id", "2", "--rpm", "20", "--seconds", "0.6", "--accel", "200"
     )
     assert result.exit_code == 0, result.output
     (port,) = ports
@@ -272,3 +288,98 @@ def test_a_turntable_command_names_its_servo(cmd) -> None:
     line = assert_one_line_error(result)
     assert line.startswith("Error: which servo? give --config BENCH.toml") and "--port" in line
     assert "stopped" not in result.output
+
+
+# -- the bench's limits ----------------------------------------------------------------------
+def _plate_never_moved(port: EmulatedPortHandler) -> None:
+    servo = port.emulator
+    now = servo.clock.now_s()
+    assert servo.plant.state(np.linspace(now - 2.0, now, 500)).rate.max() == 0.0
+    assert servo.register("Goal Velocity") == 0
+    assert_plate_stopped(port)
+
+
+def test_a_goto_past_the_cable_wrap_or_over_the_rate_is_refused(tmp_path, ports) -> None:
+    config = str(_bench_file(tmp_path, 1000000))  # max_rate_rpm = 20, cable_wrap_turns = 3
+    result = run("goto", "-c", config, "5000", "--rpm", "10")
+    assert result.exit_code == 2
+    line = assert_one_line_error(result)
+    assert "goto 5000 deg ends at 5000.0 deg, 13.89 turns from 0 deg" in line, line
+    assert "turntable.cable_wrap_turns = 3" in line and "bench.toml" in line, line
+    result = run("goto", "-c", config, "-1100")
+    assert "turntable.cable_wrap_turns = 3" in assert_one_line_error(result)
+    result = run("goto", "-c", config, "45", "--rpm", "40")
+    assert result.exit_code == 2
+    line = assert_one_line_error(result)
+    assert "40 rpm: over the bench's limit turntable.max_rate_rpm = 20" in line, line
+    result = run("goto", "-c", config, "45", "--accel", "31")
+    assert "turntable.max_accel_rpm_s = 30" in assert_one_line_error(result)
+    assert ports == []  # refused before the port was opened
+
+
+def test_a_spin_past_the_cable_wrap_is_refused_and_nothing_moves(tmp_path, ports) -> None:
+    config = str(_bench_file(tmp_path, 1000000))
+    result = run("spin", "-c", config, "--rpm", "20", "--seconds", "30")
+    assert result.exit_code == 2
+    line = assert_one_line_error(result)
+    assert "spin at 20 rpm for 30 s from 0.0 deg ends at 3600.0 deg, 10.00 turns" in line, line
+    assert "turntable.cable_wrap_turns = 3" in line, line
+    (port,) = ports  # connected to read where the plate is, then let go
+    _plate_never_moved(port)
+
+
+def test_a_spin_counts_from_where_the_plate_is(ports, monkeypatch: pytest.MonkeyPatch) -> None:
+    import functools
+
+    from common.plate import PlatePlant
+
+    # the servo reads 300 deg (within a turn: the reading at power-up); 2.33 turns more
+    # is within the built-in bench's 3 from there, not from 0
+    monkeypatch.setattr(
+        turntable_cli, "PlatePlant", functools.partial(PlatePlant, angle0=np.radians(300.0))
+    )
+    result = run("spin", "--port", "sim", "--rpm", "20", "--seconds", "7")
+    assert result.exit_code == 2
+    line = assert_one_line_error(result)
+    assert "from 300.0 deg ends at 1140.0 deg, 3.17 turns from 0 deg" in line, line
+    assert "the built-in bench's, no --config given" in line, line
+    _plate_never_moved(ports[0])
+
+
+def test_without_a_bench_file_the_built_in_limits_hold(ports) -> None:
+    result = run("spin", "--port", "sim", "--rpm", "30", "--seconds", "1")
+    assert result.exit_code == 2
+    line = assert_one_line_error(result)
+    assert "turntable.max_rate_rpm = 20 (the built-in bench's, no --config given)" in line, line
+    result = run("spin", "--port", "sim", "--rpm", "-5", "--seconds", "1", "--accel", "100")
+    assert "turntable.max_accel_rpm_s = 30" in assert_one_line_error(result)
+    assert ports == []
+
+
+def test_the_tilt_servo_keeps_the_tilt_table(tmp_path, ports) -> None:
+    from common.config import default_bench_toml
+
+    config = tmp_path / "two.toml"
+    config.write_text(default_bench_toml(two_axis=True))
+    result = run("goto", "-c", str(config), "--id", "2", "200")
+    assert result.exit_code == 2
+    line = assert_one_line_error(result)
+    assert "goto 200 deg ends at 200.0 deg" in line and "tilt.range_deg = [-185, 185]" in line
+    result = run("spin", "-c", str(config), "--id", "2", "--rpm", "6", "--seconds", "1")
+    assert "tilt.max_rate_rpm = 5" in assert_one_line_error(result)
+    assert ports == []
+
+
+def test_a_slip_ring_or_a_continuous_tilt_has_no_range() -> None:
+    import dataclasses
+
+    from common.config import load_config
+
+    cfg = load_config(two_axis=True)
+    ring = turntable_cli.AxisLimits(dataclasses.replace(cfg.turntable, slip_ring=True), "x")
+    ring.check_angle("goto", np.radians(5000.0))  # no wrap limit
+    assert cfg.tilt is not None
+    tilt = turntable_cli.AxisLimits(dataclasses.replace(cfg.tilt, continuous=True), "x")
+    tilt.check_angle("goto", np.radians(300.0))  # past range_deg, within a turn
+    with pytest.raises(click.ClickException, match=r"1.03 turns from level.*tilt.cable_wrap_"):
+        tilt.check_angle("goto", np.radians(370.0))
