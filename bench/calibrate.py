@@ -256,9 +256,15 @@ def plan_calibration(
     if folder.exists() and not folder.is_dir():
         raise CalibrateError(f"{what}: exists and is not a folder; give a folder for the outputs")
     if folder.is_dir() and any(folder.iterdir()) and not force:
+        state = _state_of(folder)
+        if state == "complete":
+            raise CalibrateError(
+                f"{what}: exists and is not empty; it holds a complete calibration; use "
+                "--force to replace it or choose another --out"
+            )
         more = (
             f", or go on with it: bench calibrate --resume {shlex.quote(str(folder))}"
-            if (folder / STATE_FILE).exists()
+            if state == "unfinished"
             else ""
         )
         raise CalibrateError(f"{what}: exists and is not empty; use --force to replace{more}")
@@ -366,6 +372,23 @@ def write_state(plan: CalibrationPlan) -> None:
     tmp = plan.state_path.with_name(STATE_FILE + ".tmp")
     tmp.write_text(json.dumps(state_of(plan), indent=2, default=str) + "\n", encoding="utf-8")
     os.replace(tmp, plan.state_path)
+
+
+def _state_of(folder: Path) -> str | None:
+    """What ``folder``'s state file says: "complete" (every session done and the
+    estimate made: --resume refuses it), "unfinished" (--resume goes on), or None (no
+    state file, or not one --resume would read)."""
+    try:
+        st = json.loads((folder / STATE_FILE).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    if not isinstance(st, dict) or st.get("format") != STATE_FORMAT:
+        return None
+    steps = st.get("steps")
+    if not isinstance(steps, list) or not all(isinstance(d, dict) for d in steps):
+        return None
+    done = bool(st.get("estimated", False)) and all(bool(d.get("done")) for d in steps)
+    return "complete" if done else "unfinished"
 
 
 def resume_calibration(folder: Path, *, fix_servo_settings: bool = False) -> CalibrationPlan:

@@ -249,11 +249,31 @@ def test_resume_after_an_interruption_between_sessions(tmp_path):
     with pytest.raises(cal.CalibrationInterruptedError):
         cal.run_calibration(plan, cal.Io(say=ctrl_c_while_turning, ask=lambda p: ""))
     assert sorted(p.name for p in (tmp_path / "c").iterdir()) == ["1-up.mcap", "calibrate.json"]
+
+    def plan_again():
+        cal.plan_calibration(
+            load_config(), config_path=None, sim=True, duration_s=20, out=tmp_path / "c",
+            seed=7, force=False,
+        )  # fmt: skip
+
+    # a new calibration into the unfinished one's folder: refused, --resume suggested
+    with pytest.raises(cal.CalibrateError, match=r"or go on with it: bench calibrate --resume "):
+        plan_again()
     first = (tmp_path / "c" / "1-up.mcap").read_bytes()
     again = cal.resume_calibration(tmp_path / "c")
     assert [s.done for s in again.steps] == [True, False] and again.seed == 7
     io = Script([])
     outcome = cal.run_calibration(again, io)
+    # once complete, --resume would refuse it: not suggested
+    with pytest.raises(cal.CalibrateError) as refused:
+        plan_again()
+    assert str(refused.value).endswith(
+        "exists and is not empty; it holds a complete calibration; use --force to replace it "
+        "or choose another --out"
+    )
+    assert "--resume" not in str(refused.value)
+    with pytest.raises(cal.CalibrateError, match="this calibration is complete"):
+        cal.resume_calibration(tmp_path / "c")
     assert "session 1 (axis up): done before -> 1-up.mcap" in io.said
     assert (tmp_path / "c" / "1-up.mcap").read_bytes() == first  # kept, not run again
     assert outcome.estimate.sessions == 2
