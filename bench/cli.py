@@ -143,21 +143,23 @@ MAX_DURATION_S = 7 * 86400.0
 
 
 def parse_duration(text: str) -> float:
-    """'90', '90.5', '90s', '10m', '1h', '1h30m' -> seconds (0.1 s to 7 days)."""
+    """'90', '90.5', '90s', '10m', '1h', '1h30m', '7d', '1d12h' -> seconds (0.1 s to
+    7 days)."""
     import re
 
     t = text.strip().lower()
-    bad = UserError(f"--duration {text!r}: expected seconds or a value like 90s, 10m, 1h30m")
+    bad = UserError(f"--duration {text!r}: expected seconds or a value like 90s, 10m, 1h30m, 1d12h")
     if not t.isascii():
         raise bad
     if re.fullmatch(r"\d+(\.\d+)?", t):
         value = float(t)
     else:
-        m = re.fullmatch(r"(?:(\d+(?:\.\d+)?)h)?(?:(\d+(?:\.\d+)?)m)?(?:(\d+(?:\.\d+)?)s)?", t)
+        num = r"(\d+(?:\.\d+)?)"
+        m = re.fullmatch(f"(?:{num}d)?(?:{num}h)?(?:{num}m)?(?:{num}s)?", t)
         if not t or m is None:
             raise bad
-        parts = [(v, u) for v, u in zip(m.groups(), "hms", strict=True) if v is not None]
-        value = sum(float(a) * {"h": 3600, "m": 60, "s": 1}[b] for a, b in parts)
+        parts = [(v, u) for v, u in zip(m.groups(), "dhms", strict=True) if v is not None]
+        value = sum(float(a) * {"d": 86400, "h": 3600, "m": 60, "s": 1}[b] for a, b in parts)
     if not 0.1 <= value <= MAX_DURATION_S:
         raise UserError(f"--duration {text!r}: out of range; allowed: 0.1 s to 7 days")
     return value
@@ -297,7 +299,7 @@ def _record_history(result, calibration: Path | None, configured: str = "") -> N
 @click.argument("config", type=click.Path(path_type=Path), required=False)
 @click.option("--sim", is_flag=True, help="run on the simulated bench (no hardware)")
 @click.option("--profile", help="built-in profile (NAME or NAME:k=v,...) or a profile .toml")
-@click.option("--duration", help="session length: seconds, or 90s, 10m, 1h")
+@click.option("--duration", help="session length: seconds, or 90s, 10m, 1h30m, 1d12h (up to 7d)")
 @click.option("--out", type=click.Path(path_type=Path), help="output .mcap file")
 @click.option(
     "--seed",
@@ -681,7 +683,10 @@ def noise_cmd(files, as_json: bool, plot: Path | None, force: bool, ci_level: fl
 @click.argument("config", type=click.Path(path_type=Path), required=False)
 @click.option("--sim", is_flag=True, help="run on the simulated bench (no hardware)")
 @click.option("--two-axis", is_flag=True, help="with no CONFIG: the built-in two-axis bench")
-@click.option("--duration", help="per session: seconds, or 90s, 10m, 1h (default: the config's)")
+@click.option(
+    "--duration",
+    help="per session: seconds, or 90s, 10m, 1h30m, 1d12h, up to 7d (default: the config's)",
+)
 @click.option(
     "--out",
     type=click.Path(path_type=Path),

@@ -346,6 +346,7 @@ def test_a_resumed_folder_must_be_ours_and_unchanged(tmp_path):
         ),
         (None, ["--sim", "--duration", "10 minutes"], "--duration '10 minutes': expected"),
         (None, ["--sim", "--duration", "0"], "out of range"),
+        (None, ["--sim", "--duration", "8d"], "'8d': out of range; allowed: 0.1 s to 7 days"),
         (lambda d: (d / "f").mkdir(), ["--resume", "f"], "not a calibration folder"),
         (
             lambda d: (d / "f").mkdir() or (d / "f" / "calibrate.json").write_text("{"),

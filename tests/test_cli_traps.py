@@ -97,3 +97,27 @@ def test_ctrl_c_during_spin_says_the_plate_stopped(sig, said):
     assert p.returncode == 130, (out, err)
     assert f"interrupted ({said})" in err and "plate stopped, torque off" in err, err
     assert "Aborted" not in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    "text, seconds",
+    [("90", 90.0), ("90s", 90.0), ("10m", 600.0), ("1h30m", 5400.0), ("7d", 7 * 86400.0),
+     ("1d12h", 1.5 * 86400.0), ("0.5d", 43200.0), ("1d2h3m4s", 93784.0), (" 2D ", 172800.0)],
+)  # fmt: skip
+def test_durations_take_days_up_to_the_seven_the_range_allows(text, seconds):
+    from bench.cli import parse_duration
+
+    assert parse_duration(text) == seconds
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [("8d", "out of range; allowed: 0.1 s to 7 days"), ("7d1s", "out of range"),
+     ("1h1d", "expected seconds or a value like 90s, 10m, 1h30m, 1d12h"), ("d", "expected")],
+)  # fmt: skip
+def test_durations_refused_say_why(text, words):
+    from bench.cli import parse_duration
+    from bench.user_errors import UserError
+
+    with pytest.raises(UserError, match=words):
+        parse_duration(text)
