@@ -83,7 +83,7 @@ def test_ctrl_c_during_spin_says_the_plate_stopped(sig, said):
     import signal
 
     p = subprocess.Popen(
-        [sys.executable, "-m", "bench", "turntable", "spin", "--rpm", "5", "--seconds", "60"]
+        [sys.executable, "-m", "bench", "turntable", "spin", "--rpm", "5", "--seconds", "30"]
         + ["--port", "sim"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

@@ -99,7 +99,8 @@ def pty_servo():
 def test_two_turntable_commands_on_one_port(pty_servo):
     srv, servo = pty_servo
     spin = subprocess.Popen(
-        [*BENCH, "turntable", "spin", "--rpm", "10", "--seconds", "60", "--port", srv.path],
+        # (2.5 turns: within the built-in bench's cable_wrap_turns = 3)
+        [*BENCH, "turntable", "spin", "--rpm", "5", "--seconds", "30", "--port", srv.path],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -108,14 +109,14 @@ def test_two_turntable_commands_on_one_port(pty_servo):
         pid = _wait_locked(Path(srv.path), "serial port")
         assert pid == spin.pid
         t0 = time.monotonic()
-        while servo.plant.state(time.monotonic()).rate[0] < 0.5 and time.monotonic() - t0 < 30:
+        while servo.plant.state(time.monotonic()).rate[0] < 0.3 and time.monotonic() - t0 < 30:
             time.sleep(0.05)  # until the plate turns
         for args in (["stop"], ["spin", "--rpm", "-10", "--seconds", "5"], ["status"]):
             r = CliRunner().invoke(main, ["turntable", *args, "--port", srv.path])
             assert r.exit_code == 2, r.output
             assert f"in use by process {spin.pid}" in r.output and "Traceback" not in r.output
         # the first one was not disturbed: its plate still turns, its way
-        assert servo.torque and servo.plant.state(time.monotonic()).rate[0] > 0.5
+        assert servo.torque and servo.plant.state(time.monotonic()).rate[0] > 0.3
     finally:
         spin.send_signal(signal.SIGINT)
         out, err = spin.communicate(timeout=60)
