@@ -221,14 +221,16 @@ class AxisLimits:
     def table(self) -> str:
         return "tilt" if isinstance(self.axis, TiltConfig) else "turntable"
 
-    def _refuse(self, what: str, limit: str) -> _Refused:
-        return _Refused(f"{what}: over the bench's limit {self.table}.{limit} ({self.source})")
+    def _refuse(self, what: str, limit: str, note: str = "") -> _Refused:
+        return _Refused(
+            f"{what}: over the bench's limit {self.table}.{limit} ({self.source}{note})"
+        )
 
     def check_rate(self, rpm: float, accel_rpm_s: float | None) -> None:
         """Refuse (exit 2) a rate or acceleration over the table's limits."""
         a = self.axis
         if abs(rpm) > a.max_rate_rpm * (1 + 1e-9):
-            raise self._refuse(f"{abs(rpm):g} rpm", f"max_rate_rpm = {a.max_rate_rpm:g}")
+            raise self._refuse(f"--rpm {rpm:g}", f"max_rate_rpm = {a.max_rate_rpm:g}")
         if accel_rpm_s is not None and accel_rpm_s > a.max_accel_rpm_s * (1 + 1e-9):
             raise self._refuse(
                 f"--accel {accel_rpm_s:g} rpm/s", f"max_accel_rpm_s = {a.max_accel_rpm_s:g}"
@@ -256,7 +258,8 @@ class AxisLimits:
         turns = abs(angle_rad) / (2 * math.pi)
         raise self._refuse(
             f"{what} ends at {deg:.1f} deg, {turns:.2f} turns from 0 deg",
-            f"cable_wrap_turns = {a.cable_wrap_turns:g}; or slip_ring = true",
+            f"cable_wrap_turns = {a.cable_wrap_turns:g}",
+            "; none with slip_ring = true",
         )
 
 

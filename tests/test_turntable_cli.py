@@ -311,7 +311,7 @@ def test_a_goto_past_the_cable_wrap_or_over_the_rate_is_refused(tmp_path, ports)
     result = run("goto", "-c", config, "45", "--rpm", "40")
     assert result.exit_code == 2
     line = assert_one_line_error(result)
-    assert "40 rpm: over the bench's limit turntable.max_rate_rpm = 20" in line, line
+    assert "--rpm 40: over the bench's limit turntable.max_rate_rpm = 20" in line, line
     result = run("goto", "-c", config, "45", "--accel", "31")
     assert "turntable.max_accel_rpm_s = 30" in assert_one_line_error(result)
     assert ports == []  # refused before the port was opened
