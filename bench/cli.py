@@ -374,6 +374,8 @@ def run_cmd(
         if no_estimate:
             raise UserError("--noise is for the estimator; drop --no-estimate")
         plan = replace(plan, noise=load_noise_profile(noise, plan.cfg))
+        for line in plan.noise.warnings:
+            click.echo(f"warning: {line}", err=True)
     inputs = [p for p in (config, Path(plan.profile.source), noise) if p is not None and p.exists()]
     for inp in inputs:
         if plan.out.resolve() == inp.resolve():
@@ -592,6 +594,7 @@ def replay_cmd(
     from bench.progress import Progress
 
     problems: list[str] = []
+    notes: list[str] = []  # the noise profile's unresolved terms
     prog = Progress("replay", quiet=not sys.stderr.isatty())  # a CI log: the result only
     try:
         res = replay(
@@ -602,14 +605,19 @@ def replay_cmd(
             progress=prog,
             problems=problems,
             noise=noise,
+            notes=notes,
         )
     finally:
         prog.done()
+    for line in notes:
+        click.echo(f"warning: {line}", err=True)
     units = {"accel": accel_unit, "gyro": gyro_unit}
     if as_json:
         out = res.to_json()
         if problems:  # (a sound file's output is the estimate alone)
             out["recording_problems"] = problems
+        if notes:
+            out["noise_profile_warnings"] = notes
         click.echo(json.dumps(finite(out), indent=2, allow_nan=False))
     else:
         click.echo(res.table(units))
@@ -790,7 +798,8 @@ def calibrate_cmd(
     if noise is not None:  # checked against the bench before anything moves
         from estimator.noise_profile import load_noise_profile
 
-        load_noise_profile(noise, plan.cfg)
+        for line in load_noise_profile(noise, plan.cfg).warnings:
+            click.echo(f"warning: {line}", err=True)
         plan.noise_path = noise
     for line in plan.describe():
         say(line)

@@ -247,7 +247,7 @@ class _Model:
     def _components(self, imu: ImuConfig) -> tuple[np.ndarray, np.ndarray]:
         """(correlation times (m,), sigmas (m, 3)) of the sensor's wander states."""
         prof = self._profile(imu)
-        if prof is not None:
+        if prof is not None and not prof.drift_from_datasheet:
             return prof.bank()
         # the datasheet's figures, in the drift shape the bench file names
         # ([simulation] bias_drift; a real bench's file leaves it at gauss-markov)

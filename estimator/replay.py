@@ -141,6 +141,7 @@ def replay(
     progress: Callable[[str, float], None] | None = None,
     on_estimate: Callable[..., None] | None = None,
     noise: str | Path | None = None,
+    notes: list[str] | None = None,
 ) -> EstimateResult:
     """Estimate from one recording, or several of the same sensors in order.
 
@@ -149,7 +150,8 @@ def replay(
     ``progress(what, fraction)`` is told how far it is (by session time);
     ``on_estimate(file_index, kind, t_ns, names, x, sigma)`` gets the filter's state
     after each window of its first pass (what the live filter records).
-    ``noise``: a noise profile file (`bench noise --json`) for the filter.
+    ``noise``: a noise profile file (`bench noise --json`) for the filter; what it
+    could not resolve (``NoiseProfile.warnings``) goes to ``notes``.
 
     A damaged file is estimated on its clean prefix (reading stops at the damage)
     and an unfinished one on what was written; each such file adds a line to
@@ -169,6 +171,8 @@ def replay(
         base = "moving" if any(base_model_for(o[2]) == "moving" for o in opened) else "still"
     _check_same_world(opened)
     profile = load_noise_profile(noise, opened[0][2]) if noise is not None else None
+    if profile is not None and notes is not None:
+        notes.extend(profile.warnings)
     est: BiasEstimator | None = None
     prev: Recording | None = None
     state = None

@@ -186,7 +186,13 @@ def test_noise_profile_feeds_replay_and_bad_profiles_are_refused(short_recording
     good.write_text(json.dumps(doc))
     r = CliRunner().invoke(main, ["replay", str(short_recording), "--json", "--noise", str(good)])
     assert r.exit_code == 0, r.output
-    with_profile = json.loads(r.output)
+    with_profile = json.loads(r.stdout)
+    # 40 s of still data resolve no drift term: each is said (stderr and the JSON), by
+    # sensor, kind, term and axis, and is not taken as no drift
+    said = with_profile["noise_profile_warnings"]
+    assert any("sensors.rotor.gyro.bias_instability: not resolved on axis" in w for w in said)
+    assert all("not taken as no drift" in w for w in said)
+    assert [ln.removeprefix("warning: ") for ln in r.stderr.splitlines()] == said
     r = CliRunner().invoke(main, ["replay", str(short_recording), "--json"])
     datasheet = json.loads(r.output)
     # the profile changes the filter's noise model, so its sigmas
