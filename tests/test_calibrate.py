@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import bench
 
 from bench import calibrate as cal
 from bench.devices import open_bench
@@ -34,19 +35,6 @@ def _write(d: Path, text: str) -> Path:
     p = d / "b.toml"
     p.write_text(text)
     return p
-
-
-def bench(*args: str, cwd: Path, **kw) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run(
-        [sys.executable, "-m", "bench", *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=120,
-        **kw,
-    )
 
 
 def truth_of(path: Path, name: str) -> tuple[np.ndarray, np.ndarray]:

@@ -11,32 +11,18 @@ bias, against the simulation's true bias, is within the file's own sigma.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import bench
 
 from common.calibration import CalibrationError, load_calibration, parse_calibration
 from common.config import DEFAULT_BENCH_TOML
 from recordings.reader import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def bench(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run(
-        [sys.executable, "-m", "bench", *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=180,
-    )
 
 
 def north_bench(seed: int = 3) -> str:

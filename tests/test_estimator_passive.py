@@ -9,14 +9,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import bench
 
 from common.config import DEFAULT_BENCH_TOML, load_config
 from common.profiles import resolve_profile
@@ -29,18 +27,6 @@ from recordings.blocks import ImuSamples, TruthSamples
 from simbench.estimate import chi2_band, estimate_against_truth, feed
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def bench(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run(
-        [sys.executable, "-m", "bench", *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=120,
-    )
 
 
 def bench_cfg(seed=1, error_model="realistic"):

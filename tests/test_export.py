@@ -6,14 +6,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import bench
 
 from bench.export import export_calibration, rq
 from common.calibration import CalibrationError, load_calibration
@@ -22,14 +21,6 @@ from recordings.reader import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
 yaml = pytest.importorskip("yaml")
-
-
-def bench(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run(
-        [sys.executable, "-m", "bench", *args],
-        cwd=cwd, capture_output=True, text=True, env=env, timeout=180,
-    )  # fmt: skip
 
 
 def two_axis_like(tmp_path: Path) -> Path:

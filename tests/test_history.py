@@ -5,14 +5,12 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import os
-import subprocess
-import sys
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import bench
 
 from bench import history
 from estimator.report import EstimateResult, SensorResult
@@ -126,14 +124,6 @@ def test_several_processes_writing_at_once_do_not_corrupt_the_store(tmp_path):
         files = [Path(e.calibration_file).name for e in history.entries(db, f"P{k}")]
         assert sorted(files, key=lambda f: int(f.split("-")[1])) == files
         assert len(files) == per
-
-
-def bench(*args: str, cwd: Path, env_extra: dict | None = None) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT), **(env_extra or {}))
-    return subprocess.run(
-        [sys.executable, "-m", "bench", *args],
-        cwd=cwd, capture_output=True, text=True, env=env, timeout=180,
-    )  # fmt: skip
 
 
 def test_bench_run_records_and_bench_history_lists(tmp_path):

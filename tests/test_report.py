@@ -5,16 +5,15 @@ from __future__ import annotations
 
 import base64
 import math
-import os
 import shutil
 import struct
 import subprocess
-import sys
 from html.parser import HTMLParser
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import bench as run_bench
 
 pytest.importorskip("matplotlib")
 
@@ -36,11 +35,7 @@ FIGURES = {
 
 
 def bench(*args: str, cwd: Path, report: bool = False) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT), MODBENCH_NO_REPORT="0" if report else "1")
-    return subprocess.run(
-        [sys.executable, "-m", "bench", *args],
-        cwd=cwd, capture_output=True, text=True, env=env, timeout=180,
-    )  # fmt: skip
+    return run_bench(*args, cwd=cwd, env_extra={"MODBENCH_NO_REPORT": "0" if report else "1"})
 
 
 class Checker(HTMLParser):

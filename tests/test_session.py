@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import bench
 
 from bench.devices import open_bench
 from bench.run import plan_session, run_session
@@ -21,13 +22,6 @@ from recordings.reader import read_recording
 
 BENCH = [sys.executable, "-m", "bench"]
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def bench(*args: str, cwd: Path, **kw) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run(
-        [*BENCH, *args], cwd=cwd, capture_output=True, text=True, env=env, timeout=120, **kw
-    )
 
 
 @pytest.fixture(scope="module")

@@ -11,15 +11,13 @@ passively.
 from __future__ import annotations
 
 import math
-import os
 import re
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_process import bench
 
 from bench.devices import open_bench
 from bench.run import plan_session, run_session
@@ -30,18 +28,6 @@ from recordings.blocks import ImuSamples
 from recordings.reader import read_recording
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def bench(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    return subprocess.run(
-        [sys.executable, "-m", "bench", *args],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=120,
-    )
 
 
 def undriven_cfg(kind: str, seed: int = 3):
