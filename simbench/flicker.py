@@ -48,11 +48,20 @@ def nees_over_seeds(
 def stationary_profile(scale: float, duration_s: float = 3600.0) -> NoiseProfile:
     """`bench noise`'s analysis of a stationary record of the same simulated chips
     (another seed: another chip of the same kind), as the profile `--noise` reads."""
-    cfg = flicker_cfg(999, scale)
-    world = World(cfg)
+    return profile_of_stationary(flicker_cfg(999, scale), duration_s, flicker_cfg(SEEDS[0], scale))
+
+
+def profile_of_stationary(
+    cfg: BenchConfig,
+    duration_s: float,
+    for_cfg: BenchConfig,
+    source: str = "<simulated stationary record>",
+) -> NoiseProfile:
+    """`bench noise`'s analysis of ``duration_s`` of ``cfg``'s simulated chips standing
+    still, read as `--noise` reads a profile for the bench ``for_cfg``."""
     blocks: dict[str, list] = {}
     prof = resolve_profile("stationary")
-    for b in simulate_blocks(cfg, prof, duration_s, 1.0, truth_every=0, world=world):
+    for b in simulate_blocks(cfg, prof, duration_s, 1.0, truth_every=0, world=World(cfg)):
         if isinstance(b, ImuSamples):
             blocks.setdefault(b.name, []).append(b)
     sensors = {
@@ -61,5 +70,5 @@ def stationary_profile(scale: float, duration_s: float = 3600.0) -> NoiseProfile
         )
         for imu in cfg.imus
     }
-    doc = noise_result(sensors, {}, [], ["<simulated stationary record>"], with_curves=False)
-    return parse_noise_profile(doc, "<simulated stationary record>", flicker_cfg(SEEDS[0], scale))
+    doc = noise_result(sensors, {}, [], [source], with_curves=False)
+    return parse_noise_profile(doc, source, for_cfg)

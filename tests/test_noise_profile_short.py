@@ -11,14 +11,10 @@ from dataclasses import replace
 import pytest
 
 from common.config import BenchConfig, load_config
-from common.profiles import resolve_profile
-from drivers.mock.streams import simulate_blocks
-from drivers.mock.world import World
 from estimator.filter import BiasEstimator
-from estimator.noise import analyse_sensor, noise_result
-from estimator.noise_profile import NoiseProfile, parse_noise_profile
-from recordings.blocks import ImuSamples, concat_imu
+from estimator.noise_profile import NoiseProfile
 from simbench.estimate import bias_nees, chi2_band, estimate_against_truth
+from simbench.flicker import profile_of_stationary
 
 SEEDS = range(300, 304)
 
@@ -31,20 +27,7 @@ def _cfg(seed: int) -> BenchConfig:
 def short_profile(still_s: float = 300.0) -> NoiseProfile:
     """`bench noise`'s analysis of a short stationary record of the default bench's
     simulated chips (another seed), as `--noise` reads it."""
-    cfg = _cfg(999)
-    blocks: dict[str, list] = {}
-    prof = resolve_profile("stationary")
-    for b in simulate_blocks(cfg, prof, still_s, 1.0, truth_every=0, world=World(cfg)):
-        if isinstance(b, ImuSamples):
-            blocks.setdefault(b.name, []).append(b)
-    sensors = {
-        imu.role: analyse_sensor(
-            imu.role, imu.name, imu.chip, [(concat_imu(blocks[imu.name]), None)]
-        )
-        for imu in cfg.imus
-    }
-    doc = noise_result(sensors, {}, [], ["short.mcap"], with_curves=False)
-    return parse_noise_profile(doc, "short.json", _cfg(SEEDS[0]))
+    return profile_of_stationary(_cfg(999), still_s, _cfg(SEEDS[0]), "short.json")
 
 
 def test_a_short_records_unresolved_drift_terms_are_said_and_not_taken_as_none():
