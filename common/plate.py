@@ -38,7 +38,26 @@ class PlateState:
     accel: np.ndarray
 
 
-class PlatePlant:
+class Watched:
+    """Callbacks run before every evaluation of a plate (``watchers``), so time-driven
+    servo behaviour (the Bus Watchdog of an emulator nobody is talking to) catches up
+    with the clock; a watcher that evaluates the plate itself does not recurse."""
+
+    def __init__(self) -> None:
+        self.watchers: list[Callable[[], None]] = []
+        self._watching = False
+
+    def _run_watchers(self) -> None:
+        if self.watchers and not self._watching:
+            self._watching = True
+            try:
+                for w in self.watchers:
+                    w()
+            finally:
+                self._watching = False
+
+
+class PlatePlant(Watched):
     """Nominal piecewise-constant-acceleration trajectory plus angle ripple.
 
     Commands must arrive in time order. Every command starts from the plate's
@@ -54,6 +73,7 @@ class PlatePlant:
     ) -> None:
         if ripple_order < 1:
             raise ValueError("ripple_order must be >= 1")
+        super().__init__()
         self.ripple_fraction = float(ripple_fraction)
         self.ripple_order = int(ripple_order)
         # segment k: starts at t[k] with angle th[k], rate w[k], constant accel a[k]
@@ -66,10 +86,6 @@ class PlatePlant:
         # (commands only replace the tail: a rebuild converts only what is new)
         self._built: tuple[np.ndarray, ...] = tuple(np.zeros(0) for _ in range(4))
         self._built_valid = 0
-        #: called before every evaluation, so time-driven servo behaviour (the Bus
-        #: Watchdog of an emulator nobody is talking to) catches up with the clock
-        self.watchers: list[Callable[[], None]] = []
-        self._watching = False
 
     # -- commands -------------------------------------------------------------------
     def nominal(self, t_s: float) -> tuple[float, float]:
@@ -206,15 +222,6 @@ class PlatePlant:
         return self._arrays
 
     # -- evaluation -----------------------------------------------------------------
-    def _run_watchers(self) -> None:
-        if self.watchers and not self._watching:
-            self._watching = True
-            try:
-                for w in self.watchers:
-                    w()
-            finally:
-                self._watching = False
-
     def at(self, t_s: float) -> tuple[float, float, float, float, float]:
         """One time in plain floats (a servo emulator's reads, 100 a second): the true
         (rippled) angle, rate and acceleration, and the nominal angle and rate."""

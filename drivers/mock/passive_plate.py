@@ -32,7 +32,7 @@ import math
 
 import numpy as np
 
-from common.plate import PlateState
+from common.plate import PlateState, Watched
 
 STILL_S = 2.0
 #: the torsion spring: natural period (s), damping ratio, RMS of the angle (degrees)
@@ -59,10 +59,13 @@ class UndrivenPlateError(RuntimeError):
     """A servo tried to drive a simulated plate that a hand or a spring turns."""
 
 
-class SegmentPlate:
-    """Piecewise-constant-acceleration motion, generated on demand (subclasses)."""
+class SegmentPlate(Watched):
+    """Piecewise-constant-acceleration motion, generated on demand (subclasses); its
+    watchers are run before each evaluation, as PlatePlant's are (the servo emulator's
+    update: its watchdog acts only with torque on, which nothing here turns on)."""
 
     def __init__(self, rng: np.random.Generator, t0_s: float = 0.0) -> None:
+        super().__init__()
         self._rng = rng
         self.t0_s = float(t0_s)
         self._t = [self.t0_s]
@@ -71,10 +74,6 @@ class SegmentPlate:
         self._a = [0.0]
         self._until = self.t0_s  # segments are known up to here
         self._arrays: tuple[np.ndarray, ...] | None = None
-        #: called before each evaluation, as PlatePlant's are (the servo emulator's
-        #: update: its watchdog acts only with torque on, which nothing here turns on)
-        self.watchers: list = []
-        self._watching = False
 
     def _extend(self, t_end: float) -> None:
         raise NotImplementedError
@@ -92,15 +91,6 @@ class SegmentPlate:
         return self._arrays
 
     # -- what the servo emulator asks of its plant (common.plate.PlatePlant's interface) --
-    def _run_watchers(self) -> None:
-        if self.watchers and not self._watching:
-            self._watching = True
-            try:
-                for w in self.watchers:
-                    w()
-            finally:
-                self._watching = False
-
     def at(self, t_s: float) -> tuple[float, float, float, float, float]:
         """One time in plain floats: angle, rate, acceleration, and the same angle and
         rate as the "nominal" ones (nothing is commanded: the motion is what it is)."""
